@@ -1,0 +1,127 @@
+"""The ``cyclerail`` command line.
+
+Subcommands::
+
+    cyclerail params show [NAME|FILE] [--set key=value ...]   print a parameter set with units and sources
+    cyclerail params check FILE                               validate a parameter file
+    cyclerail fluid [--out DIR]                               fluid properties over a p,T grid (+ PNG)
+    cyclerail simulate ...                                    crank-angle simulation (see --help)
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import sys
+from pathlib import Path
+
+from cyclerail import __version__
+
+
+def _parse_sets(items: list[str] | None) -> dict:
+    """``--set section.key=value`` -> {key: value}; values parsed as TOML-like literals."""
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise SystemExit(f"error: --set expects section.key=value, got '{item}'")
+        k, v = item.split("=", 1)
+        v = v.strip()
+        low = v.lower()
+        if low in ("true", "false"):
+            out[k.strip()] = low == "true"
+            continue
+        try:
+            out[k.strip()] = ast.literal_eval(v)
+        except (ValueError, SyntaxError):
+            out[k.strip()] = v
+    return out
+
+
+def _load_params(name: str, sets: list[str] | None):
+    from cyclerail.parameters import load
+
+    return load(name, overrides=_parse_sets(sets) or None)
+
+
+def cmd_params_show(a) -> int:
+    ps = _load_params(a.name, a.set)
+    print(ps.show())
+    return 0
+
+
+def cmd_params_check(a) -> int:
+    ps = _load_params(a.file, a.set)
+    n = len(ps.values)
+    missing = [k for k, s in ps.sources.items() if not s]
+    print(f"{a.file}: OK ({n} values, SI pytree built)")
+    if missing:
+        print(f"note: {len(missing)} values have no recorded source: {', '.join(missing[:5])}...")
+    return 0
+
+
+def cmd_fluid(a) -> int:
+    from cyclerail.fluid import load_fluid
+    from cyclerail.fluid_report import fluid_report, fluid_table
+
+    fluid, _ = load_fluid(a.fluid)
+    pressures = [1.0, 250.0, 500.0, 1000.0, 1500.0, 2000.0, 2500.0, 3000.0]
+    temps = [20.0, 40.0, 60.0, 80.0, 100.0, 120.0]
+    print(fluid_table(fluid, pressures, temps))
+    if a.out:
+        for p in fluid_report(fluid, Path(a.out)):
+            print(f"wrote {p}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="cyclerail",
+        description="Crank-angle-resolved, differentiable simulator of a diesel common-rail system.",
+    )
+    ap.add_argument("--version", action="version", version=f"cyclerail {__version__}")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("params", help="show or check parameter sets")
+    psub = p.add_subparsers(dest="params_command", metavar="ACTION")
+    ps = psub.add_parser("show", help="print a parameter set with units and provenance")
+    ps.add_argument("name", nargs="?", default="xpi_default", help="built-in set name or TOML file")
+    ps.add_argument("--set", action="append", metavar="KEY=VALUE", help="override, e.g. rail.volume_cm3=40")
+    ps.set_defaults(func=cmd_params_show)
+    pc = psub.add_parser("check", help="validate a parameter file")
+    pc.add_argument("file")
+    pc.add_argument("--set", action="append", metavar="KEY=VALUE")
+    pc.set_defaults(func=cmd_params_check)
+
+    f = sub.add_parser("fluid", help="fluid properties over a pressure/temperature grid")
+    f.add_argument("--fluid", default="iso4113", help="fluid data set name or TOML path")
+    f.add_argument("--out", help="directory for fluid_properties.csv and .png")
+    f.set_defaults(func=cmd_fluid)
+
+    try:
+        from cyclerail.simulate_cli import add_simulate_parser
+    except ImportError:  # pragma: no cover - the simulator module is part of the package
+        add_simulate_parser = None
+    if add_simulate_parser is not None:
+        add_simulate_parser(sub)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    from cyclerail.parameters import ParameterError
+
+    ap = build_parser()
+    a = ap.parse_args(argv)
+    if not getattr(a, "func", None):
+        if a.command == "params":
+            ap.parse_args(["params", "--help"])
+        ap.print_help()
+        return 2
+    try:
+        return int(a.func(a) or 0)
+    except ParameterError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,153 @@
+"""Operating points: what the engine does to the fuel system (speed, IMV command, injection, fuel T).
+
+Users give operating points in file units (``speed_rpm``, ``imv_current_A`` or
+``imv_area_percent``, ``injection_time_ms``, ``fuel_temperature_C``, ``rail_pressure_bar``); they
+are validated and converted to SI once, here, into :class:`OperatingPoint`, a pytree whose leaves
+are float64 arrays, so a table of points is one batched pytree (``vmap`` over the leading axis).
+
+CSV tables use the column names of ``shared/data/stationary_points_train.csv``
+(``engine_speed_rpm``, ``imv_current_A``, ``injection_time_ms``, ``rail_pressure_bar``, optional
+``fuel_temperature_C``) or of ``comparison_points_appendix_d.csv`` (``imv_area_percent``); other
+columns pass through untouched.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from cyclerail.parameters import ParameterError
+
+# name: (file unit, lo, hi, default, description)
+FIELDS: dict[str, tuple] = {
+    "speed": ("rpm", 100.0, 4000.0, None, "engine (and pump) speed"),
+    "imv_current": ("A", 0.0, 3.0, 0.0, "IMV solenoid current (thesis IMV curve)"),
+    "imv_area": ("percent", 0.0, 100.0, None, "IMV effective area in % of its maximum (thesis App. D)"),
+    "injection_time": ("ms", 0.0, 20.0, 0.0, "energising time of one injection"),
+    "fuel_temperature": ("C", -20.0, 120.0, 40.0, "fuel temperature at the pump inlet"),
+    "rail_pressure": ("bar", 1.0, 3000.0, 1000.0, "initial rail pressure (or the fixed rail pressure)"),
+    "hpv_voltage": ("V", 0.0, 48.0, 0.0, "HPV coil voltage (only with structure.hpv_enabled)"),
+}
+
+CSV_ALIASES = {
+    "engine_speed_rpm": "speed_rpm",
+    "speed_rpm": "speed_rpm",
+    "imv_current_A": "imv_current_A",
+    "imv_area_percent": "imv_area_percent",
+    "injection_time_ms": "injection_time_ms",
+    "fuel_temperature_C": "fuel_temperature_C",
+    "rail_pressure_bar": "rail_pressure_bar",
+    "hpv_voltage_V": "hpv_voltage_V",
+}
+
+
+class OperatingPoint(eqx.Module):
+    """One operating point (or a batch: every leaf gets a leading axis), SI units.
+
+    - ``speed`` [rad/s] crank speed (the HPP runs at crank speed)
+    - ``imv_current`` [A]; ``imv_area_fraction`` [-]; ``imv_by_area`` [0 or 1]: 1 → the IMV
+      effective area is ``imv_area_fraction × imv.max_effective_area``, 0 → from the IMV curve
+    - ``injection_time`` [s] energising time per injection
+    - ``fuel_temperature`` [K]
+    - ``rail_pressure`` [Pa] initial (free rail) or boundary value (fixed-rail mode)
+    - ``hpv_voltage`` [V]
+    """
+
+    speed: jax.Array
+    imv_current: jax.Array
+    imv_area_fraction: jax.Array
+    imv_by_area: jax.Array
+    injection_time: jax.Array
+    fuel_temperature: jax.Array
+    rail_pressure: jax.Array
+    hpv_voltage: jax.Array
+
+    @property
+    def batch_shape(self) -> tuple:
+        return tuple(jnp.shape(self.speed))
+
+    def describe(self, i: int | None = None) -> str:
+        """Human-readable description (file units) of the point, or of point ``i`` of a batch."""
+        g = (lambda a: float(a)) if i is None else (lambda a: float(a[i]))
+        imv = (f"IMV area {100 * g(self.imv_area_fraction):.4g} %" if g(self.imv_by_area) > 0.5
+               else f"IMV current {g(self.imv_current):.4g} A")
+        return (f"speed {g(self.speed) * 60 / (2 * math.pi):.5g} rpm, {imv}, "
+                f"injection time {1e3 * g(self.injection_time):.4g} ms, "
+                f"fuel {g(self.fuel_temperature) - 273.15:.4g} C, rail {g(self.rail_pressure) / 1e5:.5g} bar")
+
+
+def _check(name: str, value, where: str = "") -> float:
+    unit, lo, hi, _, doc = FIELDS[name]
+    key = f"{name}_{unit}"
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{where}{key}: must be a number, got {value!r}") from None
+    if not math.isfinite(v) or not (lo <= v <= hi):
+        raise ParameterError(f"{where}{key}: {v:g} is outside the allowed range [{lo:g}, {hi:g}] {unit} ({doc})")
+    return v
+
+
+def operating_point(speed_rpm, imv_current_A=None, imv_area_percent=None, injection_time_ms=0.0,
+                    fuel_temperature_C=40.0, rail_pressure_bar=1000.0, hpv_voltage_V=0.0,
+                    where: str = "") -> OperatingPoint:
+    """Validated :class:`OperatingPoint` from file units. Give the IMV by current *or* by area %."""
+    if imv_current_A is None and imv_area_percent is None:
+        raise ParameterError(f"{where}give the IMV command: imv_current_A or imv_area_percent")
+    if imv_current_A is not None and imv_area_percent is not None:
+        raise ParameterError(f"{where}give imv_current_A or imv_area_percent, not both")
+    by_area = imv_area_percent is not None
+    vals = dict(
+        speed=_check("speed", speed_rpm, where) * 2 * math.pi / 60,
+        imv_current=_check("imv_current", 0.0 if by_area else imv_current_A, where),
+        imv_area_fraction=(_check("imv_area", imv_area_percent, where) / 100 if by_area else 0.0),
+        imv_by_area=1.0 if by_area else 0.0,
+        injection_time=_check("injection_time", injection_time_ms, where) * 1e-3,
+        fuel_temperature=_check("fuel_temperature", fuel_temperature_C, where) + 273.15,
+        rail_pressure=_check("rail_pressure", rail_pressure_bar, where) * 1e5,
+        hpv_voltage=_check("hpv_voltage", hpv_voltage_V, where),
+    )
+    return OperatingPoint(**{k: jnp.asarray(v, dtype=jnp.float64) for k, v in vals.items()})
+
+
+def stack(points: list[OperatingPoint]) -> OperatingPoint:
+    """Batch a list of points into one pytree with a leading axis."""
+    if not points:
+        raise ParameterError("no operating points given")
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *points)
+
+
+def unstack(batch: OperatingPoint, i: int) -> OperatingPoint:
+    return jax.tree.map(lambda a: a[i], batch)
+
+
+def read_points_csv(path: str | Path, rail_pressure_bar: float | None = None) -> tuple[OperatingPoint, list[dict]]:
+    """Read an operating-point table. Returns the batch and the raw rows (for pass-through)."""
+    path = Path(path)
+    try:
+        with open(path, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+    except OSError as exc:
+        raise ParameterError(f"cannot read operating points {path}: {exc.strerror}") from None
+    if not rows:
+        raise ParameterError(f"{path}: no rows")
+    cols = set(rows[0])
+    if not ({"engine_speed_rpm", "speed_rpm"} & cols):
+        raise ParameterError(f"{path}: needs a column engine_speed_rpm (or speed_rpm); has {sorted(cols)}")
+    if not ({"imv_current_A", "imv_area_percent"} & cols):
+        raise ParameterError(f"{path}: needs a column imv_current_A or imv_area_percent")
+    pts = []
+    for n, row in enumerate(rows, start=2):
+        kw = {}
+        for col, arg in CSV_ALIASES.items():
+            if col in row and row[col] not in (None, ""):
+                kw[arg] = row[col]
+        if rail_pressure_bar is not None:
+            kw["rail_pressure_bar"] = rail_pressure_bar
+        pts.append(operating_point(where=f"{path}:{n}: ", **kw))
+    return stack(pts), rows

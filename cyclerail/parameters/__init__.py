@@ -1,0 +1,331 @@
+"""Parameter sets: TOML files with units in the key names, loaded once into an SI pytree.
+
+>>> ps = load("xpi_default")                 # built-in set (or a path to a .toml file)
+>>> ps.params.rail.volume                    # SI: m^3, a float64 jax array (differentiable leaf)
+>>> ps2 = ps.replace({"rail.volume_cm3": 40})   # new validated set, source recorded as override
+>>> print(ps.show())                          # every value with unit and provenance
+
+File format: sections as in :data:`cyclerail.parameters.schema.SCHEMA`; each value is a plain
+number/list/string or an inline table ``{ value = ..., source = "..." }``. Only ``tomllib`` is used
+(no eval, no pickle). A user file may list only some keys and name a base set with a top-level
+``base = "xpi_default"``; missing keys then come from the base set.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from cyclerail.parameters.schema import SCHEMA, Field, Static, all_keys
+from cyclerail.units import UNITS, to_si
+
+__all__ = ["ParameterError", "ParameterSet", "Params", "load", "builtin_names", "SCHEMA"]
+
+
+class ParameterError(ValueError):
+    """Invalid parameter file or value; the message names the field and the allowed range."""
+
+
+def _camel(name: str) -> str:
+    return "".join(p.capitalize() for p in name.split("_")) + "Params"
+
+
+def _make_section_class(section: str, fields: tuple) -> type:
+    ann, ns = {}, {}
+    lines = [f"SI parameters of section ``[{section}]`` (generated from the schema).", ""]
+    for f in fields:
+        if isinstance(f, Static):
+            ann[f.name] = f.kind
+            ns[f.name] = eqx.field(static=True)
+            lines.append(f"- ``{f.name}`` (static): {f.doc}")
+        else:
+            ann[f.name] = jax.Array
+            si = UNITS[f.unit][2]
+            lines.append(f"- ``{f.name}`` [{si}] (file key ``{f.key}``): {f.doc}")
+    ns["__annotations__"] = ann
+    ns["__doc__"] = "\n".join(lines)
+    ns["__module__"] = __name__
+    return type(_camel(section), (eqx.Module,), ns)
+
+
+SECTION_CLASSES: dict[str, type] = {s: _make_section_class(s, f) for s, f in SCHEMA.items()}
+globals().update({cls.__name__: cls for cls in SECTION_CLASSES.values()})
+
+
+def _make_params_class() -> type:
+    ann = {s: SECTION_CLASSES[s] for s in SCHEMA}
+    ann["fluid"] = object  # cyclerail.fluid.Fluid (imported lazily to keep import order simple)
+    doc = (
+        "The SI parameter pytree of the whole system: one sub-module per schema section plus the\n"
+        "fluid model. Array leaves are differentiable and vmappable; ``structure`` is static."
+    )
+    return type("Params", (eqx.Module,), {"__annotations__": ann, "__doc__": doc, "__module__": __name__})
+
+
+Params = _make_params_class()
+
+
+def builtin_names() -> list[str]:
+    return sorted(p.stem for p in resources.files(__name__).iterdir() if p.name.endswith(".toml"))
+
+
+def _builtin_path(name: str) -> Path:
+    p = resources.files(__name__) / f"{name}.toml"
+    if not p.is_file():
+        close = difflib.get_close_matches(name, builtin_names(), n=1)
+        hint = f" (did you mean '{close[0]}'?)" if close else ""
+        raise ParameterError(
+            f"unknown parameter set '{name}'{hint}; built-in sets: {', '.join(builtin_names())}, "
+            "or give a path to a .toml file"
+        )
+    return Path(str(p))
+
+
+def _read_toml(path: Path) -> dict:
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{path}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ParameterError(f"cannot read parameter file {path}: {exc.strerror}") from None
+
+
+def _split_value(v, where: str):
+    if isinstance(v, dict):
+        extra = set(v) - {"value", "source"}
+        if "value" not in v or extra:
+            raise ParameterError(
+                f"{where}: an inline table must be {{ value = ..., source = \"...\" }}"
+                + (f", got keys {sorted(v)}" if v else "")
+            )
+        return v["value"], str(v.get("source", ""))
+    return v, ""
+
+
+def _suggest(key: str, valid) -> str:
+    close = difflib.get_close_matches(key, list(valid), n=1, cutoff=0.5)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+def _flatten_file(doc: dict, origin: str) -> tuple[dict, dict]:
+    """TOML document -> ({'sec.key': value}, {'sec.key': source}); unknown keys rejected."""
+    values, sources = {}, {}
+    valid = set(all_keys())
+    for sec, body in doc.items():
+        if sec == "base":
+            continue
+        if sec not in SCHEMA:
+            raise ParameterError(f"{origin}: unknown section [{sec}]{_suggest(sec, SCHEMA)}")
+        if not isinstance(body, dict):
+            raise ParameterError(f"{origin}: [{sec}] must be a table")
+        for key, raw in body.items():
+            full = f"{sec}.{key}"
+            if full not in valid:
+                raise ParameterError(f"{origin}: unknown key '{full}'{_suggest(full, valid)}")
+            values[full], sources[full] = _split_value(raw, f"{origin}: {full}")
+    return values, sources
+
+
+def _check_number(full: str, f: Field, v):
+    unit = "(dimensionless)" if f.unit == "1" else f.unit
+
+    def bad(msg):
+        raise ParameterError(f"{full}: {msg}; allowed range [{f.lo:g}, {f.hi:g}] {unit}")
+
+    items = v if f.shape == "table" else [v]
+    if f.shape == "table":
+        if not isinstance(v, list) or len(v) < 2:
+            raise ParameterError(f"{full}: must be a list of at least 2 numbers ({f.unit})")
+    elif isinstance(v, (list, dict, str, bool)):
+        raise ParameterError(f"{full}: must be a number in {f.unit}, got {v!r}")
+    for x in items:
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            raise ParameterError(f"{full}: must be numeric, got {x!r}")
+        if not math.isfinite(x):
+            bad(f"value {x} is not finite")
+        if not (f.lo <= x <= f.hi):
+            bad(f"value {x:g} is out of range")
+
+
+def _check_static(full: str, f: Static, v):
+    if f.kind is tuple:
+        if not isinstance(v, (list, tuple)) or not all(isinstance(i, int) and not isinstance(i, bool) for i in v):
+            raise ParameterError(f"{full}: must be a list of integers")
+        return tuple(v)
+    if f.kind is bool:
+        if not isinstance(v, bool):
+            raise ParameterError(f"{full}: must be true or false")
+        return v
+    if f.kind is int:
+        if isinstance(v, bool) or not isinstance(v, int) or not (f.lo <= v <= f.hi):
+            raise ParameterError(f"{full}: must be an integer in [{f.lo}, {f.hi}], got {v!r}")
+        return v
+    if not isinstance(v, str):
+        raise ParameterError(f"{full}: must be a string")
+    if f.choices and v not in f.choices:
+        raise ParameterError(f"{full}: '{v}' is not one of {', '.join(f.choices)}{_suggest(v, f.choices)}")
+    return v
+
+
+def _cross_checks(v: dict):
+    """Relations between fields (each error names the fields involved)."""
+
+    def need(cond, msg):
+        if not cond:
+            raise ParameterError(msg)
+
+    ncyl = v["structure.n_cylinders"]
+    fo = v["structure.firing_order"]
+    need(sorted(fo) == list(range(1, ncyl + 1)),
+         f"structure.firing_order: must be a permutation of 1..{ncyl} (n_cylinders), got {list(fo)}")
+    act = v["structure.active_cylinders"]
+    need(len(act) >= 1 and len(set(act)) == len(act) and all(1 <= c <= ncyl for c in act),
+         f"structure.active_cylinders: distinct cylinder numbers in 1..{ncyl}, got {list(act)}")
+    cur, area = v["imv.table_current_A"], v["imv.table_effective_area_mm2"]
+    need(len(cur) == len(area), "imv.table_current_A and imv.table_effective_area_mm2 must have equal length")
+    need(all(b > a for a, b in zip(cur, cur[1:])), "imv.table_current_A: must be strictly increasing")
+    need(all(b <= a for a, b in zip(area, area[1:])),
+         "imv.table_effective_area_mm2: must be non-increasing in current (normally open IMV)")
+    need(max(area) <= v["imv.max_effective_area_mm2"] + 1e-12,
+         "imv.table_effective_area_mm2: must not exceed imv.max_effective_area_mm2")
+    ang, lift = v["hpp.cam_table_angle_deg"], v["hpp.cam_table_lift_mm"]
+    need(len(ang) == len(lift), "hpp.cam_table_angle_deg and hpp.cam_table_lift_mm must have equal length")
+    need(all(b > a for a, b in zip(ang, ang[1:])), "hpp.cam_table_angle_deg: must be strictly increasing")
+    need(v["icv.rod_diameter_mm"] < v["icv.bore_diameter_mm"], "icv.rod_diameter_mm must be < icv.bore_diameter_mm")
+    need(v["ocv.cone_diameter_mm"] > v["ocv.bore_diameter_mm"], "ocv.cone_diameter_mm must be > ocv.bore_diameter_mm")
+    need(v["ocv.poppet_diameter_mm"] >= v["ocv.cone_diameter_mm"], "ocv.poppet_diameter_mm must be >= ocv.cone_diameter_mm")
+    need(v["leakage.length_max_mm"] >= v["leakage.length_min_mm"], "leakage.length_max_mm must be >= leakage.length_min_mm")
+    need(v["leakage.barrel_outer_radius_mm"] > v["hpp.plunger_diameter_mm"] / 2,
+         "leakage.barrel_outer_radius_mm must exceed the plunger radius (hpp.plunger_diameter_mm / 2)")
+    need(v["mdv.limp_home_pressure_bar"] < v["mdv.trigger_pressure_bar"],
+         "mdv.limp_home_pressure_bar must be < mdv.trigger_pressure_bar")
+
+
+def _build_params(values: dict):
+    from cyclerail.fluid import load_fluid  # lazy: fluid module is optional at import time
+
+    sections = {}
+    for sec, fields in SCHEMA.items():
+        kw = {}
+        for f in fields:
+            val = values[f"{sec}.{f.key}"]
+            if isinstance(f, Static):
+                kw[f.name] = val
+            else:
+                kw[f.name] = jnp.asarray(to_si(val, f.unit), dtype=jnp.float64)
+        sections[sec] = SECTION_CLASSES[sec](**kw)
+    fluid, _ = load_fluid(values["structure.fluid"])
+    return Params(fluid=fluid, **sections)
+
+
+@dataclass(frozen=True)
+class ParameterSet:
+    """A validated parameter set: file-unit values, their provenance, and the SI pytree."""
+
+    name: str
+    values: dict  # 'section.key' -> value in file units (as written in TOML)
+    sources: dict  # 'section.key' -> provenance string
+    params: object = field(repr=False)  # Params pytree (SI)
+
+    @classmethod
+    def from_values(cls, name: str, values: dict, sources: dict) -> "ParameterSet":
+        checked = {}
+        for sec, fields in SCHEMA.items():
+            for f in fields:
+                full = f"{sec}.{f.key}"
+                if full not in values:
+                    raise ParameterError(f"{name}: missing key '{full}' ({f.doc})")
+                v = values[full]
+                if isinstance(f, Static):
+                    checked[full] = _check_static(full, f, v)
+                else:
+                    _check_number(full, f, v)
+                    checked[full] = list(v) if f.shape == "table" else v
+        _cross_checks(checked)
+        return cls(name=name, values=checked, sources=dict(sources), params=_build_params(checked))
+
+    def replace(self, overrides: dict | None = None, source: str = "override", **kw) -> "ParameterSet":
+        """New set with ``{'section.key_unit': value}`` overrides (file units), re-validated."""
+        overrides = dict(overrides or {}, **kw)
+        valid = set(all_keys())
+        values, sources = dict(self.values), dict(self.sources)
+        for k, v in overrides.items():
+            if k not in valid:
+                raise ParameterError(f"unknown key '{k}'{_suggest(k, valid)}")
+            if isinstance(values[k], tuple) and isinstance(v, (list, tuple)):
+                v = list(v)
+            values[k], sources[k] = v, source
+        return ParameterSet.from_values(self.name, values, sources)
+
+    def show(self) -> str:
+        """Every value with its unit and provenance, section by section."""
+        out = [f"# parameter set: {self.name}"]
+        for sec, fields in SCHEMA.items():
+            out.append(f"[{sec}]")
+            for f in fields:
+                full = f"{sec}.{f.key}"
+                v = self.values[full]
+                if isinstance(v, tuple):
+                    v = list(v)
+                unit = "" if isinstance(f, Static) or f.unit == "1" else f" {f.unit}"
+                src = self.sources.get(full) or "(no source recorded)"
+                out.append(f"  {f.key:<42} = {v!s}{unit}")
+                out.append(f"  {'':<42}   <- {src}")
+        return "\n".join(out)
+
+    def to_toml(self) -> str:
+        """Serialize (file units, with sources) so that :func:`load` reads it back identically."""
+        def fmt(v):
+            if isinstance(v, bool):
+                return "true" if v else "false"
+            if isinstance(v, str):
+                return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+            if isinstance(v, (list, tuple)):
+                return "[" + ", ".join(fmt(x) for x in v) + "]"
+            return repr(float(v)) if isinstance(v, float) else str(v)
+
+        out = [f"# cyclerail parameter set '{self.name}'"]
+        for sec, fields in SCHEMA.items():
+            out.append(f"\n[{sec}]")
+            for f in fields:
+                full = f"{sec}.{f.key}"
+                out.append(f"{f.key} = {{ value = {fmt(self.values[full])}, source = {fmt(self.sources.get(full, ''))} }}")
+        return "\n".join(out) + "\n"
+
+
+def load(name_or_path: str | Path = "xpi_default", overrides: dict | None = None) -> ParameterSet:
+    """Load a built-in set by name or a TOML file by path; optional ``{'sec.key': value}`` overrides."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise ParameterError(f"parameter file not found: {p}")
+        path, name = p, str(p)
+    else:
+        path, name = _builtin_path(str(name_or_path)), str(name_or_path)
+    doc = _read_toml(path)
+    values, sources = _flatten_file(doc, name)
+    base = doc.get("base")
+    if base is not None:
+        if not isinstance(base, str):
+            raise ParameterError(f"{name}: 'base' must be the name of a built-in set or a path")
+        bp = Path(base)
+        if not bp.is_absolute() and (path.parent / bp).suffix == ".toml" and (path.parent / bp).exists():
+            base = str(path.parent / bp)
+        b = load(base)
+        merged_v, merged_s = dict(b.values), dict(b.sources)
+        merged_v.update(values)
+        merged_s.update({k: (s or f"{name}") for k, s in sources.items()})
+        values, sources = merged_v, merged_s
+    else:
+        sources = {k: (s or f"{name}") for k, s in sources.items()}
+    ps = ParameterSet.from_values(name, values, sources)
+    return ps.replace(overrides) if overrides else ps

@@ -1,0 +1,380 @@
+"""Run the cycle model: diffrax integration, crank-angle traces, cycle means, error checking.
+
+>>> import cyclerail as cr
+>>> ps = cr.load_params()                                   # built-in default set
+>>> op = cr.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
+>>> res = cr.simulate(ps, op, revolutions=6, fixed_rail=True)
+>>> res.means["hpp_inlet"], res.summary["peak_chamber_pressure_bar"]
+
+``simulate_batch`` takes a batched :class:`~cyclerail.operating.OperatingPoint` (``operating.stack``
+or ``operating.read_points_csv``) and runs all points in one ``vmap``-ed, jit-compiled call (one
+compilation for any number of points; sharded over the host's devices when there are several).
+
+Numerics (measured, see ``benchmarks/`` and the README): explicit Tsit5 with a PI step-size
+controller; the injector command edges are passed to the controller as ``step_ts`` so the steps
+land on the kinks of the rate shape instead of being found by rejection.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import diffrax
+import jax
+import jax.flatten_util
+import jax.numpy as jnp
+import numpy as np
+
+from cyclerail import cycle
+from cyclerail.cycle import BAR, GRAM, MM
+from cyclerail.kernels import injector
+
+__all__ = ["SolverOptions", "SimulationError", "CycleResult", "simulate", "simulate_batch"]
+
+
+class SimulationError(RuntimeError):
+    """The ODE solver failed; the message names the operating point and diffrax's result."""
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Static solver settings (changing them recompiles).
+
+    Defaults chosen by measurement (README "Numerics"): Tsit5, PI controller, rtol 1e-6 on states
+    in solver units (mm, m/s, bar, g), atol 1e-6 of those units.
+    """
+
+    rtol: float = 1e-6
+    atol: float = 1e-6
+    pcoeff: float = 0.3
+    icoeff: float = 0.3
+    dt0: float = 1e-7
+    max_steps_per_revolution: int = 200_000
+    solver: str = "tsit5"
+
+    def make_solver(self):
+        return {"tsit5": diffrax.Tsit5, "dopri5": diffrax.Dopri5, "dopri8": diffrax.Dopri8}[self.solver]()
+
+
+# Traces saved on the crank-angle grid: name -> (key in cycle.evaluate, SI->display factor, unit)
+TRACES = {
+    "p_chamber": ("p_chamber", 1 / BAR, "bar"),
+    "p_lp1": ("p_lp1", 1 / BAR, "bar"),
+    "p_lp2": ("p_lp2", 1 / BAR, "bar"),
+    "p_line": ("p_line", 1 / BAR, "bar"),
+    "p_rail": ("p_rail", 1 / BAR, "bar"),
+    "x_cam": ("x_cam", 1 / MM, "mm"),
+    "x_plunger": ("x_plunger", 1 / MM, "mm"),
+    "f_cam": ("f_cam", 1.0, "N"),
+    "x_icv": ("x_icv", 1 / MM, "mm"),
+    "x_ocv": ("x_ocv", 1 / MM, "mm"),
+    "m_icv": ("m_icv", 1 / GRAM, "g/s"),
+    "m_ocv": ("m_ocv", 1 / GRAM, "g/s"),
+    "m_leak": ("m_leak", 1 / GRAM, "g/s"),
+    "m_imv": ("m_imv", 1 / GRAM, "g/s"),
+    "m_orifice": ("m_orifice", 1 / GRAM, "g/s"),
+    "m_injected": ("m_injected", 1 / GRAM, "g/s"),
+    "m_pilot": ("m_pilot", 1 / GRAM, "g/s"),
+    "m_hpv": ("m_hpv", 1 / GRAM, "g/s"),
+    "q_chamber": ("q_chamber", 1 / BAR, "bar"),
+}
+
+# Cycle-mean flows reported (g/s): name -> cumulative-state key(s) (summed over plungers)
+MEANS = {
+    "hpp_inlet": "icv", "hpp_delivered": "ocv", "hpp_leakage": "leak", "imv": "imv",
+    "lpp": "lpp", "relief": "relief", "air_bleed": "air_bleed", "venturi": "venturi",
+    "orifice": "orifice", "injected": "injected", "pilot": "pilot", "static_leakage": "static_leak",
+    "mdv": "mdv", "hpv": "hpv",
+}
+
+
+def _save_fn(t, yflat, args):
+    params, op, fixed_rail, unravel, c = args
+    y = unravel(yflat)
+    e = cycle.evaluate(t, y, params, op, fixed_rail, c)
+    out = {name: e[key] for name, (key, _, _) in TRACES.items()}
+    out["cum"] = y["cum"]
+    out["state"] = y
+    return out
+
+
+def _flat_field(t, yflat, args):
+    params, op, fixed_rail, unravel, c = args
+    d = cycle.vector_field(t, unravel(yflat), (params, op, fixed_rail, c))
+    return jax.flatten_util.ravel_pytree(d)[0]
+
+
+def _edges(params, op, revolutions: int):
+    """Kink times of every injector command in [0, t1] (for ``step_ts``)."""
+    S, inj = params.structure, params.injector
+    omega = op.speed
+    soi = jnp.asarray(cycle.injector_tdc_angles(S)) - inj.start_of_injection
+    k = jnp.arange(-1, revolutions // 2 + 2)
+    t_soe = ((soi[:, None] + 4 * jnp.pi * k[None, :]) / omega).reshape(-1)
+    et = op.injection_time
+    e1 = jnp.stack(injector.command_edges(t_soe, et, inj.delay_open, inj.delay_close, inj.ramp_open,
+                                          inj.ramp_close), axis=-1)
+    e2 = jnp.stack(injector.pilot_edges(t_soe, et, inj.pilot_close_delay, inj.pilot_ramp), axis=-1)
+    ts = jnp.concatenate([e1.reshape(-1), e2.reshape(-1)])
+    t1 = revolutions * 2 * jnp.pi / omega
+    inside = (ts > 0) & (ts < t1)
+    return jnp.where(inside, ts, t1)
+
+
+def _solve_one(params, op, *, revolutions: int, n_save: int, fixed_rail: bool, opts: SolverOptions):
+    omega = op.speed
+    t1 = revolutions * 2 * jnp.pi / omega
+    ts = jnp.linspace(0.0, 1.0, n_save) * t1
+    y0, unravel = jax.flatten_util.ravel_pytree(cycle.initial_state(params, op, fixed_rail))
+    ctrl = diffrax.PIDController(rtol=opts.rtol, atol=opts.atol, pcoeff=opts.pcoeff, icoeff=opts.icoeff,
+                                 dtmin=None)
+    ctrl = diffrax.ClipStepSizeController(ctrl, step_ts=_edges(params, op, revolutions))
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(_flat_field), opts.make_solver(), t0=0.0, t1=t1, dt0=opts.dt0, y0=y0,
+        args=(params, op, fixed_rail, unravel, cycle.precompute(params, op)), saveat=diffrax.SaveAt(ts=ts, fn=_save_fn),
+        stepsize_controller=ctrl, max_steps=opts.max_steps_per_revolution * revolutions, throw=False,
+    )
+    return sol.ys, sol.result._value, sol.stats["num_accepted_steps"], sol.stats["num_rejected_steps"]
+
+
+@functools.lru_cache(maxsize=32)
+def _compiled(revolutions: int, n_save: int, fixed_rail: bool, opts: SolverOptions, batched: bool):
+    f = functools.partial(_solve_one, revolutions=revolutions, n_save=n_save, fixed_rail=fixed_rail, opts=opts)
+    if batched:
+        f = jax.vmap(f, in_axes=(None, 0))
+    return jax.jit(f)
+
+
+@dataclass
+class CycleResult:
+    """Crank-angle traces, cycle means and summary of one point (or a batch: leading axis).
+
+    - ``crank_angle_deg`` (N,), ``time_s`` (N,) or (B, N)
+    - ``traces[name]`` arrays in display units (``units[name]``), per-plunger traces with a
+      trailing plunger axis
+    - ``means[name]`` cycle-mean flows over the averaging window (g/s)
+    - ``summary`` scalars (peak chamber pressure, valve open angles, cavitation share, pressures)
+    """
+
+    crank_angle_deg: np.ndarray
+    time_s: np.ndarray
+    traces: dict
+    units: dict
+    means: dict
+    summary: dict
+    cum: dict
+    state: dict
+    stats: dict
+    points: list[str]
+    params_name: str
+    fixed_rail: bool
+    warmup_revolutions: int
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def batched(self) -> bool:
+        return self.time_s.ndim == 2
+
+    def point(self, i: int) -> "CycleResult":
+        """Point ``i`` of a batched result."""
+        if not self.batched:
+            raise IndexError("not a batched result")
+        sel = lambda d: {k: (sel(v) if isinstance(v, dict) else np.asarray(v)[i]) for k, v in d.items()}  # noqa: E731
+        return CycleResult(self.crank_angle_deg, self.time_s[i], sel(self.traces), self.units, sel(self.means),
+                           sel(self.summary), sel(self.cum), sel(self.state), sel(self.stats), [self.points[i]],
+                           self.params_name, self.fixed_rail, self.warmup_revolutions, dict(self.meta))
+
+    def summary_row(self) -> dict:
+        """Flat dict of the summary and means (one point)."""
+        row = {f"mean_{k}_g_s": float(v) for k, v in self.means.items()}
+        for k, v in self.summary.items():
+            v = np.asarray(v)
+            if v.ndim == 0:
+                row[k] = float(v)
+            else:
+                for j, vj in enumerate(v.reshape(-1)):
+                    row[f"{k}_{j + 1}"] = float(vj)
+        return row
+
+    def trace_columns(self) -> dict:
+        """Traces as flat columns ``name_unit`` (per-plunger traces get a ``_k`` suffix)."""
+        cols = {"crank_angle_deg": self.crank_angle_deg, "time_s": self.time_s}
+        for k, v in self.traces.items():
+            u = self.units[k].replace("/", "_")
+            v = np.asarray(v)
+            if v.ndim == 1:
+                cols[f"{k}_{u}"] = v
+            else:
+                for j in range(v.shape[-1]):
+                    cols[f"{k}_{j + 1}_{u}"] = v[:, j]
+        return cols
+
+    def to_csv(self, path: str | Path) -> Path:
+        """Write the traces of a single point as CSV."""
+        cols = self.trace_columns()
+        path = Path(path)
+        with open(path, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(list(cols))
+            w.writerows(np.column_stack([np.asarray(c, dtype=float) for c in cols.values()]).tolist())
+        return path
+
+    def to_dataframe(self):
+        """Traces as a pandas DataFrame (pandas is optional; install it to use this)."""
+        try:
+            import pandas as pd
+        except ImportError as exc:  # pragma: no cover
+            raise ImportError("to_dataframe needs pandas (pip install pandas); use to_csv otherwise") from exc
+        return pd.DataFrame(self.trace_columns())
+
+    def to_json(self) -> dict:
+        return {"points": self.points, "params": self.params_name, "fixed_rail": self.fixed_rail,
+                "warmup_revolutions": self.warmup_revolutions, "summary": self.summary_row(),
+                "stats": {k: np.asarray(v).tolist() for k, v in self.stats.items()}, **self.meta}
+
+    def plot(self, out_dir: str | Path) -> list[Path]:
+        from cyclerail.plots import plot_cycle
+
+        return plot_cycle(self, out_dir)
+
+
+def _summarize(ys: dict, theta_deg: np.ndarray, i0: int, p_vapor_bar, revs_avg: int, omega) -> tuple[dict, dict]:
+    """Cycle means (g/s) and summary from saved arrays of one point (numpy)."""
+    dt = revs_avg * 2 * math.pi / omega
+    cum = ys["cum"]
+    means = {}
+    for name, key in MEANS.items():
+        c = np.asarray(cum[key])
+        d = (c[-1] - c[i0])
+        means[name] = float(np.sum(d) / dt)
+    means["total_flow"] = means["imv"] + means["air_bleed"]
+    means["total_return"] = (means["pilot"] + means["static_leakage"] + means["hpp_leakage"]
+                             + means["air_bleed"] + means["venturi"] + means["mdv"] + means["hpv"])
+    sl = slice(i0, None)
+    pc = np.asarray(ys["p_chamber"])[sl] / BAR
+    xi = np.asarray(ys["x_icv"])[sl]
+    xo = np.asarray(ys["x_ocv"])[sl]
+    q = np.asarray(ys["q_chamber"])[sl] / BAR
+    dth = theta_deg[1] - theta_deg[0]
+    n_rev = revs_avg
+    summary = {
+        "peak_chamber_pressure_bar": pc.max(axis=0),
+        "icv_open_deg_per_rev": (xi > 0.05 * xi.max(axis=0, initial=1e-30)).sum(axis=0) * dth / n_rev,
+        "ocv_open_deg_per_rev": (xo > 0.05 * xo.max(axis=0, initial=1e-30)).sum(axis=0) * dth / n_rev,
+        "icv_max_lift_mm": xi.max(axis=0) / MM,
+        "ocv_max_lift_mm": xo.max(axis=0) / MM,
+        "cavitation_share": (q < float(p_vapor_bar)).mean(axis=0),
+        "mean_p_lp1_bar": float(np.mean(np.asarray(ys["p_lp1"])[sl]) / BAR),
+        "mean_p_lp2_bar": float(np.mean(np.asarray(ys["p_lp2"])[sl]) / BAR),
+        "mean_p_line_bar": float(np.mean(np.asarray(ys["p_line"])[sl]) / BAR),
+        "mean_p_rail_bar": float(np.mean(np.asarray(ys["p_rail"])[sl]) / BAR),
+        "final_p_rail_bar": float(np.asarray(ys["p_rail"])[-1] / BAR),
+    }
+    return means, summary
+
+
+def _check(result_codes, points, ys):
+    codes = np.atleast_1d(np.asarray(result_codes))
+    bad = []
+    for i, c in enumerate(codes):
+        if int(c) != 0:
+            msg = diffrax.RESULTS[int(c)] if hasattr(diffrax.RESULTS, "__getitem__") else int(c)
+            bad.append(f"point {i} ({points[i]}): diffrax result {msg!s}")
+    p = np.asarray(ys["p_chamber"])
+    nanpts = np.where(~np.isfinite(p.reshape(p.shape[0], -1) if codes.size > 1 else p.reshape(1, -1)).all(axis=1))[0]
+    for i in nanpts:
+        if int(codes[i]) == 0:
+            bad.append(f"point {i} ({points[i]}): non-finite values in the solution")
+    if bad:
+        raise SimulationError("cycle-model solve failed:\n  " + "\n  ".join(bad))
+
+
+def _as_params(params_or_set):
+    name = getattr(params_or_set, "name", "custom")
+    return getattr(params_or_set, "params", params_or_set), name
+
+
+def _display(name, v):
+    return np.asarray(v) * TRACES[name][1]
+
+
+def _build(params, name, op, ys, codes, nacc, nrej, revolutions, warmup, save_step_deg, fixed_rail, batched, points):
+    n_save = int(round(revolutions * 360 / save_step_deg)) + 1
+    theta = np.linspace(0.0, revolutions * 360.0, n_save)
+    i0 = int(round(warmup * 360 / save_step_deg))
+    ys = jax.tree.map(np.asarray, ys)
+    omega = np.asarray(op.speed)
+    pv = np.asarray(jax.vmap(params.fluid.vapor_pressure)(jnp.atleast_1d(op.fuel_temperature))) / BAR
+    traces = {k: _display(k, ys[k]) for k in TRACES}
+    units = {k: TRACES[k][2] for k in TRACES}
+    revs_avg = revolutions - warmup
+    if batched:
+        per = [_summarize(jax.tree.map(lambda a: a[i], ys), theta, i0, pv[i], revs_avg, float(omega[i]))
+               for i in range(len(points))]
+        means = {k: np.array([m[k] for m, _ in per]) for k in per[0][0]}
+        summary = {k: np.stack([np.asarray(s[k]) for _, s in per]) for k in per[0][1]}
+        time_s = theta[None, :] * (math.pi / 180) / omega[:, None]
+    else:
+        means, summary = _summarize(ys, theta, i0, pv[0], revs_avg, float(omega))
+        time_s = theta * (math.pi / 180) / float(omega)
+    return CycleResult(
+        crank_angle_deg=theta, time_s=time_s, traces=traces, units=units, means=means, summary=summary,
+        cum={k: np.asarray(v) / 1e3 for k, v in ys["cum"].items()},  # kg
+        state=ys["state"], stats={"accepted_steps": np.asarray(nacc), "rejected_steps": np.asarray(nrej)},
+        points=points, params_name=name, fixed_rail=fixed_rail, warmup_revolutions=warmup,
+    )
+
+
+def _validate_run(revolutions, warmup, save_step_deg):
+    from cyclerail.parameters import ParameterError
+
+    if not isinstance(revolutions, int) or revolutions < 1 or revolutions > 2000:
+        raise ParameterError(f"revolutions: an integer in [1, 2000], got {revolutions!r}")
+    if not isinstance(warmup, int) or not 0 <= warmup < revolutions:
+        raise ParameterError(f"warmup_revolutions: an integer in [0, revolutions-1], got {warmup!r}")
+    if (revolutions - warmup) % 2:
+        raise ParameterError("revolutions - warmup_revolutions must be even: cycle means need whole "
+                             "720° injection cycles")
+    if not (0.01 <= save_step_deg <= 30.0) or abs(360 / save_step_deg - round(360 / save_step_deg)) > 1e-9:
+        raise ParameterError(f"save_step_deg: in [0.01, 30] and dividing 360, got {save_step_deg!r}")
+
+
+def simulate(params, op, revolutions: int = 6, warmup_revolutions: int = 2, save_step_deg: float = 0.5,
+             fixed_rail: bool = False, options: SolverOptions = SolverOptions()) -> CycleResult:
+    """Simulate one operating point for ``revolutions`` crank revolutions (cycle model)."""
+    _validate_run(revolutions, warmup_revolutions, save_step_deg)
+    p, name = _as_params(params)
+    n_save = int(round(revolutions * 360 / save_step_deg)) + 1
+    fn = _compiled(revolutions, n_save, bool(fixed_rail), options, False)
+    ys, code, nacc, nrej = fn(p, op)
+    points = [op.describe()]
+    _check(code, points, ys)
+    return _build(p, name, op, ys, code, nacc, nrej, revolutions, warmup_revolutions, save_step_deg,
+                  fixed_rail, False, points)
+
+
+def simulate_batch(params, ops, revolutions: int = 6, warmup_revolutions: int = 2, save_step_deg: float = 0.5,
+                   fixed_rail: bool = False, options: SolverOptions = SolverOptions()) -> CycleResult:
+    """Simulate a batch of operating points (leading axis of ``ops``) in one vmapped call."""
+    _validate_run(revolutions, warmup_revolutions, save_step_deg)
+    p, name = _as_params(params)
+    n_save = int(round(revolutions * 360 / save_step_deg)) + 1
+    fn = _compiled(revolutions, n_save, bool(fixed_rail), options, True)
+    ys, code, nacc, nrej = fn(p, ops)
+    points = [ops.describe(i) for i in range(ops.batch_shape[0])]
+    _check(code, points, ys)
+    return _build(p, name, ops, ys, code, nacc, nrej, revolutions, warmup_revolutions, save_step_deg,
+                  fixed_rail, True, points)
+
+
+def write_summary_json(res: CycleResult, path: Path, extra: dict | None = None) -> Path:
+    d = res.to_json()
+    if extra:
+        d.update(extra)
+    path.write_text(json.dumps(d, indent=2, default=float))
+    return path

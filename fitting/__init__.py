@@ -1,0 +1,1 @@
+"""Fitting and calibration for cyclerail (imported as ``cyclerail.fitting``)."""
