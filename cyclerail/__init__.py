@@ -1,10 +1,30 @@
 """cyclerail: crank-angle-resolved, differentiable simulator of a diesel common-rail system.
 
-Importing cyclerail switches JAX to float64 (pressures of 1e8 Pa in cm³ volumes need it).
+Importing cyclerail switches JAX to float64 (pressures of 1e8 Pa in cm³ volumes need it). If JAX
+has not been imported yet, it also asks XLA for one host device per CPU core, so that batches of
+operating points can be sharded over the cores (set ``CYCLERAIL_HOST_DEVICES=1`` to opt out, or
+set ``XLA_FLAGS`` yourself).
 """
 
-import jax
+import os
+import sys
+
+if "jax" not in sys.modules and "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    _n = os.environ.get("CYCLERAIL_HOST_DEVICES") or str(max(1, min(os.cpu_count() or 1, 8)))
+    if _n != "1":
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={_n}").strip()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
 __version__ = "0.1.0"
+
+from cyclerail.operating import OperatingPoint, operating_point, read_points_csv, stack  # noqa: E402
+from cyclerail.parameters import ParameterError, ParameterSet, load as load_params  # noqa: E402
+from cyclerail.simulation import CycleResult, SimulationError, SolverOptions, simulate, simulate_batch  # noqa: E402
+
+__all__ = [
+    "OperatingPoint", "operating_point", "read_points_csv", "stack", "ParameterError", "ParameterSet",
+    "load_params", "CycleResult", "SimulationError", "SolverOptions", "simulate", "simulate_batch",
+]

@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 from cyclerail import __version__
+from cyclerail.simulate_cli import add_simulate_parser
 
 
 def _parse_sets(items: list[str] | None) -> dict:
@@ -97,12 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--out", help="directory for fluid_properties.csv and .png")
     f.set_defaults(func=cmd_fluid)
 
-    try:
-        from cyclerail.simulate_cli import add_simulate_parser
-    except ImportError:  # pragma: no cover - the simulator module is part of the package
-        add_simulate_parser = None
-    if add_simulate_parser is not None:
-        add_simulate_parser(sub)
+    add_simulate_parser(sub)
     return ap
 
 

@@ -391,15 +391,22 @@ def initial_state(params, op, fixed_rail: bool):
     )
 
 
-def stored_masses(e, params) -> dict:
-    """Fluid mass (kg) held in each control volume, from the state (for the mass-balance test)."""
+def stored_masses(y, params, op) -> dict:
+    """Fluid mass (kg) held in each control volume for state ``y`` (mass-balance checks).
+
+    Chamber: ``rho(q) V`` (kernels.chamber); line and rail: ``rho(p) V``; LP volumes: the linear
+    constant-property law ``rho_lp V (1 + (p - p_tank)/beta_lp)`` whose time derivative is exactly
+    the LP pressure equation of :func:`vector_field`.
+    """
+    c = precompute(params, op)
+    e = evaluate(0.0, y, params, op, False, c)  # t only moves the cam and injectors: not used here
     P = params
-    rho_lp = e["rho_lp"]
-    beta_lp = P.fluid.bulk_modulus(P.environment.tank_pressure, e["_T0"]) if "_T0" in e else None
-    del beta_lp
+    p_tank = P.environment.tank_pressure
+    lp = lambda p, v: c["rho_lp"] * v * (1.0 + (p - p_tank) / c["beta_lp"])  # noqa: E731
     return dict(
-        chamber=e["rho_chamber"] * e["volume_chamber"],
-        line=e["rho_line"] * P.line.volume,
-        rail=e["rho_rail"] * rail_volume(P),
-        lp1_rho=rho_lp,
+        chamber=e["rho_chamber"] * (P.hpp.dead_volume + c["a_plunger"] * (P.hpp.stroke - y["plunger_x"] * MM)),
+        lp1=lp(y["p_lp1"] * BAR, P.lp_volumes.before_imv_volume),
+        lp2=lp(y["p_lp2"] * BAR, P.lp_volumes.after_imv_volume),
+        line=P.fluid.density(y["p_line"] * BAR, op.fuel_temperature) * P.line.volume,
+        rail=P.fluid.density(y["p_rail"] * BAR, op.fuel_temperature) * rail_volume(P),
     )

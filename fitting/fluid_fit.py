@@ -481,7 +481,7 @@ def write_fluid_toml(path: str | Path, fit: FitResult, csv_name: str = CSV_NAME)
         f"with bulk-modulus max error {100 * fit.stats_density_only['bulk_modulus_max_rel']:.2f} %;",
         "#   the joint fit below trades a little density RMS for a flatter bulk-modulus error.",
         f"#   Largest bulk-modulus error at {s['bulk_modulus_max_at_bar']:g} bar, "
-        f"{s['bulk_modulus_max_at_C']:g} C (grid edge). On 0-4000 bar, 273-420 K: power base >= "
+        f"{s['bulk_modulus_max_at_C']:g} C. On 0-4000 bar, 273-420 K: power base >= "
         f"{fit.envelope['base_min_Pa']:.3g} Pa,",
         f"#   bulk modulus {fit.envelope['bulk_modulus_min_Pa'] / 1e9:.3f}-"
         f"{fit.envelope['bulk_modulus_max_Pa'] / 1e9:.3f} GPa.",

@@ -17,13 +17,13 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from cyclerail.kernels.smooth import softplus
+from cyclerail.kernels.smooth import smooth_max, softplus
 
 #: Universal gas constant, J/(mol K) (CODATA 2018, exact).
 R_GAS = 8.314462618
 
 #: Smoothing width (Pa) of the positivity guard on the base ``p + a1 T + a2`` of (2.1).
-#: For the shipped coefficients the base is ≳ 5e7 Pa over 0 < p ≤ 4000 bar, 273 ≤ T ≤ 420 K,
+#: For the shipped coefficients the base is ≳ 6e7 Pa over 0 < p ≤ 4000 bar, 273 ≤ T ≤ 420 K,
 #: i.e. ≫ 37 widths, where the guard is the identity to float64 rounding.
 KOLADE_BASE_WIDTH_PA = 1.0e5
 
@@ -58,15 +58,18 @@ def kolade_density(p, T, a):
         density, kg/m³.
 
     Guard (deviation from the printed formula, only outside the physical range): the base
-    ``p + a1·T + a2`` is replaced by ``softplus(base, 1e5 Pa)`` so that the power of a
-    non-positive number (NaN value and gradient) can never occur; for the shipped coefficients
-    the base is > 5e7 Pa over 0 < p ≤ 4000 bar, 273 ≤ T ≤ 420 K, where the guard is exact.
+    ``x = p + a1·T + a2`` is replaced by ``smooth_max(x, w, w) = w + softplus(x - w, w)`` with
+    ``w = 1e5 Pa``, which is ≥ w > 0, so the power of a non-positive number (NaN/inf value or
+    gradient) can never occur; for the shipped coefficients x > 5e7 Pa over 0 < p ≤ 4000 bar,
+    273 ≤ T ≤ 420 K, where the guard is the identity to float64 rounding. Below p ≈ -a1·T - a2
+    (≈ -1300 bar, unphysical) the power term freezes and β loses its meaning.
     ``T`` is guarded the same way (``softplus(T, 1 K)``) for ``T**a5`` and ``√T``.
     """
     a = jnp.asarray(a, dtype=float)
     p = jnp.asarray(p, dtype=float)
     T = _positive_T(T)
-    base = softplus(p + a[1] * T + a[2], KOLADE_BASE_WIDTH_PA)
+    w = KOLADE_BASE_WIDTH_PA
+    base = smooth_max(p + a[1] * T + a[2], w, w)  # = w + softplus(base - w, w) >= w > 0
     s = a[3] + 1.0
     return a[0] + base**s / s + p * (a[4] * T ** a[5] + a[6]) + a[7] * jnp.sqrt(T)
 

@@ -56,11 +56,16 @@ def ref():
 
 @pytest.fixture(scope="module")
 def jitted(fluid):
-    rho = jax.jit(fluid.density)
-    beta = jax.jit(fluid.bulk_modulus)
-    drho_dp = jax.jit(jax.grad(fluid.density, 0))
-    drho_dT = jax.jit(jax.grad(fluid.density, 1))
-    dbeta_dp = jax.jit(jax.grad(fluid.bulk_modulus, 0))
+    # jit once (fluid passed as a pytree argument, p and T traced: no recompiles per example)
+    def jit(f):
+        g = jax.jit(f)
+        return lambda p, T: g(fluid, jnp.float64(p), jnp.float64(T))
+
+    rho = jit(lambda fl, p, T: fl.density(p, T))
+    beta = jit(lambda fl, p, T: fl.bulk_modulus(p, T))
+    drho_dp = jit(jax.grad(lambda fl, p, T: fl.density(p, T), 1))
+    drho_dT = jit(jax.grad(lambda fl, p, T: fl.density(p, T), 2))
+    dbeta_dp = jit(jax.grad(lambda fl, p, T: fl.bulk_modulus(p, T), 1))
     return rho, beta, drho_dp, drho_dT, dbeta_dp
 
 
@@ -210,7 +215,8 @@ def test_broadcast_jit_vmap(fluid):
     T = 350.0
     eager = fluid.bulk_modulus(p, T)
     assert eager.shape == (7,)
-    np.testing.assert_allclose(jax.jit(fluid.bulk_modulus)(p, T), eager, rtol=1e-13)
+    np.testing.assert_allclose(
+        jax.jit(lambda fl, q: fl.bulk_modulus(q, T))(fluid, p), eager, rtol=1e-13)
     np.testing.assert_allclose(jax.vmap(fluid.bulk_modulus, (0, None))(p, T), eager, rtol=1e-13)
     assert fluid.density(2e8, jnp.array([300.0, 350.0])).shape == (2,)
     assert fluid.compressed_bulk_modulus(p, jnp.full(7, 320.0)).shape == (7,)

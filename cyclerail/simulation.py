@@ -143,10 +143,8 @@ def _solve_one(params, op, *, revolutions: int, n_save: int, fixed_rail: bool, o
 
 
 @functools.lru_cache(maxsize=32)
-def _compiled(revolutions: int, n_save: int, fixed_rail: bool, opts: SolverOptions, batched: bool):
+def _compiled(revolutions: int, n_save: int, fixed_rail: bool, opts: SolverOptions):
     f = functools.partial(_solve_one, revolutions=revolutions, n_save=n_save, fixed_rail=fixed_rail, opts=opts)
-    if batched:
-        f = jax.vmap(f, in_axes=(None, 0))
     return jax.jit(f)
 
 
@@ -278,13 +276,21 @@ def _summarize(ys: dict, theta_deg: np.ndarray, i0: int, p_vapor_bar, revs_avg: 
     return means, summary
 
 
+_RESULT_NAMES = {int(item._value): name for name, item in diffrax.RESULTS._name_to_item.items()}
+
+
+def result_message(code: int) -> str:
+    """diffrax result code -> 'name: message'."""
+    code = int(code)
+    return f"{_RESULT_NAMES.get(code, code)}: {diffrax.RESULTS._index_to_message[code]}"
+
+
 def _check(result_codes, points, ys):
     codes = np.atleast_1d(np.asarray(result_codes))
     bad = []
     for i, c in enumerate(codes):
         if int(c) != 0:
-            msg = diffrax.RESULTS[int(c)] if hasattr(diffrax.RESULTS, "__getitem__") else int(c)
-            bad.append(f"point {i} ({points[i]}): diffrax result {msg!s}")
+            bad.append(f"point {i} ({points[i]}): diffrax result {result_message(c)}")
     p = np.asarray(ys["p_chamber"])
     nanpts = np.where(~np.isfinite(p.reshape(p.shape[0], -1) if codes.size > 1 else p.reshape(1, -1)).all(axis=1))[0]
     for i in nanpts:
@@ -350,7 +356,7 @@ def simulate(params, op, revolutions: int = 6, warmup_revolutions: int = 2, save
     _validate_run(revolutions, warmup_revolutions, save_step_deg)
     p, name = _as_params(params)
     n_save = int(round(revolutions * 360 / save_step_deg)) + 1
-    fn = _compiled(revolutions, n_save, bool(fixed_rail), options, False)
+    fn = _compiled(revolutions, n_save, bool(fixed_rail), options)
     ys, code, nacc, nrej = fn(p, op)
     points = [op.describe()]
     _check(code, points, ys)
@@ -358,15 +364,53 @@ def simulate(params, op, revolutions: int = 6, warmup_revolutions: int = 2, save
                   fixed_rail, False, points)
 
 
+def _sharded(fn, n_dev: int):
+    """Shard a vmapped per-point function over the host's devices (batch axis)."""
+    from jax.sharding import Mesh, PartitionSpec as PS
+
+    mesh = Mesh(np.array(jax.local_devices()[:n_dev]), ("points",))
+    return jax.jit(jax.shard_map(fn, mesh=mesh, in_specs=(PS(), PS("points")), out_specs=PS("points"),
+                                 check_vma=False))
+
+
+@functools.lru_cache(maxsize=32)
+def _compiled_batch(revolutions: int, n_save: int, fixed_rail: bool, opts: SolverOptions, n_dev: int):
+    f = functools.partial(_solve_one, revolutions=revolutions, n_save=n_save, fixed_rail=fixed_rail, opts=opts)
+    f = jax.vmap(f, in_axes=(None, 0))
+    return _sharded(f, n_dev) if n_dev > 1 else jax.jit(f)
+
+
 def simulate_batch(params, ops, revolutions: int = 6, warmup_revolutions: int = 2, save_step_deg: float = 0.5,
-                   fixed_rail: bool = False, options: SolverOptions = SolverOptions()) -> CycleResult:
-    """Simulate a batch of operating points (leading axis of ``ops``) in one vmapped call."""
+                   fixed_rail: bool = False, options: SolverOptions = SolverOptions(),
+                   chunk_size: int | None = None, progress=None) -> CycleResult:
+    """Simulate a batch of operating points (leading axis of ``ops``) in vmapped, jit-compiled calls.
+
+    The batch is cut into chunks of ``chunk_size`` points (default: all at once, or about ten
+    chunks when a ``progress(done, total)`` callback is given); every chunk has the same padded
+    size, so one compilation serves the whole table. With several host devices (e.g.
+    ``XLA_FLAGS=--xla_force_host_platform_device_count=2``, which the ``cyclerail`` command sets)
+    each chunk is sharded over them — ``vmap`` stays the API, the devices give the cores.
+    """
     _validate_run(revolutions, warmup_revolutions, save_step_deg)
     p, name = _as_params(params)
+    n = ops.batch_shape[0]
+    n_dev = max(1, min(jax.local_device_count(), n))
+    if chunk_size is None:
+        chunk_size = n if progress is None else max(n_dev, -(-n // 10))
+    chunk = -(-max(1, min(chunk_size, n)) // n_dev) * n_dev  # multiple of the device count
     n_save = int(round(revolutions * 360 / save_step_deg)) + 1
-    fn = _compiled(revolutions, n_save, bool(fixed_rail), options, True)
-    ys, code, nacc, nrej = fn(p, ops)
-    points = [ops.describe(i) for i in range(ops.batch_shape[0])]
+    fn = _compiled_batch(revolutions, n_save, bool(fixed_rail), options, n_dev)
+    parts = []
+    for start in range(0, n, chunk):
+        idx = np.minimum(np.arange(start, start + chunk), n - 1)  # pad with the last point
+        sub = jax.tree.map(lambda a: a[idx], ops)
+        out = fn(p, sub)
+        k = min(chunk, n - start)
+        parts.append(jax.tree.map(lambda a: np.asarray(a)[:k], out))
+        if progress is not None:
+            progress(start + k, n)
+    ys, code, nacc, nrej = jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
+    points = [ops.describe(i) for i in range(n)]
     _check(code, points, ys)
     return _build(p, name, ops, ys, code, nacc, nrej, revolutions, warmup_revolutions, save_step_deg,
                   fixed_rail, True, points)

@@ -1,0 +1,168 @@
+"""``cyclerail simulate``: one operating point or a table of points, CSV/JSON/PNG outputs."""
+
+from __future__ import annotations
+
+import csv
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+DEFAULT_POINT = dict(speed_rpm=1500.0, imv_area_percent=50.0, rail_pressure_bar=1500.0)
+
+
+def add_simulate_parser(sub) -> None:
+    s = sub.add_parser(
+        "simulate",
+        help="crank-angle simulation of the cycle model (one point or --points FILE.csv)",
+        description=(
+            "Simulate the cycle model. Without arguments: 1500 rpm, 50 %% IMV area, rail fixed at "
+            "1500 bar (the conditions of thesis Figs 2.5 and 3.2-3.5) on the built-in parameter set."
+        ),
+    )
+    s.add_argument("--params", default="xpi_default", help="parameter set name or TOML file")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE", help="parameter override, e.g. rail.volume_cm3=40")
+    s.add_argument("--speed-rpm", type=float)
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--imv-area-percent", type=float, help="IMV effective area in %% of its maximum")
+    g.add_argument("--imv-current-A", type=float, help="IMV current (uses the IMV curve)")
+    s.add_argument("--injection-time-ms", type=float, default=0.0)
+    s.add_argument("--rail-pressure-bar", type=float, help="fixed rail pressure (or initial, with --free-rail)")
+    s.add_argument("--fuel-temperature-C", type=float, default=40.0)
+    s.add_argument("--free-rail", action="store_true", help="rail pressure is a state (default: fixed boundary)")
+    s.add_argument("--points", help="CSV table of operating points (shared/data column names)")
+    s.add_argument("--revolutions", type=int, default=4)
+    s.add_argument("--warmup-revolutions", type=int, default=2, help="skipped by the cycle means")
+    s.add_argument("--save-step-deg", type=float, default=0.5)
+    s.add_argument("--rtol", type=float, default=None, help="solver relative tolerance (default 1e-6)")
+    s.add_argument("--out", default="cyclerail-out", help="output directory")
+    s.add_argument("--no-plots", action="store_true")
+    s.set_defaults(func=cmd_simulate)
+
+
+def _versions() -> dict:
+    import diffrax
+    import equinox
+    import jax
+
+    from cyclerail import __version__
+
+    return {"cyclerail": __version__, "jax": jax.__version__, "diffrax": diffrax.__version__,
+            "equinox": equinox.__version__, "python": sys.version.split()[0], "platform": platform.platform()}
+
+
+def _enable_compilation_cache() -> None:
+    import jax
+
+    cache = Path.home() / ".cache" / "cyclerail" / "jax"
+    cache.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(cache))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def cmd_simulate(a) -> int:
+    from cyclerail import operating, parameters
+    from cyclerail.cli import _parse_sets
+    from cyclerail.simulation import SolverOptions, simulate, simulate_batch
+
+    _enable_compilation_cache()
+    ps = parameters.load(a.params, overrides=_parse_sets(a.set) or None)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    opts = SolverOptions() if a.rtol is None else SolverOptions(rtol=a.rtol, atol=a.rtol)
+    fixed = not a.free_rail
+    record = {"parameters": ps.name, "overrides": _parse_sets(a.set), "versions": _versions(),
+              "fixed_rail": fixed, "revolutions": a.revolutions, "warmup_revolutions": a.warmup_revolutions,
+              "solver": opts.__dict__}
+    t0 = time.perf_counter()
+    if a.points:
+        ops, rows = operating.read_points_csv(a.points, rail_pressure_bar=a.rail_pressure_bar)
+        n = ops.batch_shape[0]
+        print(f"simulating {n} operating points from {a.points} ({'fixed' if fixed else 'free'} rail, "
+              f"{a.revolutions} revolutions each) ...", flush=True)
+        res = simulate_batch(ps, ops, revolutions=a.revolutions, warmup_revolutions=a.warmup_revolutions,
+                             save_step_deg=a.save_step_deg, fixed_rail=fixed, options=opts,
+                             progress=lambda done, total: print(f"  {done}/{total} points", flush=True))
+        summary_rows = []
+        for i in range(n):
+            row = dict(rows[i])
+            row.update({k: f"{v:.6g}" for k, v in res.point(i).summary_row().items()})
+            row["status"] = "converged"
+            summary_rows.append(row)
+        _write_rows(out / "summary.csv", summary_rows)
+        _write_batch_traces(out / "traces.csv", res)
+        paths = [out / "summary.csv", out / "traces.csv"]
+        if not a.no_plots:
+            from cyclerail.plots import plot_batch_summary
+
+            paths.append(plot_batch_summary([res.point(i).summary_row() for i in range(n)], out))
+    else:
+        kw = dict(DEFAULT_POINT)
+        if a.speed_rpm is not None:
+            kw["speed_rpm"] = a.speed_rpm
+        if a.imv_current_A is not None:
+            kw.pop("imv_area_percent")
+            kw["imv_current_A"] = a.imv_current_A
+        elif a.imv_area_percent is not None:
+            kw["imv_area_percent"] = a.imv_area_percent
+        if a.rail_pressure_bar is not None:
+            kw["rail_pressure_bar"] = a.rail_pressure_bar
+        kw["injection_time_ms"] = a.injection_time_ms
+        kw["fuel_temperature_C"] = a.fuel_temperature_C
+        op = operating.operating_point(**kw)
+        print(f"simulating {op.describe()} ({'fixed' if fixed else 'free'} rail, {a.revolutions} revolutions) ...",
+              flush=True)
+        res = simulate(ps, op, revolutions=a.revolutions, warmup_revolutions=a.warmup_revolutions,
+                       save_step_deg=a.save_step_deg, fixed_rail=fixed, options=opts)
+        paths = [res.to_csv(out / "traces.csv")]
+        if not a.no_plots:
+            paths += res.plot(out)
+        _print_summary(res)
+    wall = time.perf_counter() - t0
+    record["wall_time_s"] = wall
+    js = out / "summary.json"
+    d = res.to_json()
+    d["run"] = record
+    js.write_text(json.dumps(d, indent=2, default=float))
+    paths.append(js)
+    for p in paths:
+        print(f"wrote {p}")
+    print(f"done in {wall:.1f} s (including compilation)")
+    return 0
+
+
+def _print_summary(res) -> None:
+    m, s = res.means, res.summary
+    print(f"cycle means over revolutions {res.warmup_revolutions}..end (g/s):")
+    for k in ("hpp_inlet", "hpp_delivered", "hpp_leakage", "imv", "air_bleed", "venturi", "injected", "pilot",
+              "total_flow", "total_return"):
+        print(f"  {k:<16} {m[k]:10.4f}")
+    print(f"  peak chamber pressure {np.max(s['peak_chamber_pressure_bar']):.1f} bar, "
+          f"cavitation share {np.max(s['cavitation_share']):.3f}, "
+          f"mean pressure before/after IMV {s['mean_p_lp1_bar']:.2f}/{s['mean_p_lp2_bar']:.2f} bar")
+
+
+def _write_rows(path: Path, rows: list[dict]) -> None:
+    cols = list(rows[0])
+    for r in rows[1:]:
+        cols += [c for c in r if c not in cols]
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=cols)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _write_batch_traces(path: Path, res) -> None:
+    n = len(res.points)
+    with open(path, "w", newline="") as fh:
+        w = None
+        for i in range(n):
+            cols = res.point(i).trace_columns()
+            if w is None:
+                w = csv.writer(fh)
+                w.writerow(["point"] + list(cols))
+            data = np.column_stack([np.asarray(c, dtype=float) for c in cols.values()])
+            w.writerows([[i + 1] + row for row in data.tolist()])

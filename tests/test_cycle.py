@@ -1,0 +1,199 @@
+"""Physics of the assembled cycle model (issue: crank-angle-resolved cycle model).
+
+Runs are short (a few revolutions) and shared between tests through module-scoped fixtures;
+each run compiles once per static configuration.
+"""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import cyclerail as cr
+from cyclerail import cycle, simulation as sim
+from cyclerail.kernels import ocv as kocv
+
+
+@pytest.fixture(scope="module")
+def ps():
+    return cr.load_params("xpi_default")
+
+
+@pytest.fixture(scope="module")
+def ref(ps):
+    """Thesis Fig. 2.5 / 3.2-3.5 conditions: 1500 rpm, 50 % IMV area, rail fixed at 1500 bar."""
+    op = cr.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
+    return cr.simulate(ps, op, revolutions=4, warmup_revolutions=2, fixed_rail=True)
+
+
+def _periodic(res):
+    return res.crank_angle_deg >= res.warmup_revolutions * 360.0
+
+
+def test_icv_reaches_stop_quickly_and_stays_open(ps, ref):
+    """Thesis Fig. 2.5: the ICV reaches max lift quickly in the intake stroke and stays near it."""
+    sel = _periodic(ref)
+    lift = ref.traces["x_icv"][sel, 0]
+    th = ref.crank_angle_deg[sel]
+    lift_max = float(ps.params.icv.lift_max) * 1e3
+    open_ = lift > 0.05 * lift_max
+    starts = np.where(np.diff(open_.astype(int)) == 1)[0] + 1
+    ends = np.where(np.diff(open_.astype(int)) == -1)[0] + 1
+    assert len(starts) >= 1 and len(ends) >= 1
+    s = starts[0]
+    e = ends[ends > s][0]
+    # reaches (within 2 %) the stop within 15 crank degrees of opening
+    reach = np.where(lift[s:e] > 0.98 * lift_max)[0]
+    assert reach.size and th[s + reach[0]] - th[s] < 15.0
+    # and stays well open over the rest of the intake (mean lift over the open phase)
+    assert lift[s:e].mean() > 0.55 * lift_max
+    # open for roughly the intake stroke: half a pump cycle (90 crank deg per lobe for 2 lobes)
+    assert 60.0 < th[e] - th[s] < 100.0
+
+
+def test_ocv_opens_only_above_rail_plus_opening_pressure(ps, ref):
+    """The OCV lifts once p_chamber exceeds p_line + p_open (thesis (2.29))."""
+    P = ps.params
+    p_open = float(kocv.opening_pressure(P.ocv.preload, P.ocv.cone_diameter, P.ocv.poppet_diameter)) / 1e5
+    sel = _periodic(ref)
+    x = ref.traces["x_ocv"][sel, 0]
+    pc = ref.traces["p_chamber"][sel, 0]
+    pl = ref.traces["p_line"][sel]
+    starts = np.where(np.diff((x > 1e-3).astype(int)) == 1)[0] + 1
+    assert len(starts) >= 1
+    for s in starts:
+        # just before the lift starts, the chamber has built up to the line pressure plus (most of)
+        # the opening pressure; long before (mid-intake) the valve is shut
+        assert pc[s] >= pl[s] + 0.5 * p_open
+    shut = pc < pl  # whenever the chamber is below the line, the OCV is (nearly) closed
+    assert np.all(x[shut][5:] < 0.02)
+
+
+def test_periodic_mass_balance_of_the_pump(ref):
+    """Periodic state: cycle-mean HPP inlet = delivered + leakage."""
+    m = ref.means
+    assert abs(m["hpp_inlet"] - m["hpp_delivered"] - m["hpp_leakage"]) < 2e-3 * m["hpp_inlet"]
+    assert m["hpp_leakage"] > 0
+    assert m["hpp_delivered"] > 0
+
+
+def test_mass_conservation_every_volume_over_one_second(ps):
+    """Stored-mass change = integrated in − out for every control volume, ≤ 1e-6 relative, 1 s."""
+    P = ps.params
+    op = cr.operating_point(speed_rpm=900, imv_current_A=1.25, injection_time_ms=1.5, rail_pressure_bar=1200)
+    revs = 16  # ~1.07 s at 900 rpm
+    res = cr.simulate(ps, op, revolutions=revs, warmup_revolutions=0, save_step_deg=10.0, fixed_rail=False)
+    assert res.time_s[-1] >= 1.0
+    y0 = jax.tree.map(lambda a: jnp.asarray(a[0]), res.state)
+    y1 = jax.tree.map(lambda a: jnp.asarray(a[-1]), res.state)
+    m0, m1 = cycle.stored_masses(y0, P, op), cycle.stored_masses(y1, P, op)
+    c = {k: np.asarray(v[-1]) - np.asarray(v[0]) for k, v in res.cum.items()}  # kg
+    flows = {
+        "chamber": (c["icv"], c["ocv"] + c["leak"]),
+        "lp1": (c["lpp"], c["relief"] + c["air_bleed"] + c["imv"]),
+        "lp2": (c["imv"], c["venturi"] + np.sum(c["icv"])),
+        "line": (np.sum(c["ocv"]), c["orifice"]),
+        "rail": (c["orifice"], c["injected"] + c["pilot"] + c["static_leak"] + c["mdv"] + c["hpv"]),
+    }
+    for vol, (inflow, outflow) in flows.items():
+        dm = np.asarray(m1[vol]) - np.asarray(m0[vol])
+        err = np.abs(dm - (inflow - outflow)) / np.maximum(np.abs(inflow), 1e-12)
+        assert np.all(err <= 1e-6), (vol, err, dm, inflow, outflow)
+    # the rail actually moved (free rail) and injection happened
+    assert c["injected"] > 0 and abs(float(m1["rail"] - m0["rail"])) > 0
+
+
+def test_unthrottled_delivery_matches_geometric_flow(ps):
+    """IMV fully open, low speed (pump not ICV-limited): inlet flow ≈ geometric flow (2.31), 2 %."""
+    P = ps.params
+    op = cr.operating_point(speed_rpm=700, imv_area_percent=100, rail_pressure_bar=1500)
+    res = cr.simulate(ps, op, revolutions=4, warmup_revolutions=2, fixed_rail=True, save_step_deg=1.0)
+    T0 = op.fuel_temperature
+    fl, hp = P.fluid, P.hpp
+    from cyclerail.kernels import ocv
+
+    p_open = ocv.opening_pressure(P.ocv.preload, P.ocv.cone_diameter, P.ocv.poppet_diameter)
+    rho_lp = float(fl.density(P.environment.tank_pressure, T0))
+    rho_hp = float(fl.compressed_density(1500e5 + res.summary["mean_p_line_bar"] * 0 + p_open, T0))
+    vd = float(hp.stroke) * math.pi / 4 * float(hp.plunger_diameter) ** 2
+    vc = float(hp.dead_volume)
+    n_rev = 700 / 60
+    geom = n_rev * vd * rho_lp * 2 * 2 * (1 - (rho_hp * vc / rho_lp - vc) / vd) * 1e3  # g/s, (2.31)
+    assert res.means["hpp_inlet"] == pytest.approx(geom, rel=0.02)
+    assert res.summary["cavitation_share"].max() < 0.05
+
+
+def test_nearly_closed_imv_cavitates_during_intake(ps):
+    op = cr.operating_point(speed_rpm=1500, imv_area_percent=3, rail_pressure_bar=1500)
+    res = cr.simulate(ps, op, revolutions=4, warmup_revolutions=2, fixed_rail=True, save_step_deg=1.0)
+    assert res.summary["cavitation_share"].min() > 0.15
+    sel = _periodic(res)
+    pv = float(ps.params.fluid.vapor_pressure(op.fuel_temperature)) / 1e5
+    assert res.traces["p_chamber"][sel].min() <= pv * 1.5
+    # throttled: far less than the unthrottled capacity
+    assert res.means["hpp_inlet"] < 0.3 * 68.0
+
+
+def test_plunger_lift_off_is_produced_and_handled(ps):
+    """High speed, starved intake: the floating plunger separates from the cam and lands again."""
+    op = cr.operating_point(speed_rpm=3000, imv_area_percent=2, rail_pressure_bar=1500)
+    res = cr.simulate(ps, op, revolutions=4, warmup_revolutions=2, fixed_rail=True, save_step_deg=0.5)
+    sel = _periodic(res)
+    gap = res.traces["x_plunger"][sel] - res.traces["x_cam"][sel]  # > 0: plunger above the cam surface
+    # starved chamber below cam-box pressure: the floating plunger is pushed up, off the cam
+    # (thesis 2.6: "the pressure force will push the plunger upwards") ...
+    assert gap.max() > 0.05  # mm of separation
+    # ... and the rising cam catches it again: contact (penetration, gap < 0) in every revolution
+    th = res.crank_angle_deg[sel]
+    for r in range(res.warmup_revolutions, 4):
+        in_rev = (th >= 360 * r) & (th < 360 * (r + 1))
+        assert (gap[in_rev] < 0).any(axis=0).all()
+    x = res.traces["x_plunger"][sel]
+    assert x.min() > -0.1 and x.max() < float(ps.params.hpp.stroke) * 1e3 + 0.1  # stays in the barrel
+    assert np.isfinite(res.traces["p_chamber"]).all()
+
+
+def test_convergence_under_1000x_tighter_tolerance(ps):
+    op = cr.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
+    kw = dict(revolutions=2, warmup_revolutions=0, save_step_deg=2.0, fixed_rail=True)
+    base = cr.simulate(ps, op, **kw)
+    tight = cr.simulate(ps, op, options=cr.SolverOptions(rtol=1e-9, atol=1e-9), **kw)
+    for k in ("hpp_delivered", "hpp_inlet", "hpp_leakage"):
+        assert base.means[k] == pytest.approx(tight.means[k], rel=1e-3), k
+
+
+def test_vmap_batch_equals_separate_runs_and_compiles_once(ps):
+    pts = [
+        cr.operating_point(speed_rpm=s, imv_area_percent=a, injection_time_ms=et, rail_pressure_bar=1500)
+        for s, a, et in [(800, 30, 0.0), (1000, 60, 1.0), (1200, 90, 0.5), (1400, 20, 2.0),
+                         (1600, 50, 0.0), (1800, 70, 1.5), (2000, 40, 0.3), (2200, 100, 3.0)]
+    ]
+    kw = dict(revolutions=2, warmup_revolutions=0, save_step_deg=5.0, fixed_rail=True)
+    batch = cr.simulate_batch(ps, cr.stack(pts), **kw)
+    n_save = int(round(2 * 360 / 5.0)) + 1
+    single_fn = sim._compiled(2, n_save, True, cr.SolverOptions())
+    for i, op in enumerate(pts):
+        one = cr.simulate(ps, op, **kw)
+        for k in ("hpp_delivered", "hpp_inlet", "hpp_leakage", "injected"):
+            a, b = one.means[k], batch.means[k][i]
+            assert abs(a - b) <= 1e-10 * max(abs(a), 1e-12), (i, k, a, b)
+        np.testing.assert_allclose(batch.traces["p_chamber"][i], one.traces["p_chamber"], rtol=1e-10, atol=1e-9)
+    # 8 different points through the single-point path: one trace/compilation only
+    assert single_fn._cache_size() == 1
+
+
+def test_failed_solve_names_the_operating_point(ps):
+    op = cr.operating_point(speed_rpm=1234, imv_area_percent=50, rail_pressure_bar=1500)
+    with pytest.raises(cr.SimulationError, match="1234 rpm"):
+        cr.simulate(ps, op, revolutions=2, warmup_revolutions=0, fixed_rail=True,
+                    options=cr.SolverOptions(max_steps_per_revolution=50))
+
+
+def test_bad_run_settings_are_rejected_before_compiling(ps):
+    op = cr.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
+    with pytest.raises(cr.ParameterError, match="even"):
+        cr.simulate(ps, op, revolutions=3, warmup_revolutions=0)
+    with pytest.raises(cr.ParameterError, match="save_step_deg"):
+        cr.simulate(ps, op, save_step_deg=0.7)

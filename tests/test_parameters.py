@@ -1,0 +1,136 @@
+"""Parameter sets: schema, units, provenance, validation errors, overrides, round trip."""
+
+import math
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+import cyclerail as cr
+from cyclerail import parameters as P
+from cyclerail.parameters.schema import SCHEMA, Static
+
+
+@pytest.fixture(scope="module")
+def ps():
+    return P.load("xpi_default")
+
+
+def test_builtin_sets_load_and_are_si(ps):
+    assert set(P.builtin_names()) >= {"xpi_default", "xpi_6inj"}
+    p = ps.params
+    assert p.rail.volume == pytest.approx(30e-6)  # 30 cm3 -> m3
+    assert p.hpp.stroke == pytest.approx(13e-3)
+    assert p.ocv.alpha == pytest.approx(math.radians(45))
+    assert p.icv.spring_rate == pytest.approx(2e3)  # N/mm -> N/m
+    assert p.injector.static_leakage_coefficient == pytest.approx(0.001 * 1e-6 / 1e5)
+    assert p.structure.n_plungers == 2 and p.structure.lobes_per_plunger == 2
+    assert p.structure.active_cylinders == (1, 2, 3, 4, 5)
+    six = P.load("xpi_6inj")
+    assert six.params.structure.active_cylinders == (1, 2, 3, 4, 5, 6)
+    assert six.values["rail.volume_cm3"] == ps.values["rail.volume_cm3"]  # inherited from base
+
+
+def test_every_default_value_records_its_source(ps):
+    for sec, fields in SCHEMA.items():
+        for f in fields:
+            src = ps.sources[f"{sec}.{f.key}"]
+            assert src and src != "xpi_default", f"{sec}.{f.key} has no provenance"
+
+
+def test_array_leaves_are_float64_and_differentiable(ps):
+    leaves = [x for x in jax.tree.leaves(ps.params)]
+    assert leaves and all(x.dtype == np.float64 for x in leaves)
+    g = jax.grad(lambda p: p.rail.volume * p.hpp.stroke)(ps.params)
+    assert float(g.rail.volume) == pytest.approx(13e-3)
+
+
+def test_unknown_key_suggests_closest(tmp_path):
+    f = tmp_path / "x.toml"
+    f.write_text('base = "xpi_default"\n[rail]\nvolum_cm3 = 40\n')
+    with pytest.raises(P.ParameterError, match=r"rail\.volum_cm3.*did you mean 'rail\.volume_cm3'"):
+        P.load(f)
+    f.write_text('base = "xpi_default"\n[rial]\nvolume_cm3 = 40\n')
+    with pytest.raises(P.ParameterError, match=r"\[rial\].*did you mean 'rail'"):
+        P.load(f)
+
+
+def test_missing_key_is_named(tmp_path, ps):
+    text = ps.to_toml().replace("\nvolume_factor = ", "\n#volume_factor = ")
+    f = tmp_path / "m.toml"
+    f.write_text(text)
+    with pytest.raises(P.ParameterError, match=r"missing key 'rail\.volume_factor'"):
+        P.load(f)
+
+
+@pytest.mark.parametrize(
+    "key,value,pattern",
+    [
+        ("rail.volume_cm3", -1.0, r"rail\.volume_cm3: value -1 is out of range; allowed range \[1, 1000\] cm3"),
+        ("icv.cd_max", 1.2, r"icv\.cd_max.*allowed range \[0\.05, 1\] \(dimensionless\)"),
+        ("hpp.plunger_mass_g", 0.0, r"hpp\.plunger_mass_g.*out of range"),
+        ("icv.rod_diameter_mm", 8.0, r"icv\.rod_diameter_mm must be < icv\.bore_diameter_mm"),
+        ("structure.firing_order", [1, 2, 3], r"firing_order: must be a permutation of 1\.\.6"),
+        ("structure.cam_law", "harmonik", r"'harmonik' is not one of harmonic, table \(did you mean 'harmonic'\?\)"),
+        ("imv.table_effective_area_mm2", [3.5, 3.0, 2.1, 2.5, 0.95, 0.44, 0.10, 0.02, 0.0], r"non-increasing"),
+        ("rail.volume_cm3", "big", r"must be a number"),
+        ("rail.volume_cm3", float("nan"), r"not finite"),
+    ],
+)
+def test_non_physical_values_name_field_and_range(ps, key, value, pattern):
+    with pytest.raises(P.ParameterError, match=pattern):
+        ps.replace({key: value})
+
+
+def test_replace_converts_once_and_records_override(ps):
+    ps2 = ps.replace({"rail.volume_cm3": 40.0})
+    assert ps2.params.rail.volume == pytest.approx(40e-6)
+    assert ps2.sources["rail.volume_cm3"] == "override"
+    assert ps.params.rail.volume == pytest.approx(30e-6)  # original untouched
+    with pytest.raises(P.ParameterError, match="did you mean"):
+        ps.replace({"rail.volumecm3": 40.0})
+
+
+def test_toml_round_trip(tmp_path, ps):
+    f = tmp_path / "rt.toml"
+    f.write_text(ps.to_toml())
+    back = P.load(f)
+    assert back.values == ps.values
+    assert back.sources == ps.sources
+
+
+def test_show_lists_units_and_sources(ps):
+    text = ps.show()
+    assert "volume_cm3" in text and "shared/README: heavy-duty rail 20-40 cm3" in text
+    assert "stroke_mm" in text and "13 mm stroke" in text
+
+
+def test_no_eval_or_pickle_only_toml(tmp_path):
+    f = tmp_path / "bad.toml"
+    f.write_text("[rail\nvolume_cm3 = 1")
+    with pytest.raises(P.ParameterError, match="not valid TOML"):
+        P.load(f)
+
+
+def test_static_structure_fields_are_hashable_for_jit(ps):
+    structure = ps.params.structure
+    hash(jax.tree_util.tree_structure(ps.params))
+    for f in SCHEMA["structure"]:
+        assert isinstance(f, Static)
+        assert getattr(structure, f.name) is not None
+
+
+def test_hpp_can_deliver_the_measured_flows(ps):
+    """Sizing: the geometric HPP capacity exceeds the largest measured delivery (App. C)."""
+    p = ps.params
+    vd = float(p.hpp.stroke) * math.pi / 4 * float(p.hpp.plunger_diameter) ** 2
+    cap_2300 = 2300 / 60 * vd * 830 * p.structure.n_plungers * p.structure.lobes_per_plunger * 1e3
+    data = Path(__file__).resolve().parents[2] / "shared" / "data" / "stationary_points_train.csv"
+    if data.exists():
+        import csv
+
+        rows = list(csv.DictReader(open(data)))
+        need = max(float(r["total_injected_flow_g_s"]) + float(r["pilot_leakage_flow_g_s"]) for r in rows)
+        assert cap_2300 > 1.5 * need
+    assert cap_2300 == pytest.approx(105.0, rel=0.05)
