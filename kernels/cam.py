@@ -27,7 +27,7 @@ def table_lift(theta, table_angle, table_lift_values, lobes):
     """Tabulated lift law (m): periodic cubic spline through ``(table_angle, lift)`` over one lobe.
 
     ``table_angle`` (rad) must start at 0 and span one lobe period ``2π/lobes``; the last
-    point may repeat the first (period end) and is then dropped. C² and periodic.
+    point may repeat the first at the period end (interpax folds it). C² and periodic.
     """
     period = 2.0 * jnp.pi / lobes
     return interpax.interp1d(theta, table_angle, table_lift_values, method="cubic2", period=period)

@@ -197,3 +197,42 @@ def test_bad_run_settings_are_rejected_before_compiling(ps):
         cr.simulate(ps, op, revolutions=3, warmup_revolutions=0)
     with pytest.raises(cr.ParameterError, match="save_step_deg"):
         cr.simulate(ps, op, save_step_deg=0.7)
+
+
+def test_tabulated_cam_law_runs_and_matches_the_harmonic_it_samples(ps, ref):
+    """cam_law = table with the harmonic law sampled every 15°: same delivery within 0.5 %."""
+    tab = ps.replace({"structure.cam_law": "table"})
+    op = cr.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
+    res = cr.simulate(tab, op, revolutions=4, warmup_revolutions=2, fixed_rail=True)
+    assert res.means["hpp_delivered"] == pytest.approx(ref.means["hpp_delivered"], rel=5e-3)
+
+
+def test_mdv_triggers_above_its_set_pressure_and_controls_to_limp_home(ps):
+    """Thesis 1.1.1: the MDV trips above its set pressure and then holds ≈ limp-home pressure."""
+    low = ps.replace({"mdv.trigger_pressure_bar": 1600.0})
+    op = cr.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1700)
+    res = cr.simulate(low, op, revolutions=2, warmup_revolutions=0, fixed_rail=False, save_step_deg=2.0)
+    assert res.means["mdv"] > 1.0
+    latch = res.state["mdv_latch"]
+    assert latch[-1] > 0.99
+    p_end = res.traces["p_rail"][-60:]
+    limp, band = 1000.0, 100.0
+    assert np.all(p_end > limp - 20) and np.all(p_end < limp + band + 60)
+    # a run below the default trigger (3100 bar): the MDV never moves. (With 50 % IMV and no
+    # injection the free rail climbs ~47000 bar/s and does trip it, correctly: so throttle here.)
+    op_lo = cr.operating_point(speed_rpm=1500, imv_area_percent=3, injection_time_ms=0.5, rail_pressure_bar=1700)
+    normal = cr.simulate(ps, op_lo, revolutions=2, warmup_revolutions=0, fixed_rail=False, save_step_deg=2.0)
+    assert normal.traces["p_rail"].max() < 3000
+    assert normal.means["mdv"] == 0.0 and float(np.max(normal.state["mdv_latch"])) == 0.0
+
+
+def test_hpv_flow_falls_with_coil_voltage(ps):
+    """Paper (9)-(14): the HPV is pushed shut by the magnet; more voltage -> less HPV flow."""
+    with_hpv = ps.replace({"structure.hpv_enabled": True})
+    flows = []
+    for volts in (0.0, 3.0, 12.0):
+        op = cr.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500, hpv_voltage_V=volts)
+        res = cr.simulate(with_hpv, op, revolutions=2, warmup_revolutions=0, fixed_rail=True, save_step_deg=5.0)
+        flows.append(res.means["hpv"])
+    assert flows[0] > flows[1] > flows[2] >= 0.0
+    assert flows[0] > 1.0 and flows[2] < 0.05 * flows[0]

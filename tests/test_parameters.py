@@ -23,7 +23,7 @@ def test_builtin_sets_load_and_are_si(ps):
     assert p.rail.volume == pytest.approx(30e-6)  # 30 cm3 -> m3
     assert p.hpp.stroke == pytest.approx(13e-3)
     assert p.ocv.alpha == pytest.approx(math.radians(45))
-    assert p.icv.spring_rate == pytest.approx(2e3)  # N/mm -> N/m
+    assert p.icv.spring_rate == pytest.approx(ps.values["icv.spring_rate_N_per_mm"] * 1e3)  # N/mm -> N/m
     assert p.injector.static_leakage_coefficient == pytest.approx(0.001 * 1e-6 / 1e5)
     assert p.structure.n_plungers == 2 and p.structure.lobes_per_plunger == 2
     assert p.structure.active_cylinders == (1, 2, 3, 4, 5)

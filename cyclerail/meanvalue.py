@@ -1,0 +1,1064 @@
+"""The mean-value model of the XPI system (thesis 2.6 "mean value model" parts, 2.7).
+
+A second assembly of the *same* kernels and the *same* parameter set as the cycle model
+(:mod:`cyclerail.cycle`): the pump is described by its time-averaged flows instead of plungers and
+valves, so the model has no crank-angle dynamics and can simulate tens of minutes (the thesis'
+reason for it).
+
+What is shared, literally
+-------------------------
+The low-pressure system (LPP, suction filter, relief valve, air bleed, IMV, venturi), the fuel
+line → rail orifice, the static injector leakage, the MDV and the HPV coil/ball are evaluated by
+calling :func:`cyclerail.cycle.evaluate` itself on a cycle-model state assembled from the
+mean-value state (the plunger/valve entries are dummies whose outputs are not used; XLA removes
+them). The constants come from :func:`cyclerail.cycle.precompute`. So the two models cannot drift
+apart in those parts; ``tests/test_meanvalue.py`` checks the flows against ``cycle.evaluate``.
+
+The pump, time-averaged (this module)
+-------------------------------------
+* OCV opening pressure, thesis (2.29), at ``q = 1`` with the spring force at ``ocv.lift_set``
+  (the thesis: "the pressure differential required to maintain the valve lift at the minimum
+  lift where the full pressure force is applied"): chamber pressure at the end of discharge
+  ``p_hp = p_line + p_open``; ``rho_hp`` on the chamber's isentrope from the fuel temperature
+  (as the cycle model's chamber fluid, thesis (2.4)).
+* Geometric flow, thesis (2.31)–(2.32), with the decompression of the dead volume ``V_c``.
+* ICV limit (thesis 2.6.1/2.6.3): the ICV at full lift (``icv.lift_max``) with the flow-number
+  Cd (2.14)–(2.16), a strict one-way valve, choked: the chamber side is at the vapor pressure;
+  scaled by ``n_plungers/2`` (thesis: each plunger has its own ICV and the intake takes about
+  half the pumping cycle). Same kernel (:func:`cyclerail.kernels.icv.mass_flow`) as the cycle
+  model; one-way by feeding it ``p_vapor + positive_part(p_gallery − p_vapor)``.
+* Inlet flow = smooth min(geometric, ICV) (:func:`cyclerail.kernels.smooth.smooth_min`, width
+  ``MeanValueOptions.inlet_min_width`` × the geometric flow, so gradients pass the switch).
+* Leakage (:class:`MeanValueOptions` ``leakage``):
+
+  - ``"physical"`` (default): the cycle-average of the physical plunger leakage (2.33)–(2.41),
+    :func:`cyclerail.kernels.leakage.plunger_leakage` with the cycle model's arguments, over a
+    representative pumping cycle built from the mean-value state (:func:`mean_plunger_leakage`):
+    harmonic plunger motion; decompression of the dead-volume mass ``rho_hp·V_c`` from ``p_hp``
+    to the intake pressure, intake, compression of the trapped mass (intake mass per stroke from
+    the inlet flow, so an incompletely filled, cavitating chamber compresses later), discharge at
+    ``p_hp``. The pressure on the ramps follows the fluid's isentrope (2.1)+(2.4). No fit.
+  - ``"linear"``: the thesis' fit (2.42) ``a1·I_IMV + a2·N + a3·p_outlet + a4`` with the
+    coefficients of :class:`LinearLeakage` (defaults: a least-squares fit to the physical
+    average of ``xpi_default`` over the measured envelope, "to be fitted" to data with
+    :func:`fit_linear_leakage`).
+
+  The result records which (``res.meta["leakage_model"]``).
+* Delivered (OCV) flow = inlet − leakage (thesis 2.6.2), optionally through paper (8) first-order
+  pump dynamics ``G(s) = 1/(1 + τ s)`` (``MeanValueOptions.pump_lag_s``; state ``pump_flow``).
+* Injectors: time-averaged, thesis (2.43) × the closed-form masses per injection of
+  :mod:`cyclerail.kernels.injector` (exactly the time integrals of the cycle model's injector at
+  constant rail pressure), pilot and static leakage, with the cycle model's ET gate.
+
+State (dict pytree, solver units as in the cycle model: bar, g, A, mm, m/s):
+``p_lp1, p_lp2, p_line, p_rail`` (bar), ``mdv_latch`` (-), with ``structure.hpv_enabled``:
+``hpv_i`` (A) and, for ``hpv_ball="dynamic"``, ``hpv_x, hpv_v`` (mm, m/s); with a pump lag:
+``pump_flow`` (g/s); ``cum`` (g): cumulative mass of every flow path.
+
+Numerics (measured on the 2-core development CPU, see ``run_mean_value`` / the report): the MV
+ODE is stiff — the LP volumes behind the choked ICV and the relief valve, and the line behind the
+orifice, have eigenvalues of 1e3–1e6 1/s against input time scales of seconds — so an explicit
+solver is stability-bound; the default is the L-stable ESDIRK ``diffrax.Kvaerno5`` with a PID
+controller and the input row times as ``step_ts``.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.flatten_util
+import jax.numpy as jnp
+import numpy as np
+
+from cyclerail import cycle
+from cyclerail.cycle import BAR, GRAM, MM
+from cyclerail.inputs import InputSchedule, constant_schedule, read_inputs_csv
+from cyclerail.kernels import hpv, icv, imv, injector, leakage, ocv, smooth
+from cyclerail.operating import OperatingPoint
+
+__all__ = [
+    "MeanValueOptions", "LinearLeakage", "MeanValueResult", "simulate_mean_value", "simulate_mean_value_batch",
+    "hpp_mean_flows", "mean_plunger_leakage", "geometric_flow", "icv_limit_flow", "ocv_opening_pressure",
+    "evaluate", "vector_field", "initial_state", "stored_masses", "fit_linear_leakage",
+    "add_mean_value_args", "run_mean_value", "plot_mean_value",
+]
+
+ICV_ONE_WAY_WIDTH_PA = 1e3  # positive-part width of the one-way ICV pressure difference (0.01 bar)
+P_HP_MARGIN_PA = 1e5  # p_hp is kept >= intake pressure + 1 bar (start-up with an empty line)
+RAMP_NEWTON_STEPS = 2  # Newton steps inverting rho(p) on the compression/decompression ramps
+
+CUM_KEYS = ("lpp", "relief", "air_bleed", "imv", "venturi", "icv", "leak", "ocv", "orifice", "injected", "pilot",
+            "static_leak", "mdv", "hpv")
+# mean flows reported (g/s): same names as the cycle model's CycleResult.means
+MEANS = {
+    "hpp_inlet": "icv", "hpp_delivered": "ocv", "hpp_leakage": "leak", "imv": "imv", "lpp": "lpp",
+    "relief": "relief", "air_bleed": "air_bleed", "venturi": "venturi", "orifice": "orifice",
+    "injected": "injected", "pilot": "pilot", "static_leakage": "static_leak", "mdv": "mdv", "hpv": "hpv",
+}
+# traces: name -> (key in evaluate, SI -> display factor, unit)
+TRACES = {
+    "p_lp1": ("p_lp1", 1 / BAR, "bar"), "p_lp2": ("p_lp2", 1 / BAR, "bar"), "p_line": ("p_line", 1 / BAR, "bar"),
+    "p_rail": ("p_rail", 1 / BAR, "bar"), "p_hp": ("p_hp", 1 / BAR, "bar"),
+    "m_hpp_inlet": ("m_icv", 1 / GRAM, "g/s"), "m_geometric": ("m_geometric", 1 / GRAM, "g/s"),
+    "m_icv_limit": ("m_icv_limit", 1 / GRAM, "g/s"), "m_hpp_leakage": ("m_leak", 1 / GRAM, "g/s"),
+    "m_hpp_delivered": ("m_ocv", 1 / GRAM, "g/s"), "m_imv": ("m_imv", 1 / GRAM, "g/s"),
+    "m_orifice": ("m_orifice", 1 / GRAM, "g/s"), "m_injected": ("m_injected", 1 / GRAM, "g/s"),
+    "m_pilot": ("m_pilot", 1 / GRAM, "g/s"), "m_static_leak": ("m_static_leak", 1 / GRAM, "g/s"),
+    "m_mdv": ("m_mdv", 1 / GRAM, "g/s"), "m_hpv": ("m_hpv", 1 / GRAM, "g/s"),
+    "geometric_share": ("geometric_share", 1.0, "-"),
+    "speed": ("speed_rpm", 1.0, "rpm"), "imv_current": ("imv_current", 1.0, "A"),
+    "imv_area": ("imv_area", 1e6, "mm2"), "injection_time": ("injection_time", 1e3, "ms"),
+    "fuel_temperature": ("fuel_temperature", 1.0, "K"), "mdv_latch": ("mdv_latch", 1.0, "-"),
+}
+
+# Gauss-Legendre nodes on [-1, 1] for the pieces of the leakage trace (static numpy constants)
+_GL = {n: np.polynomial.legendre.leggauss(n) for n in (4, 6, 8, 12, 16, 24, 32)}
+
+
+class SimulationError(RuntimeError):
+    """The mean-value ODE solve failed; the message names the point and diffrax's result."""
+
+
+@dataclass(frozen=True)
+class MeanValueOptions:
+    """Static settings of the mean-value model (changing them recompiles).
+
+    - ``leakage``: ``"physical"`` (cycle-average of (2.33)–(2.41), default) or ``"linear"`` ((2.42))
+    - ``pump_lag_s``: None (default: delivered = inlet − leakage instantaneously) or τ (s) of
+      paper (8) ``G(s) = 1/(1 + τ s)`` on the delivered flow
+    - ``hpv_ball``: with ``structure.hpv_enabled``: ``"static"`` (default: the ball at its static
+      equilibrium lift, :func:`kernels.hpv.static_mass_flow`, coil current a state) or
+      ``"dynamic"`` (the cycle model's ball states; stiff contact, slower)
+    - ``inlet_min_width``: width of the smooth min(geometric, ICV) as a fraction of the geometric
+      flow (default 2e-3: the min is low by ≤ 0.14 % at the switch, exact away from it)
+    - ``quad_points``: Gauss points per piece of the leakage trace (5 pieces; 8 → ~1e-4 relative)
+    - ``solver``: ``"kvaerno5"`` (default), ``"kvaerno4"``, ``"kvaerno3"``, or explicit
+      ``"tsit5"`` (stability-bound on this stiff system: for comparison only)
+    - ``rtol``, ``atol`` (solver units bar, g), ``dt0`` (s), ``max_steps``
+    """
+
+    leakage: str = "physical"
+    pump_lag_s: float | None = None
+    hpv_ball: str = "static"
+    inlet_min_width: float = 2e-3
+    quad_points: int = 8
+    solver: str = "kvaerno5"
+    rtol: float = 1e-6
+    atol: float = 1e-6
+    pcoeff: float = 0.3
+    icoeff: float = 0.4
+    dt0: float = 1e-4
+    max_steps: int = 500_000
+
+    def __post_init__(self):
+        from cyclerail.parameters import ParameterError
+
+        if self.leakage not in ("physical", "linear"):
+            raise ParameterError(f"leakage: 'physical' or 'linear', got {self.leakage!r}")
+        if self.hpv_ball not in ("static", "dynamic"):
+            raise ParameterError(f"hpv_ball: 'static' or 'dynamic', got {self.hpv_ball!r}")
+        if self.quad_points not in _GL:
+            raise ParameterError(f"quad_points: one of {sorted(_GL)}, got {self.quad_points!r}")
+        if self.pump_lag_s is not None and not (1e-5 <= self.pump_lag_s <= 10.0):
+            raise ParameterError(f"pump_lag_s: None or in [1e-5, 10] s, got {self.pump_lag_s!r}")
+        if self.solver not in _SOLVERS:
+            raise ParameterError(f"solver: one of {sorted(_SOLVERS)}, got {self.solver!r}")
+
+    def make_solver(self):
+        return _SOLVERS[self.solver]()
+
+
+_SOLVERS = {"kvaerno5": diffrax.Kvaerno5, "kvaerno4": diffrax.Kvaerno4, "kvaerno3": diffrax.Kvaerno3,
+            "tsit5": diffrax.Tsit5}
+
+
+class LinearLeakage(eqx.Module):
+    """Coefficients of the thesis' linear HPP leakage fit (2.42), in file units.
+
+    ``ṁ_leak [g/s] = a1·I_IMV [A] + a2·N [rpm] + a3·p_outlet [bar] + a4`` (p_outlet = fuel line
+    pressure, the HPP outlet). The thesis fitted them to its App. C data but does not publish
+    them. Defaults: "to be fitted" — representative values from a least-squares fit of (2.42) to
+    the physical cycle-average leakage (:func:`mean_plunger_leakage`) of ``xpi_default`` at 45
+    steady points over the measured envelope (500–2300 rpm, 0.85–1.67 A, 1000–2200 bar, fixed
+    rail; see :func:`fit_linear_leakage`). A pytree: differentiable, fittable.
+
+    Why not in the parameter schema: they are a property of the thesis' regression, not of the
+    hardware — the physical default needs none — and belong with the data they are fitted to.
+    """
+
+    a1_g_s_per_A: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(0.0))
+    a2_g_s_per_rpm: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(0.0))
+    a3_g_s_per_bar: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(0.0))
+    a4_g_s: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(0.0))
+
+    def flow(self, current_A, speed_rpm, p_outlet_Pa):
+        """Leakage (kg/s) from IMV current (A), speed (rpm), HPP outlet pressure (Pa): thesis (2.42)."""
+        g = (self.a1_g_s_per_A * current_A + self.a2_g_s_per_rpm * speed_rpm
+             + self.a3_g_s_per_bar * p_outlet_Pa / BAR + self.a4_g_s)
+        return g * GRAM
+
+    def as_dict(self) -> dict:
+        return {k: float(getattr(self, k)) for k in ("a1_g_s_per_A", "a2_g_s_per_rpm", "a3_g_s_per_bar", "a4_g_s")}
+
+
+# --------------------------------------------------------------------------------------------
+# the pump, time-averaged
+# --------------------------------------------------------------------------------------------
+def ocv_opening_pressure(params):
+    """OCV opening pressure (Pa): thesis (2.29) at q = 1, spring force at ``ocv.lift_set``.
+
+    ``p_open = 8 F_spring/(π (D_cone² + D_poppet²))`` with ``F_spring = preload + k·lift_set``
+    (the thesis: the Δp that holds the valve at the minimum lift where the full pressure force
+    acts, i.e. ``q(lift_set) ≈ 1`` of (2.28)).
+    """
+    oc = params.ocv
+    return ocv.opening_pressure(oc.preload + oc.spring_rate * oc.lift_set, oc.cone_diameter, oc.poppet_diameter, 1.0)
+
+
+def _swept_volume(params):
+    """Swept volume of one plunger ``V_d = stroke·R²·π`` (m³): thesis (2.32)."""
+    return params.hpp.stroke * (0.5 * params.hpp.plunger_diameter) ** 2 * jnp.pi
+
+
+def geometric_flow(params, speed, rho_lp, rho_hp):
+    """Geometric HPP inlet flow (kg/s): thesis (2.31)–(2.32).
+
+    ``ṁ = N V_d ρ_lp n_r n_cyl/60 · (1 − (ρ_hp V_c/ρ_lp − V_c)/V_d)`` with N the pump speed (rpm;
+    the pump runs at crank speed), ``n_r = structure.lobes_per_plunger`` strokes per revolution,
+    ``n_cyl = structure.n_plungers``, ``V_c = hpp.dead_volume``. The bracket removes the part of
+    the intake stroke that only decompresses the mass ``ρ_hp V_c`` left in the dead volume.
+
+    Args: ``speed`` (rad/s), ``rho_lp`` (inlet density, kg/m³), ``rho_hp`` (chamber density at
+    the end of discharge, kg/m³). Returns kg/s.
+    """
+    S = params.structure
+    n_rpm = speed * 60.0 / (2.0 * jnp.pi)
+    v_d, v_c = _swept_volume(params), params.hpp.dead_volume
+    return n_rpm * v_d * rho_lp * S.lobes_per_plunger * S.n_plungers / 60.0 * (1.0 - (rho_hp * v_c / rho_lp - v_c) / v_d)
+
+
+def icv_limit_flow(params, p_gallery, p_vapor, rho_lp, mu_lp):
+    """ICV-limited HPP inlet flow (kg/s): thesis 2.6.1 and 2.6.3 (mean-value ICV).
+
+    The ICV at full lift with the flow-number Cd (2.14)–(2.16), strictly one-way, choked (chamber at
+    the vapor pressure), times ``n_plungers/2``. The one-way valve is
+    :func:`kernels.icv.mass_flow` evaluated at ``p_vapor + positive_part(p_gallery − p_vapor)``:
+    exactly 0 for ``p_gallery ≤ p_vapor``, C¹, exact above 0.01 bar.
+
+    Args: gallery (after-IMV) pressure and vapor pressure (Pa), inlet density (kg/m³) and
+    viscosity (Pa·s). Returns kg/s, ≥ 0.
+    """
+    ic, S = params.icv, params.structure
+    p_up = p_vapor + smooth.positive_part(p_gallery - p_vapor, ICV_ONE_WAY_WIDTH_PA)
+    one = icv.mass_flow(ic.lift_max, p_up, p_vapor, rho_lp, mu_lp, ic.bore_diameter, ic.rod_diameter, ic.cd_max,
+                        ic.lambda_crit)
+    return 0.5 * S.n_plungers * one
+
+
+def _gauss(a, b, n):
+    x, w = _GL[n]
+    x = jnp.asarray(x)
+    w = jnp.asarray(w)
+    half = 0.5 * (b - a)
+    return a + half * (x + 1.0), half * w
+
+
+def mean_plunger_leakage(params, speed, T0, p_hp, p_in, m_stroke, rho_lp, mu_lp, quad_points: int = 8,
+                         return_trace: bool = False):
+    """Cycle-average plunger leakage of the whole pump (kg/s): thesis (2.33)–(2.41) averaged.
+
+    The physical leakage kernel :func:`kernels.leakage.plunger_leakage`, with the cycle model's
+    arguments (gap density/viscosity = mean of chamber and inlet values, chamber temperature on
+    the isentrope (2.4), plunger velocity towards BDC as ``v_down``), averaged over one lobe period
+    of a representative pumping cycle (cam phase φ, TDC at φ = 0, harmonic plunger motion
+    ``x = h/2 (1 + cos φ)`` — used also when ``cam_law = "table"``):
+
+    1. decompression, φ ∈ [0, φ_dec]: the dead-volume mass ``ρ_hp V_c`` expands from ``p_hp`` to
+       ``p_in`` (reached when ``V = V_c ρ_hp/ρ_in``);
+    2. intake at ``p_in``, φ ∈ [φ_dec, π];
+    3. compression of the trapped mass ``m_b = ρ_hp V_c + m_stroke``: at ``p_in`` while it does
+       not fill the chamber (``V > m_b/ρ_in``, an incompletely filled, cavitating chamber), then up
+       the isentrope to ``p_hp`` (at ``V = m_b/ρ_hp``);
+    4. discharge at ``p_hp`` to TDC.
+
+    On the ramps the pressure solves ``ρ(p) = m/V`` (linear guess + ``RAMP_NEWTON_STEPS`` Newton
+    steps on the fluid's isentropic density, explicit: no root finder in the right-hand side).
+    Each of the 5 pieces is integrated by ``quad_points``-point Gauss–Legendre in φ (its ends move
+    with the state, so the quadrature follows the kinks). Mass is not reduced by the leakage
+    itself (second order). Plungers are identical: the result is ``n_plungers ×`` one plunger.
+
+    Args:
+        speed: pump (crank) speed (rad/s).
+        T0: fuel temperature at the pump inlet (K).
+        p_hp: chamber pressure during discharge (Pa) (``p_line + p_open``).
+        p_in: chamber pressure during intake (Pa).
+        m_stroke: mass taken in per stroke of one plunger (kg).
+        rho_lp, mu_lp: inlet (LP) density (kg/m³) and viscosity (Pa·s).
+        quad_points: Gauss points per piece (static).
+        return_trace: also return (φ, p, leakage) at the nodes (diagnostics, tests).
+    Returns:
+        kg/s (whole pump), or (kg/s, dict) with ``return_trace``.
+    """
+    P, S, fl, hp, lk = params, params.structure, params.fluid, params.hpp, params.leakage
+    env = P.environment
+    h = hp.stroke
+    a_pl = 0.25 * jnp.pi * hp.plunger_diameter**2
+    v_c, v_d = hp.dead_volume, a_pl * hp.stroke
+    omega_lobe = speed * S.lobes_per_plunger
+    p_hp = smooth.smooth_max(p_hp, p_in + P_HP_MARGIN_PA, 0.1 * P_HP_MARGIN_PA)
+    rho_in = fl.compressed_density(p_in, T0)
+    rho_hp = fl.compressed_density(p_hp, T0)
+    m_c = rho_hp * v_c
+    m_b = m_c + jnp.maximum(m_stroke, 0.0)
+
+    def u_of_volume(v):  # cos φ for a chamber volume v
+        x = h - (v - v_c) / a_pl
+        return jnp.clip(2.0 * x / h - 1.0, -1.0 + 1e-12, 1.0 - 1e-12)
+
+    phi_dec = jnp.arccos(u_of_volume(m_c / rho_in))
+    v_fill = jnp.minimum(m_b / rho_in, v_c + v_d)
+    v_open = jnp.clip(m_b / rho_hp, v_c, v_fill)
+    phi_fill = 2.0 * jnp.pi - jnp.arccos(u_of_volume(v_fill))
+    phi_open = 2.0 * jnp.pi - jnp.arccos(u_of_volume(v_open))
+
+    def ramp_pressure(rho_target):
+        s = (rho_target - rho_in) / (rho_hp - rho_in)
+        p = p_in + jnp.clip(s, 0.0, 1.0) * (p_hp - p_in)
+        for _ in range(RAMP_NEWTON_STEPS):
+            r, dr = jax.jvp(lambda q: fl.compressed_density(q, T0), (p,), (jnp.ones_like(p),))
+            p = jnp.clip(p - (r - rho_target) / dr, p_in, p_hp)
+        return p
+
+    n = quad_points
+    pieces = [(0.0, phi_dec, "ramp", m_c), (phi_dec, jnp.pi, p_in, None), (jnp.pi, phi_fill, p_in, None),
+              (phi_fill, phi_open, "ramp", m_b), (phi_open, 2.0 * jnp.pi, p_hp, None)]
+    phis, wts, pcs = [], [], []
+    for a, b, pres, mass in pieces:
+        phi, w = _gauss(a, b, n)
+        x = 0.5 * h * (1.0 + jnp.cos(phi))
+        if isinstance(pres, str):
+            vol = v_c + a_pl * (h - x)
+            pc = ramp_pressure(mass / vol)
+        else:
+            pc = jnp.full((n,), 1.0) * pres
+        phis.append(phi)
+        wts.append(w)
+        pcs.append(pc)
+    phi, w, pc = jnp.concatenate(phis), jnp.concatenate(wts), jnp.concatenate(pcs)
+    x = 0.5 * h * (1.0 + jnp.cos(phi))
+    v_up = -0.5 * h * jnp.sin(phi) * omega_lobe
+    rho_c = fl.compressed_density(pc, T0)
+    T_c = T0 + fl.temperature_rise(pc)
+    mu_c = fl.viscosity(pc, T_c)
+    m = leakage.plunger_leakage(
+        pc, env.cambox_pressure, -v_up, x, 0.5 * (rho_c + rho_lp), 0.5 * (mu_c + mu_lp), hp.plunger_diameter,
+        lk.clearance, T_c - lk.reference_temperature, lk.length_min, lk.length_max, lk.barrel_outer_radius,
+        lk.barrel_youngs_modulus, lk.barrel_poisson_ratio, lk.plunger_youngs_modulus, lk.plunger_poisson_ratio,
+        lk.barrel_expansion, lk.plunger_expansion)
+    mean = S.n_plungers * jnp.sum(w * m) / (2.0 * jnp.pi)
+    if return_trace:
+        return mean, dict(phi=phi, p=pc, leak=m, weight=w, x=x, v_up=v_up)
+    return mean
+
+
+def hpp_mean_flows(params, op: OperatingPoint, p_lp2, p_line, c: dict, opts: "MeanValueOptions",
+                   lin: LinearLeakage | None = None) -> dict:
+    """Time-averaged HPP flows (kg/s) and pressures (Pa) at gallery pressure ``p_lp2`` and line
+    pressure ``p_line``: thesis (2.29), (2.31)–(2.32), ICV limit, leakage (see module docstring).
+
+    ``c`` = :func:`cyclerail.cycle.precompute` ``(params, op)``. Returns a dict with ``p_open,
+    p_hp, rho_hp, m_geometric, m_icv_limit, m_icv`` (inlet), ``geometric_share`` (0…1: 1 where
+    the geometric flow limits), ``p_intake, m_leak, m_target`` (= inlet − leakage).
+    """
+    P, fl = params, params.fluid
+    T0 = op.fuel_temperature
+    rho_lp, mu_lp, pv = c["rho_lp"], c["mu_lp"], c["p_vapor"]
+    p_open = ocv_opening_pressure(P)
+    p_hp = p_line + p_open
+    rho_hp = fl.compressed_density(p_hp, T0)
+    m_geo = geometric_flow(P, op.speed, rho_lp, rho_hp)
+    m_lim = icv_limit_flow(P, p_lp2, pv, rho_lp, mu_lp)
+    width = opts.inlet_min_width * jnp.maximum(m_geo, 1e-6)
+    m_in = smooth.smooth_min(m_geo, m_lim, width)
+    share = jax.nn.sigmoid((m_lim - m_geo) / width)  # d m_in / d m_geo
+    p_in = pv + share * (p_lp2 - pv)
+    if opts.leakage == "physical":
+        strokes = op.speed / (2.0 * jnp.pi) * P.structure.lobes_per_plunger * P.structure.n_plungers
+        m_leak = mean_plunger_leakage(P, op.speed, T0, p_hp, p_in, m_in / strokes, rho_lp, mu_lp, opts.quad_points)
+    else:
+        lin = LinearLeakage() if lin is None else lin
+        m_leak = lin.flow(op.imv_current, op.speed * 60.0 / (2.0 * jnp.pi), p_line)
+    return dict(p_open=p_open, p_hp=p_hp, rho_hp=rho_hp, m_geometric=m_geo, m_icv_limit=m_lim, m_icv=m_in,
+                geometric_share=share, p_intake=p_in, m_leak=m_leak, m_target=m_in - m_leak)
+
+
+# --------------------------------------------------------------------------------------------
+# the system
+# --------------------------------------------------------------------------------------------
+def _cycle_state(y, params):
+    """A cycle-model state carrying the mean-value pressures (plunger/valve entries are dummies)."""
+    n = params.structure.n_plungers
+    z = jnp.zeros((n,))
+    f = jnp.zeros(())
+    return dict(plunger_x=jnp.full((n,), 0.5) * params.hpp.stroke / MM, plunger_v=z, icv_x=z, icv_v=z, ocv_x=z,
+                ocv_v=z, chamber_q=jnp.full((n,), 1.0) * y["p_lp2"], p_lp1=y["p_lp1"], p_lp2=y["p_lp2"],
+                p_line=y["p_line"], p_rail=y["p_rail"], mdv_latch=y["mdv_latch"], hpv_i=y.get("hpv_i", f),
+                hpv_x=y.get("hpv_x", f), hpv_v=y.get("hpv_v", f))
+
+
+def evaluate(t, y, params, sched: InputSchedule, fixed_rail: bool, opts: MeanValueOptions,
+             lin: LinearLeakage | None = None) -> dict:
+    """All physical quantities (SI) of the mean-value model at time ``t`` and state ``y``."""
+    P, S = params, params.structure
+    op = sched.at(t)
+    c = cycle.precompute(P, op)
+    e = cycle.evaluate(t, _cycle_state(y, P), P, op, fixed_rail, c)
+    p_lp2, p_line, p_rail = e["p_lp2"], e["p_line"], e["p_rail"]
+    hp = hpp_mean_flows(P, op, p_lp2, p_line, c, opts, lin)
+    m_ocv = y["pump_flow"] * GRAM if opts.pump_lag_s is not None else hp["m_target"]
+
+    inj, env = P.injector, P.environment
+    n_act = len(S.active_cylinders)
+    rpm = op.speed * 60.0 / (2.0 * jnp.pi)
+    fl_inj = injector.mean_injector_flows(
+        rpm, n_act, op.injection_time, p_rail, env.cylinder_pressure, env.tank_pressure, e["rho_rail"],
+        inj.nozzle_effective_area, inj.delay_open, inj.delay_close, inj.ramp_open, inj.ramp_close,
+        inj.pilot_effective_area, inj.pilot_close_delay, inj.pilot_ramp, inj.static_leakage_coefficient)
+    gate = c["injection_gate"]
+
+    if S.hpv_enabled and opts.hpv_ball == "static":
+        hv = P.hpv
+        m_hpv = hpv.static_mass_flow(p_rail, env.tank_pressure, y["hpv_i"], e["rho_rail"], hv.spring_rate, hv.preload,
+                                     hv.force_constant, hv.active_area, hv.cq, hv.seat_semi_angle, hv.ball_diameter)
+    else:
+        m_hpv = e["m_hpv"]
+
+    out = {k: e[k] for k in ("p_lp1", "p_lp2", "p_line", "p_rail", "p_lpp_in", "rho_lp", "rho_line", "beta_line",
+                             "rho_rail", "beta_rail", "m_lpp", "m_relief", "m_air_bleed", "m_imv", "m_venturi",
+                             "m_orifice", "m_mdv", "imv_area", "dlatch", "di_hpv", "a_hpv", "v_hpv")}
+    out.update(hp)
+    out.update(m_ocv=m_ocv, m_injected=gate * fl_inj.injected, m_pilot=gate * fl_inj.pilot,
+               m_static_leak=fl_inj.leakage, m_hpv=m_hpv, beta_lp=c["beta_lp"], p_vapor=c["p_vapor"],
+               speed_rpm=rpm, imv_current=op.imv_current, injection_time=op.injection_time,
+               fuel_temperature=op.fuel_temperature, mdv_latch=y["mdv_latch"])
+    return out
+
+
+def vector_field(t, y, args):
+    """``dy/dt`` (solver units per second). ``args = (params, sched, lin, fixed_rail, opts)``."""
+    params, sched, lin, fixed_rail, opts = args
+    P, S = params, params.structure
+    e = evaluate(t, y, params, sched, fixed_rail, opts, lin)
+    k_lp = e["beta_lp"] / e["rho_lp"]
+    m_lp1 = e["m_lpp"] - e["m_relief"] - e["m_air_bleed"] - e["m_imv"]
+    m_lp2 = e["m_imv"] - e["m_venturi"] - e["m_icv"]
+    m_line = e["m_ocv"] - e["m_orifice"]
+    m_rail = e["m_orifice"] - e["m_injected"] - e["m_pilot"] - e["m_static_leak"] - e["m_mdv"] - e["m_hpv"]
+    d = dict(
+        p_lp1=k_lp / P.lp_volumes.before_imv_volume * m_lp1 / BAR,
+        p_lp2=k_lp / P.lp_volumes.after_imv_volume * m_lp2 / BAR,
+        p_line=e["beta_line"] / (e["rho_line"] * P.line.volume) * m_line / BAR,
+        p_rail=(jnp.zeros(()) if fixed_rail else e["beta_rail"] / (e["rho_rail"] * cycle.rail_volume(P)) * m_rail / BAR),
+        mdv_latch=e["dlatch"] if S.mdv_enabled else jnp.zeros(()),
+    )
+    if S.hpv_enabled:
+        d["hpv_i"] = e["di_hpv"]
+        if opts.hpv_ball == "dynamic":
+            d["hpv_x"] = e["v_hpv"] / MM
+            d["hpv_v"] = e["a_hpv"]
+    if opts.pump_lag_s is not None:
+        d["pump_flow"] = imv.pump_flow_filter_rate(y["pump_flow"], e["m_target"] / GRAM, opts.pump_lag_s)
+    d["cum"] = {k: e[f"m_{k}"] / GRAM for k in CUM_KEYS}
+    return d
+
+
+def initial_state(params, sched: InputSchedule, fixed_rail: bool, opts: MeanValueOptions,
+                  lin: LinearLeakage | None = None, rail_pressure=None) -> dict:
+    """Start of a run (solver units): LP1 at the relief valve's cracking pressure, LP2 half-way to
+    tank (as the cycle model), line and rail at ``rail_pressure`` (Pa; default the first row's
+    ``rail_pressure``), MDV armed, HPV coil at rest, pump lag state at its equilibrium."""
+    P, S = params, params.structure
+    p_tank = P.environment.tank_pressure
+    p_lp1 = p_tank + P.relief.preload / P.relief.inlet_area
+    p_lp2 = 0.5 * (p_lp1 + p_tank)
+    p0 = sched.rail_pressure[0] if rail_pressure is None else jnp.asarray(rail_pressure, dtype=jnp.float64)
+    f = jnp.zeros(())
+    y = dict(p_lp1=p_lp1 / BAR, p_lp2=p_lp2 / BAR, p_line=p0 / BAR, p_rail=p0 / BAR, mdv_latch=f)
+    if S.hpv_enabled:
+        y["hpv_i"] = f
+        if opts.hpv_ball == "dynamic":
+            y["hpv_x"] = f
+            y["hpv_v"] = f
+    if opts.pump_lag_s is not None:
+        y["pump_flow"] = f
+        opts0 = MeanValueOptions(**{**opts.__dict__, "pump_lag_s": None})
+        y["pump_flow"] = evaluate(sched.time[0], y, P, sched, fixed_rail, opts0, lin)["m_target"] / GRAM
+    y["cum"] = {k: f for k in CUM_KEYS}
+    return y
+
+
+def stored_masses(y, params, sched: InputSchedule, opts: MeanValueOptions, t=None) -> dict:
+    """Fluid mass (kg) in each volume for state ``y`` (mass balance): LP volumes by the cycle model's
+    linear constant-property law, line and rail ``ρ(p, T)·V``, and with a pump lag the mass stored
+    by the lag, ``τ·(pump_flow − pump_flow(0))`` relative to its start (caller subtracts)."""
+    P = params
+    t = sched.time[0] if t is None else t
+    op = sched.at(t)
+    c = cycle.precompute(P, op)
+    p_tank = P.environment.tank_pressure
+    lp = lambda p, v: c["rho_lp"] * v * (1.0 + (p - p_tank) / c["beta_lp"])  # noqa: E731
+    T0 = op.fuel_temperature
+    out = dict(lp1=lp(y["p_lp1"] * BAR, P.lp_volumes.before_imv_volume),
+               lp2=lp(y["p_lp2"] * BAR, P.lp_volumes.after_imv_volume),
+               line=P.fluid.density(y["p_line"] * BAR, T0) * P.line.volume,
+               rail=P.fluid.density(y["p_rail"] * BAR, T0) * cycle.rail_volume(P))
+    if opts.pump_lag_s is not None:
+        out["pump"] = opts.pump_lag_s * y["pump_flow"] * GRAM
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# driver
+# --------------------------------------------------------------------------------------------
+def _flat_field(t, yflat, args):
+    params, sched, lin, fixed_rail, opts, unravel = args
+    d = vector_field(t, unravel(yflat), (params, sched, lin, fixed_rail, opts))
+    return jax.flatten_util.ravel_pytree(d)[0]
+
+
+def _save_fn(t, yflat, args):
+    params, sched, lin, fixed_rail, opts, unravel = args
+    y = unravel(yflat)
+    e = evaluate(t, y, params, sched, fixed_rail, opts, lin)
+    out = {name: e[key] for name, (key, _, _) in TRACES.items()}
+    out["cum"] = y["cum"]
+    out["state"] = {k: v for k, v in y.items() if k != "cum"}
+    return out
+
+
+def _solve_one(params, sched, lin, rail0, *, n_save: int, fixed_rail: bool, opts: MeanValueOptions):
+    t0, t1 = sched.time[0], sched.time[-1]
+    ts = t0 + jnp.linspace(0.0, 1.0, n_save) * (t1 - t0)
+    y0, unravel = jax.flatten_util.ravel_pytree(initial_state(params, sched, fixed_rail, opts, lin, rail0))
+    ctrl = diffrax.PIDController(rtol=opts.rtol, atol=opts.atol, pcoeff=opts.pcoeff, icoeff=opts.icoeff)
+    ctrl = diffrax.ClipStepSizeController(ctrl, step_ts=sched.time)
+    args = (params, sched, lin, fixed_rail, opts, unravel)
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(_flat_field), opts.make_solver(), t0=t0, t1=t1, dt0=opts.dt0, y0=y0, args=args,
+        saveat=diffrax.SaveAt(ts=ts, fn=_save_fn), stepsize_controller=ctrl, max_steps=opts.max_steps, throw=False,
+    )
+    return sol.ys, sol.result._value, sol.stats["num_accepted_steps"], sol.stats["num_rejected_steps"]
+
+
+@functools.lru_cache(maxsize=32)
+def _compiled(n_save: int, fixed_rail: bool, opts: MeanValueOptions, batched: bool):
+    f = functools.partial(_solve_one, n_save=n_save, fixed_rail=fixed_rail, opts=opts)
+    if batched:
+        f = jax.vmap(f, in_axes=(None, 0, None, 0))
+    return jax.jit(f)
+
+
+@dataclass
+class MeanValueResult:
+    """Traces over time, time-mean flows and summary of one mean-value run (or a batch: leading axis).
+
+    - ``time_s`` (N,) or (B, N); ``traces[name]`` in display units ``units[name]``
+    - ``means[name]``: mean flows (g/s) over ``[averaging_start_s, end]`` — the same keys as the
+      cycle model's ``CycleResult.means`` (``hpp_inlet``, ``hpp_delivered``, ``hpp_leakage``, …)
+    - ``final[name]``: the flows at the last time (g/s) — the steady-state values of a settled run
+    - ``summary``: scalars (mean/final pressures, share of time the geometric flow limits, …)
+    - ``cum`` (kg): cumulative mass through every path; ``state``: saved states (solver units)
+    - ``meta``: ``leakage_model`` and its coefficients, options, inputs description
+    """
+
+    time_s: np.ndarray
+    traces: dict
+    units: dict
+    means: dict
+    final: dict
+    summary: dict
+    cum: dict
+    state: dict
+    stats: dict
+    points: list[str]
+    params_name: str
+    fixed_rail: bool
+    averaging_start_s: float | np.ndarray
+    meta: dict = field(default_factory=dict)
+    model: str = "mean-value"
+
+    @property
+    def batched(self) -> bool:
+        return np.ndim(self.time_s) == 2
+
+    def point(self, i: int) -> "MeanValueResult":
+        """Point ``i`` of a batched result."""
+        if not self.batched:
+            raise IndexError("not a batched result")
+        sel = lambda d: {k: (sel(v) if isinstance(v, dict) else np.asarray(v)[i]) for k, v in d.items()}  # noqa: E731
+        return MeanValueResult(self.time_s[i], sel(self.traces), self.units, sel(self.means), sel(self.final),
+                               sel(self.summary), sel(self.cum), sel(self.state), sel(self.stats), [self.points[i]],
+                               self.params_name, self.fixed_rail, float(np.asarray(self.averaging_start_s)[i]),
+                               dict(self.meta))
+
+    def summary_row(self) -> dict:
+        """Flat dict of the summary and means (one point)."""
+        row = {f"mean_{k}_g_s": float(v) for k, v in self.means.items()}
+        row.update({f"final_{k}_g_s": float(v) for k, v in self.final.items()})
+        row.update({k: float(v) for k, v in self.summary.items()})
+        return row
+
+    def trace_columns(self) -> dict:
+        cols = {"time_s": self.time_s}
+        for k, v in self.traces.items():
+            cols[f"{k}_{self.units[k].replace('/', '_')}"] = v
+        return cols
+
+    def to_csv(self, path: str | Path) -> Path:
+        """Write the traces of a single point as CSV (one row per saved time)."""
+        if self.batched:
+            raise ValueError("to_csv writes one point: use res.point(i).to_csv(...)")
+        cols = self.trace_columns()
+        path = Path(path)
+        with open(path, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(list(cols))
+            w.writerows(np.column_stack([np.asarray(c, dtype=float) for c in cols.values()]).tolist())
+        return path
+
+    def to_dataframe(self):
+        try:
+            import pandas as pd
+        except ImportError as exc:  # pragma: no cover
+            raise ImportError("to_dataframe needs pandas (pip install pandas); use to_csv otherwise") from exc
+        return pd.DataFrame(self.trace_columns())
+
+    def to_json(self) -> dict:
+        if self.batched:
+            return {"model": self.model, "points": self.points, "params": self.params_name,
+                    "fixed_rail": self.fixed_rail, "summary": [self.point(i).summary_row() for i in range(len(self.points))],
+                    **self.meta}
+        return {"model": self.model, "points": self.points, "params": self.params_name, "fixed_rail": self.fixed_rail,
+                "averaging_start_s": float(self.averaging_start_s), "summary": self.summary_row(),
+                "stats": {k: np.asarray(v).tolist() for k, v in self.stats.items()}, **self.meta}
+
+    def plot(self, out_dir: str | Path) -> list[Path]:
+        return plot_mean_value(self, out_dir)
+
+
+def _summarize(ys, time_s, i0, fixed_rail):
+    t = np.asarray(time_s)
+    dt = t[-1] - t[i0]
+    cum = ys["cum"]
+    means, final = {}, {}
+    for name, key in MEANS.items():
+        c = np.asarray(cum[key])
+        means[name] = float((c[-1] - c[i0]) / dt) if dt > 0 else float("nan")
+    tr = {k: np.asarray(v) for k, v in ys.items() if k not in ("cum", "state")}
+    fin_keys = {"hpp_inlet": "m_hpp_inlet", "hpp_delivered": "m_hpp_delivered", "hpp_leakage": "m_hpp_leakage",
+                "imv": "m_imv", "orifice": "m_orifice", "injected": "m_injected", "pilot": "m_pilot",
+                "static_leakage": "m_static_leak", "mdv": "m_mdv", "hpv": "m_hpv", "geometric": "m_geometric",
+                "icv_limit": "m_icv_limit"}
+    for name, key in fin_keys.items():
+        final[name] = float(tr[key][-1] / GRAM)
+    for m in (means,):
+        m["total_flow"] = m["imv"] + m["air_bleed"]
+        m["total_return"] = (m["pilot"] + m["static_leakage"] + m["hpp_leakage"] + m["air_bleed"] + m["venturi"]
+                             + m["mdv"] + m["hpv"])
+    sl = slice(i0, None)
+    w = np.gradient(t) if t.size > 1 else np.ones(1)
+    wm = lambda a: float(np.sum(np.asarray(a)[sl] * w[sl]) / np.sum(w[sl]))  # noqa: E731
+    summary = {
+        "mean_p_lp1_bar": wm(tr["p_lp1"]) / BAR, "mean_p_lp2_bar": wm(tr["p_lp2"]) / BAR,
+        "mean_p_line_bar": wm(tr["p_line"]) / BAR, "mean_p_rail_bar": wm(tr["p_rail"]) / BAR,
+        "final_p_lp1_bar": float(tr["p_lp1"][-1] / BAR), "final_p_lp2_bar": float(tr["p_lp2"][-1] / BAR),
+        "final_p_line_bar": float(tr["p_line"][-1] / BAR), "final_p_rail_bar": float(tr["p_rail"][-1] / BAR),
+        "min_p_rail_bar": float(np.min(tr["p_rail"][sl]) / BAR), "max_p_rail_bar": float(np.max(tr["p_rail"][sl]) / BAR),
+        "geometric_limit_share": wm(tr["geometric_share"] > 0.5),
+        "final_p_hp_bar": float(tr["p_hp"][-1] / BAR),
+        "mdv_tripped": float(np.max(tr["mdv_latch"]) > 0.5),
+    }
+    return means, final, summary
+
+
+def _check(codes, points, ys):
+    codes = np.atleast_1d(np.asarray(codes))
+    p = np.asarray(ys["p_rail"]).reshape(codes.size, -1)
+    bad = []
+    for i, c in enumerate(codes):
+        if int(c) != 0:
+            bad.append(f"point {i} ({points[i]}): diffrax result {diffrax.RESULTS[int(c)]!s}"
+                       if hasattr(diffrax.RESULTS, "__getitem__") else f"point {i}: diffrax result {int(c)}")
+        elif not np.all(np.isfinite(p[i])):
+            bad.append(f"point {i} ({points[i]}): non-finite values in the solution")
+    if bad:
+        raise SimulationError("mean-value solve failed:\n  " + "\n  ".join(bad))
+
+
+def _build(ys, codes, nacc, nrej, sched, name, fixed_rail, opts, lin, points, batched, avg_start):
+    ys = jax.tree.map(np.asarray, ys)
+    t0, t1 = np.asarray(sched.time[..., 0]), np.asarray(sched.time[..., -1])
+    n_save = np.shape(ys["p_rail"])[-1]
+    time_s = t0[..., None] + np.linspace(0.0, 1.0, n_save) * (t1 - t0)[..., None]
+    traces = {k: np.asarray(ys[k]) * TRACES[k][1] for k in TRACES}
+    units = {k: TRACES[k][2] for k in TRACES}
+    if batched:
+        per, starts = [], []
+        for i in range(len(points)):
+            yi = jax.tree.map(lambda a: a[i], ys)
+            a0 = float(t0[i] + 0.5 * (t1[i] - t0[i]) if avg_start is None else avg_start)
+            i0 = int(np.clip(np.searchsorted(time_s[i], a0 - 1e-12), 0, n_save - 2))
+            starts.append(time_s[i][i0])
+            per.append(_summarize(yi, time_s[i], i0, fixed_rail))
+        means = {k: np.array([p[0][k] for p in per]) for k in per[0][0]}
+        final = {k: np.array([p[1][k] for p in per]) for k in per[0][1]}
+        summary = {k: np.array([p[2][k] for p in per]) for k in per[0][2]}
+        avg = np.array(starts)
+    else:
+        a0 = float(t0 + 0.5 * (t1 - t0) if avg_start is None else avg_start)
+        i0 = int(np.clip(np.searchsorted(time_s, a0 - 1e-12), 0, n_save - 2))
+        means, final, summary = _summarize(ys, time_s, i0, fixed_rail)
+        avg = float(time_s[i0])
+    meta = {"leakage_model": ("physical: cycle-average of the plunger leakage, thesis (2.33)-(2.41)"
+                              if opts.leakage == "physical" else "linear fit, thesis (2.42)"),
+            "options": {k: v for k, v in opts.__dict__.items()}}
+    if opts.leakage == "linear":
+        meta["linear_leakage"] = (lin or LinearLeakage()).as_dict()
+    return MeanValueResult(
+        time_s=time_s, traces=traces, units=units, means=means, final=final, summary=summary,
+        cum={k: np.asarray(v) * GRAM for k, v in ys["cum"].items()}, state=ys["state"],
+        stats={"accepted_steps": np.asarray(nacc), "rejected_steps": np.asarray(nrej)}, points=points,
+        params_name=name, fixed_rail=fixed_rail, averaging_start_s=avg, meta=meta,
+    )
+
+
+def _as_params(p):
+    return getattr(p, "params", p), getattr(p, "name", "custom")
+
+
+def _as_schedule(inputs, duration_s):
+    from cyclerail.parameters import ParameterError
+
+    if isinstance(inputs, InputSchedule):
+        return inputs
+    if isinstance(inputs, (str, Path)):
+        return read_inputs_csv(inputs)
+    if isinstance(inputs, OperatingPoint):
+        if duration_s is None:
+            raise ParameterError("duration_s is needed for a constant operating point")
+        if not (0.0 < float(np.max(duration_s)) <= 1e5):
+            raise ParameterError(f"duration_s: in (0, 1e5] s, got {duration_s!r}")
+        return constant_schedule(inputs, duration_s)
+    raise TypeError(f"inputs: an OperatingPoint, an InputSchedule or a CSV path, got {type(inputs).__name__}")
+
+
+def _n_save(sched, n_save, save_dt_s):
+    if n_save is not None:
+        return int(n_save)
+    span = float(np.max(np.asarray(sched.time[..., -1] - sched.time[..., 0])))
+    dt = save_dt_s if save_dt_s is not None else max(span / 2000.0, 1e-3)
+    return int(min(max(round(span / dt) + 1, 11), 200_001))
+
+
+def simulate_mean_value(params, inputs, duration_s: float | None = None, *, fixed_rail: bool = False,
+                        options: MeanValueOptions = MeanValueOptions(), linear_leakage: LinearLeakage | None = None,
+                        rail_pressure_bar: float | None = None, n_save: int | None = None,
+                        save_dt_s: float | None = None, averaging_start_s: float | None = None) -> MeanValueResult:
+    """Run the mean-value model for one operating point or one time-varying input.
+
+    Args:
+        params: ParameterSet (or its SI pytree).
+        inputs: an :class:`~cyclerail.operating.OperatingPoint` (held for ``duration_s``), an
+            :class:`~cyclerail.inputs.InputSchedule`, or the path of an inputs CSV.
+        duration_s: run length (s) for a constant operating point.
+        fixed_rail: rail pressure is the boundary value ``op.rail_pressure`` (as the cycle model).
+        options: :class:`MeanValueOptions` (static); linear_leakage: (2.42) coefficients.
+        rail_pressure_bar: initial line/rail pressure (bar); default the first row's rail pressure.
+        n_save / save_dt_s: saved time grid (default ≤ 2001 points over the run).
+        averaging_start_s: start of the window of ``means`` (default: second half of a run).
+    Returns:
+        :class:`MeanValueResult`. Raises :class:`SimulationError` if the solve fails.
+    """
+    p, name = _as_params(params)
+    sched = _as_schedule(inputs, duration_s)
+    ns = _n_save(sched, n_save, save_dt_s)
+    rail0 = None if rail_pressure_bar is None else jnp.asarray(rail_pressure_bar * BAR)
+    fn = _compiled(ns, bool(fixed_rail), options, False)
+    lin = linear_leakage if linear_leakage is not None else LinearLeakage()
+    ys, code, nacc, nrej = fn(p, sched, lin, rail0 if rail0 is not None else sched.rail_pressure[0])
+    points = [sched.describe() if sched.n_rows > 2 or isinstance(inputs, (str, Path)) else _describe_op(sched)]
+    _check(code, points, ys)
+    res = _build(ys, code, nacc, nrej, sched, name, bool(fixed_rail), options, lin, points, False, averaging_start_s)
+    res.meta["inputs"] = points[0]
+    return res
+
+
+def _describe_op(sched, i=None):
+    s = sched if i is None else jax.tree.map(lambda a: a[i], sched)
+    return s.first().describe() + f", {float(s.time[-1] - s.time[0]):g} s"
+
+
+def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *, fixed_rail: bool = False,
+                              options: MeanValueOptions = MeanValueOptions(),
+                              linear_leakage: LinearLeakage | None = None, rail_pressure_bar=None,
+                              n_save: int | None = None, save_dt_s: float | None = None,
+                              averaging_start_s: float | None = None) -> MeanValueResult:
+    """A batch of runs in one ``vmap``-ed, jit-compiled solve (leading axis of ``inputs``).
+
+    ``inputs``: a batched OperatingPoint (``operating.stack`` / ``read_points_csv``; each held for
+    ``duration_s``) or a batched InputSchedule (``inputs.stack_schedules``: same number of rows).
+    ``rail_pressure_bar``: None, a scalar or one value per point. Other arguments as
+    :func:`simulate_mean_value`.
+    """
+    p, name = _as_params(params)
+    sched = _as_schedule(inputs, duration_s)
+    if not sched.batch_shape:
+        raise ValueError("simulate_mean_value_batch needs batched inputs (leading axis)")
+    nb = sched.batch_shape[0]
+    ns = _n_save(sched, n_save, save_dt_s)
+    rail0 = (sched.rail_pressure[:, 0] if rail_pressure_bar is None
+             else jnp.broadcast_to(jnp.asarray(rail_pressure_bar, dtype=jnp.float64) * BAR, (nb,)))
+    lin = linear_leakage if linear_leakage is not None else LinearLeakage()
+    fn = _compiled(ns, bool(fixed_rail), options, True)
+    ys, code, nacc, nrej = fn(p, sched, lin, rail0)
+    points = [(_describe_op(sched, i) if sched.n_rows == 2 else sched.describe(i)) for i in range(nb)]
+    _check(code, points, ys)
+    return _build(ys, code, nacc, nrej, sched, name, bool(fixed_rail), options, lin, points, True, averaging_start_s)
+
+
+# --------------------------------------------------------------------------------------------
+# the linear leakage fit (2.42)
+# --------------------------------------------------------------------------------------------
+def fit_linear_leakage(params, ops: OperatingPoint, target_g_s=None, duration_s: float = 1.0,
+                       options: MeanValueOptions = MeanValueOptions()) -> tuple[LinearLeakage, dict]:
+    """Least-squares fit of the thesis' linear leakage (2.42) (``jnp.linalg.lstsq``).
+
+    ``target_g_s`` (one value per point of the batched ``ops``): measured HPP leakage. If None, the
+    target is the mean-value model's physical leakage at the fixed-rail steady state of each point
+    (which is how the defaults of :class:`LinearLeakage` were made). Regressors: IMV current (A),
+    speed (rpm), HPP outlet (= line) pressure (bar; at the steady state), 1. Returns the
+    coefficients and a dict with the residuals (g/s) and the relative RMS error.
+    """
+    res = simulate_mean_value_batch(params, ops, duration_s, fixed_rail=True,
+                                    options=MeanValueOptions(**{**options.__dict__, "leakage": "physical"}))
+    p_out = np.asarray(res.summary["final_p_line_bar"])
+    cur = np.asarray(ops.imv_current)
+    rpm = np.asarray(ops.speed) * 60 / (2 * math.pi)
+    y = np.asarray(res.final["hpp_leakage"]) if target_g_s is None else np.asarray(target_g_s, dtype=float)
+    A = jnp.stack([jnp.asarray(cur), jnp.asarray(rpm), jnp.asarray(p_out), jnp.ones_like(jnp.asarray(rpm))], axis=1)
+    coef = np.asarray(jnp.linalg.lstsq(A, jnp.asarray(y))[0])
+    fit = LinearLeakage(*[jnp.asarray(float(c)) for c in coef])
+    resid = np.asarray(A @ jnp.asarray(coef)) - y
+    return fit, {"residual_g_s": resid, "rel_rms": float(np.sqrt(np.mean(resid**2)) / np.sqrt(np.mean(y**2)))}
+
+
+# --------------------------------------------------------------------------------------------
+# plots
+# --------------------------------------------------------------------------------------------
+def plot_mean_value(res: MeanValueResult, out_dir: str | Path) -> list[Path]:
+    """PNGs of one run: pressures, HPP flows (with the geometric and ICV limits), rail outflows,
+    inputs over time. Returns the paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if res.batched:
+        raise ValueError("plot one point: res.point(i).plot(...)")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t, tr = np.asarray(res.time_s), res.traces
+    title = res.points[0] if res.points else ""
+    paths = []
+
+    def save(fig, fname):
+        fig.tight_layout()
+        fig.savefig(out / fname, dpi=110)
+        plt.close(fig)
+        paths.append(out / fname)
+
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    a1.plot(t, tr["p_lp1"], lw=1, label="before IMV (LP1)")
+    a1.plot(t, tr["p_lp2"], lw=1, label="after IMV (HPP inlet)")
+    a1.set_ylabel("pressure (bar)")
+    a1.legend(fontsize=8)
+    a1.set_title(f"Mean-value model: pressures (thesis Fig. 3.1, paper Fig. 5)\n{title}", fontsize=9)
+    a2.plot(t, tr["p_line"], lw=1, label="fuel line")
+    a2.plot(t, tr["p_rail"], lw=1, label="rail")
+    a2.set_ylabel("pressure (bar)")
+    a2.set_xlabel("time (s)")
+    a2.legend(fontsize=8)
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+    save(fig, "mv_pressures.png")
+
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    ax.plot(t, tr["m_geometric"], lw=1, ls="--", label="geometric limit (2.31)")
+    ax.plot(t, tr["m_icv_limit"], lw=1, ls=":", label="ICV limit (choked)")
+    ax.plot(t, tr["m_hpp_inlet"], lw=1.4, label="HPP inlet")
+    ax.plot(t, tr["m_hpp_delivered"], lw=1, label="HPP delivered")
+    ax.plot(t, tr["m_hpp_leakage"], lw=1, label=f"leakage ({res.meta.get('leakage_model', '')[:8]})")
+    lim = np.nanmax(np.concatenate([tr["m_hpp_inlet"], tr["m_geometric"]]))
+    ax.set_ylim(bottom=min(0.0, np.nanmin(tr["m_hpp_leakage"])), top=1.3 * lim if np.isfinite(lim) and lim > 0 else None)
+    ax.set_ylabel("mass flow (g/s)")
+    ax.set_xlabel("time (s)")
+    ax.set_title(f"HPP mean flows (thesis Fig. 3.6)\n{title}", fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    save(fig, "mv_hpp_flows.png")
+
+    fig, ax = plt.subplots(figsize=(9, 4))
+    ax.plot(t, tr["m_orifice"], lw=1, label="into rail (orifice)")
+    ax.plot(t, tr["m_injected"], lw=1, label="injected")
+    ax.plot(t, tr["m_pilot"], lw=1, label="pilot")
+    ax.plot(t, tr["m_static_leak"] + tr["m_mdv"] + tr["m_hpv"], lw=1, label="static leak + MDV + HPV")
+    ax.set_ylabel("mass flow (g/s)")
+    ax.set_xlabel("time (s)")
+    ax.set_title(f"Rail flows (thesis (2.43))\n{title}", fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    save(fig, "mv_rail_flows.png")
+
+    fig, axs = plt.subplots(3, 1, figsize=(9, 6.5), sharex=True)
+    axs[0].plot(t, tr["speed"], lw=1)
+    axs[0].set_ylabel("speed (rpm)")
+    axs[0].set_title(f"Inputs\n{title}", fontsize=9)
+    axs[1].plot(t, tr["imv_current"], lw=1, label="IMV current (A)")
+    axs[1].plot(t, tr["imv_area"], lw=1, label="IMV Cd·A (mm²)")
+    axs[1].legend(fontsize=8)
+    axs[2].plot(t, tr["injection_time"], lw=1)
+    axs[2].set_ylabel("energising time (ms)")
+    axs[2].set_xlabel("time (s)")
+    for a in axs:
+        a.grid(alpha=0.3)
+    save(fig, "mv_inputs.png")
+    return paths
+
+
+# --------------------------------------------------------------------------------------------
+# CLI hooks (cyclerail simulate --model mean-value ...)
+# --------------------------------------------------------------------------------------------
+def add_mean_value_args(parser) -> None:
+    """Add the mean-value options to the ``cyclerail simulate`` parser (``--model`` is the caller's)."""
+    g = parser.add_argument_group("mean-value model (--model mean-value)")
+    g.add_argument("--inputs", help="CSV of time-varying inputs (time_s, engine_speed_rpm, imv_current_A, "
+                   "injection_time_ms[, fuel_temperature_C]); the rail is then free")
+    g.add_argument("--duration-s", type=float, default=None,
+                   help="run length for a constant point / --points (default 2 s fixed rail, 20 s free rail)")
+    g.add_argument("--leakage", choices=("physical", "linear"), default="physical",
+                   help="HPP leakage: cycle-average of the physical plunger leakage (default) or the linear fit (2.42)")
+    g.add_argument("--save-dt-s", type=float, default=None, help="spacing of the saved time grid")
+    g.add_argument("--pump-lag-ms", type=float, default=None, help="paper (8) first-order pump dynamics, tau in ms")
+
+
+def run_mean_value(a, ps, out: Path) -> tuple[MeanValueResult, list[Path], dict]:
+    """Run ``cyclerail simulate --model mean-value`` from parsed args ``a`` (the caller's parser with
+    :func:`add_mean_value_args`); writes ``summary.csv`` (batches), ``traces.csv`` and PNGs into
+    ``out``. Returns (result, written paths, run record for summary.json). Prints a summary.
+
+    Uses the caller's arguments ``speed_rpm, imv_area_percent, imv_current_A, injection_time_ms,
+    rail_pressure_bar, fuel_temperature_C, free_rail, points, rtol, no_plots``.
+    """
+    import time as _time
+
+    from cyclerail import operating
+
+    opts = MeanValueOptions(leakage=a.leakage, pump_lag_s=None if a.pump_lag_ms is None else a.pump_lag_ms * 1e-3,
+                            **({} if getattr(a, "rtol", None) is None else {"rtol": a.rtol, "atol": a.rtol}))
+    out.mkdir(parents=True, exist_ok=True)
+    paths: list[Path] = []
+    t_start = _time.perf_counter()
+    if a.inputs:
+        sched = read_inputs_csv(a.inputs, fuel_temperature_C=a.fuel_temperature_C,
+                                rail_pressure_bar=None)
+        fixed = False
+        print(f"mean-value model, {sched.describe()} (free rail) ...", flush=True)
+        res = simulate_mean_value(ps, sched, options=opts, rail_pressure_bar=a.rail_pressure_bar,
+                                  save_dt_s=a.save_dt_s, averaging_start_s=float(sched.time[0]))
+        paths.append(res.to_csv(out / "traces.csv"))
+        if not a.no_plots:
+            paths += res.plot(out)
+        _print(res)
+    elif a.points:
+        fixed = not a.free_rail
+        ops, rows = operating.read_points_csv(a.points, rail_pressure_bar=a.rail_pressure_bar)
+        dur = a.duration_s or (2.0 if fixed else 20.0)
+        n = ops.batch_shape[0]
+        print(f"mean-value model, {n} points from {a.points} ({'fixed' if fixed else 'free'} rail, {dur:g} s each) ...",
+              flush=True)
+        res = simulate_mean_value_batch(ps, ops, dur, fixed_rail=fixed, options=opts, save_dt_s=a.save_dt_s)
+        summary_rows = []
+        for i in range(n):
+            row = dict(rows[i])
+            row.update({k: f"{v:.6g}" for k, v in res.point(i).summary_row().items()})
+            summary_rows.append(row)
+        path = out / "summary.csv"
+        cols = list(summary_rows[0])
+        with open(path, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=cols)
+            w.writeheader()
+            w.writerows(summary_rows)
+        paths.append(path)
+        tpath = out / "traces.csv"
+        with open(tpath, "w", newline="") as fh:
+            w = csv.writer(fh)
+            for i in range(n):
+                cols_i = res.point(i).trace_columns()
+                if i == 0:
+                    w.writerow(["point"] + list(cols_i))
+                data = np.column_stack([np.asarray(c, dtype=float) for c in cols_i.values()])
+                w.writerows([[i + 1] + r for r in data.tolist()])
+        paths.append(tpath)
+    else:
+        fixed = not a.free_rail
+        kw = dict(speed_rpm=1500.0, imv_area_percent=50.0, rail_pressure_bar=1500.0)
+        if a.speed_rpm is not None:
+            kw["speed_rpm"] = a.speed_rpm
+        if a.imv_current_A is not None:
+            kw.pop("imv_area_percent")
+            kw["imv_current_A"] = a.imv_current_A
+        elif a.imv_area_percent is not None:
+            kw["imv_area_percent"] = a.imv_area_percent
+        if a.rail_pressure_bar is not None:
+            kw["rail_pressure_bar"] = a.rail_pressure_bar
+        kw["injection_time_ms"] = a.injection_time_ms
+        kw["fuel_temperature_C"] = a.fuel_temperature_C
+        op = operating.operating_point(**kw)
+        dur = a.duration_s or (2.0 if fixed else 20.0)
+        print(f"mean-value model, {op.describe()} ({'fixed' if fixed else 'free'} rail, {dur:g} s) ...", flush=True)
+        res = simulate_mean_value(ps, op, dur, fixed_rail=fixed, options=opts, save_dt_s=a.save_dt_s)
+        paths.append(res.to_csv(out / "traces.csv"))
+        if not a.no_plots:
+            paths += res.plot(out)
+        _print(res)
+    wall = _time.perf_counter() - t_start
+    record = {"model": "mean-value", "fixed_rail": fixed, "leakage_model": res.meta["leakage_model"],
+              "options": opts.__dict__, "wall_time_s": wall}
+    return res, paths, record
+
+
+def _print(res: MeanValueResult) -> None:
+    m, s = res.means, res.summary
+    print(f"mean flows from t = {float(res.averaging_start_s):g} s to the end (g/s), leakage: {res.meta['leakage_model']}")
+    for k in ("hpp_inlet", "hpp_delivered", "hpp_leakage", "imv", "air_bleed", "venturi", "injected", "pilot",
+              "total_flow", "total_return"):
+        print(f"  {k:<16} {m[k]:10.4f}")
+    print(f"  rail pressure mean/min/max {s['mean_p_rail_bar']:.1f}/{s['min_p_rail_bar']:.1f}/{s['max_p_rail_bar']:.1f} bar, "
+          f"before/after IMV {s['mean_p_lp1_bar']:.2f}/{s['mean_p_lp2_bar']:.2f} bar, "
+          f"geometric limit {100 * s['geometric_limit_share']:.0f} % of the time")
+
+
+def write_summary_json(res: MeanValueResult, path: Path, extra: dict | None = None) -> Path:
+    d = res.to_json()
+    if extra:
+        d.update(extra)
+    path.write_text(json.dumps(d, indent=2, default=float))
+    return path
