@@ -3,6 +3,7 @@
 import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+os.environ.setdefault("CYCLERAIL_NB_SMALL", "1")  # notebooks run on reduced sizes in the suite
 # two host devices, as the cyclerail command uses on this 2-core class of machine: exercises sharding
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
