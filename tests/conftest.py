@@ -1,4 +1,10 @@
-"""Test configuration: float64 physics, strict dtype promotion, the `slow` lane."""
+"""Test configuration: float64 physics, two host devices, the `slow` lane (see pyproject).
+
+JAX's strict dtype promotion (``jax_numpy_dtype_promotion='strict'``) is *not* enabled: it fights
+the libraries — interpax's spline evaluation (used by the IMV curve and the tabulated cam law)
+raises ``TypePromotionError: Input dtypes ('float64', 'int64')`` inside ``interpax/_spline.py``
+under it (checked with jax 0.10.2, interpax 0.3.16).
+"""
 
 import os
 
