@@ -45,8 +45,10 @@ class SimulationError(RuntimeError):
 class SolverOptions:
     """Static solver settings (changing them recompiles).
 
-    Defaults chosen by measurement (README "Numerics"): Tsit5, PI controller, rtol 1e-6 on states
-    in solver units (mm, m/s, bar, g), atol 1e-6 of those units.
+    Defaults chosen by measurement (README "Numerics"): the Tsit5 tableau with Python-unrolled
+    stages (:class:`cyclerail.solver.FastTsit5`, 3.6× faster per step than ``diffrax.Tsit5`` on
+    this model, same steps up to rounding; ``solver="tsit5"`` selects diffrax's own), PI
+    controller, rtol 1e-6 on states in solver units (mm, m/s, bar, g), atol 1e-6 of those units.
     """
 
     rtol: float = 1e-6
@@ -55,10 +57,20 @@ class SolverOptions:
     icoeff: float = 0.3
     dt0: float = 1e-7
     max_steps_per_revolution: int = 200_000
-    solver: str = "tsit5"
+    solver: str = "fast_tsit5"
+    fixed_step: float | None = None  # seconds; constant steps instead of the adaptive controller
+
+    def make_controller(self, step_ts):
+        if self.fixed_step is not None:
+            return diffrax.ConstantStepSize()
+        ctrl = diffrax.PIDController(rtol=self.rtol, atol=self.atol, pcoeff=self.pcoeff, icoeff=self.icoeff)
+        return diffrax.ClipStepSizeController(ctrl, step_ts=step_ts)
 
     def make_solver(self):
-        return {"tsit5": diffrax.Tsit5, "dopri5": diffrax.Dopri5, "dopri8": diffrax.Dopri8}[self.solver]()
+        from cyclerail import solver as fast
+
+        return {"tsit5": diffrax.Tsit5, "dopri5": diffrax.Dopri5, "dopri8": diffrax.Dopri8,
+                "fast_tsit5": fast.FastTsit5, "fast_dopri5": fast.FastDopri5}[self.solver]()
 
 
 # Traces saved on the crank-angle grid: name -> (key in cycle.evaluate, SI->display factor, unit)
@@ -131,11 +143,10 @@ def _solve_one(params, op, *, revolutions: int, n_save: int, fixed_rail: bool, o
     t1 = revolutions * 2 * jnp.pi / omega
     ts = jnp.linspace(0.0, 1.0, n_save) * t1
     y0, unravel = jax.flatten_util.ravel_pytree(cycle.initial_state(params, op, fixed_rail))
-    ctrl = diffrax.PIDController(rtol=opts.rtol, atol=opts.atol, pcoeff=opts.pcoeff, icoeff=opts.icoeff,
-                                 dtmin=None)
-    ctrl = diffrax.ClipStepSizeController(ctrl, step_ts=_edges(params, op, revolutions))
+    ctrl = opts.make_controller(_edges(params, op, revolutions))
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(_flat_field), opts.make_solver(), t0=0.0, t1=t1, dt0=opts.dt0, y0=y0,
+        diffrax.ODETerm(_flat_field), opts.make_solver(), t0=0.0, t1=t1,
+        dt0=opts.dt0 if opts.fixed_step is None else opts.fixed_step, y0=y0,
         args=(params, op, fixed_rail, unravel, cycle.precompute(params, op)), saveat=diffrax.SaveAt(ts=ts, fn=_save_fn),
         stepsize_controller=ctrl, max_steps=opts.max_steps_per_revolution * revolutions, throw=False,
     )
@@ -373,23 +384,41 @@ def _sharded(fn, n_dev: int):
                                  check_vma=False))
 
 
+def default_batch_mode() -> str:
+    """``"map"`` on CPU (measured faster: no lockstep, small unbatched buffers), ``"vmap"`` elsewhere."""
+    return "map" if jax.default_backend() == "cpu" else "vmap"
+
+
 @functools.lru_cache(maxsize=32)
-def _compiled_batch(revolutions: int, n_save: int, fixed_rail: bool, opts: SolverOptions, n_dev: int):
+def _compiled_batch(revolutions: int, n_save: int, fixed_rail: bool, opts: SolverOptions, n_dev: int,
+                    mode: str = "vmap"):
     f = functools.partial(_solve_one, revolutions=revolutions, n_save=n_save, fixed_rail=fixed_rail, opts=opts)
-    f = jax.vmap(f, in_axes=(None, 0))
-    return _sharded(f, n_dev) if n_dev > 1 else jax.jit(f)
+    if mode == "vmap":
+        g = jax.vmap(f, in_axes=(None, 0))
+    elif mode == "map":
+        def g(params, ops):
+            return jax.lax.map(lambda op: f(params, op), ops)
+    else:
+        raise ValueError(f"batch mode must be 'vmap' or 'map', got {mode!r}")
+    return _sharded(g, n_dev) if n_dev > 1 else jax.jit(g)
 
 
 def simulate_batch(params, ops, revolutions: int = 6, warmup_revolutions: int = 2, save_step_deg: float = 0.5,
                    fixed_rail: bool = False, options: SolverOptions = SolverOptions(),
-                   chunk_size: int | None = None, progress=None) -> CycleResult:
+                   chunk_size: int | None = None, progress=None, batch_mode: str | None = None) -> CycleResult:
     """Simulate a batch of operating points (leading axis of ``ops``) in vmapped, jit-compiled calls.
 
     The batch is cut into chunks of ``chunk_size`` points (default: all at once, or about ten
     chunks when a ``progress(done, total)`` callback is given); every chunk has the same padded
     size, so one compilation serves the whole table. With several host devices (e.g.
     ``XLA_FLAGS=--xla_force_host_platform_device_count=2``, which the ``cyclerail`` command sets)
-    each chunk is sharded over them — ``vmap`` stays the API, the devices give the cores.
+    each chunk is sharded over them — the devices give the cores.
+
+    ``batch_mode``: ``"vmap"`` vectorizes the points (what pays on a GPU); ``"map"`` runs them one
+    after another inside the compiled program (``lax.map``), which on CPU is faster here (each
+    point keeps its own step sequence, no lockstep, and the per-step buffers stay small enough for
+    XLA:CPU's sequential executor) and is bitwise the single-point arithmetic. Default: "map" on
+    CPU, "vmap" on accelerators.
     """
     _validate_run(revolutions, warmup_revolutions, save_step_deg)
     p, name = _as_params(params)
@@ -399,7 +428,7 @@ def simulate_batch(params, ops, revolutions: int = 6, warmup_revolutions: int = 
         chunk_size = n if progress is None else max(n_dev, -(-n // 10))
     chunk = -(-max(1, min(chunk_size, n)) // n_dev) * n_dev  # multiple of the device count
     n_save = int(round(revolutions * 360 / save_step_deg)) + 1
-    fn = _compiled_batch(revolutions, n_save, bool(fixed_rail), options, n_dev)
+    fn = _compiled_batch(revolutions, n_save, bool(fixed_rail), options, n_dev, batch_mode or default_batch_mode())
     parts = []
     for start in range(0, n, chunk):
         idx = np.minimum(np.arange(start, start + chunk), n - 1)  # pad with the last point

@@ -1,0 +1,139 @@
+"""diffrax.Tsit5 vs cyclerail.solver.FastTsit5 on the cycle model: µs per step, s per simulated s.
+
+    python -m benchmarks.solver_compare [--revolutions 2] [--repeats 3]
+
+Case: 1500 rpm, 50 % IMV area, rail fixed at 1500 bar (``fixed_rail=True``), 2 revolutions from
+``cycle.initial_state``; the flat 39-state right-hand side as in ``cyclerail.simulation``; PID
+controller rtol = atol = 1e-6 (solver units), pcoeff = icoeff = 0.3, dt0 = 1e-7 (the
+``SolverOptions`` defaults), ``SaveAt(ts=<361 points>, fn=<cumulative masses>)``, ``throw=False``.
+Every solver is compiled once, then timed ``--repeats`` times interleaved with the others; the
+best time is reported (the development machine is shared, so the minimum is the stable figure).
+
+Rows:
+
+* ``diffrax.Tsit5``: the reference;
+* ``diffrax.Tsit5 y0(1+2^-52)``: the reference again with the initial state moved by one ulp.
+  This row is the noise floor of any comparison: the model's step sequence is chaotic under
+  last-bit changes (valve contacts, the controller at the stability boundary), so two correct
+  implementations that round differently take different (same-sized) step sequences and agree
+  only to the integration error, not to rounding;
+* ``FastTsit5``: the same tableau, stages unrolled (``cyclerail/solver.py``);
+* with ``--variants``: ``FastTsit5(unroll=False)`` (stage loop, shorter compile) and
+  ``FastTsit5(isolate_stages=False)`` (no ``lax.cond`` around the stages: shows what the
+  ``SaveAt(ts)`` buffers cost a straight-line step on XLA:CPU).
+
+Columns: accepted/rejected steps, µs per step (accepted + rejected), wall seconds per simulated
+second, compile seconds, the delivered mass ``Σ_k cum.ocv_k(t1)`` (g, all plungers, over the run)
+and its relative deviation from the reference.
+
+Measured 2026-12-12, 2-core development CPU shared with two other jobs (load ≈ 4), jax 0.10.2,
+diffrax 0.7.2, ``taskset -c 1 python -m benchmarks.solver_compare --variants``::
+
+    solver                             acc/rej  us/step s per sim s compile s    delivered g rel. dev.
+    diffrax.Tsit5                  55180/4094      73.7        54.6       6.3    4.820030772   0.0e+00
+    diffrax.Tsit5 y0(1+2^-52)      55229/3874      74.1        54.7       nan    4.820031370   1.2e-07
+    FastTsit5                      55336/3865      20.5        15.2      14.5    4.820031882   2.3e-07
+    FastTsit5(unroll=False)        55264/3585      21.5        15.8       8.8    4.820031766   2.1e-07
+    FastTsit5(isolate_stages=F)    55336/3865      60.1        44.5      15.8    4.820031882   2.3e-07
+
+Unpinned on the same machine: diffrax.Tsit5 108.9, FastTsit5 30.3 µs/step (3.6×). The "compile s"
+column is the first call minus the best call (compilation plus tracing).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import cyclerail  # noqa: F401  (first: package-level jax configuration)
+import diffrax
+import jax
+import jax.flatten_util
+import jax.numpy as jnp
+import numpy as np
+
+from cyclerail import cycle, operating, parameters
+from cyclerail.solver import FastTsit5
+
+
+def build(revolutions: int):
+    P = parameters.load().params
+    op = operating.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
+    y0, unravel = jax.flatten_util.ravel_pytree(cycle.initial_state(P, op, True))
+    C = cycle.precompute(P, op)
+    t1 = revolutions * 2 * np.pi / float(op.speed)
+
+    def f(t, y, args):
+        return jax.flatten_util.ravel_pytree(cycle.vector_field(t, unravel(y), (P, op, True, C)))[0]
+
+    def delivered(t, y, args):
+        return jnp.sum(unravel(y)["cum"]["ocv"])
+
+    def make(solver):
+        @jax.jit
+        def run(y0):
+            sol = diffrax.diffeqsolve(
+                diffrax.ODETerm(f), solver, 0.0, t1, 1e-7, y0,
+                stepsize_controller=diffrax.PIDController(rtol=1e-6, atol=1e-6, pcoeff=0.3, icoeff=0.3),
+                saveat=diffrax.SaveAt(ts=jnp.linspace(0.0, t1, 361), fn=delivered),
+                max_steps=200_000 * revolutions, throw=False,
+            )
+            return sol.ys, sol.stats["num_accepted_steps"], sol.stats["num_rejected_steps"], sol.result._value
+
+        return run
+
+    return y0, t1, make
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--revolutions", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--variants", action="store_true",
+                    help="also FastTsit5(unroll=False) and FastTsit5(isolate_stages=False)")
+    a = ap.parse_args(argv)
+
+    y0, t1, make = build(a.revolutions)
+    y0_ulp = y0 * (1 + 2.0**-52)
+    cases = [
+        ("diffrax.Tsit5", make(diffrax.Tsit5()), y0),
+        ("diffrax.Tsit5 y0(1+2^-52)", None, y0_ulp),  # same compiled function
+        ("FastTsit5", make(FastTsit5()), y0),
+    ]
+    cases[1] = (cases[1][0], cases[0][1], y0_ulp)
+    if a.variants:
+        cases += [("FastTsit5(unroll=False)", make(FastTsit5(unroll=False)), y0),
+                  ("FastTsit5(isolate_stages=F)", make(FastTsit5(isolate_stages=False)), y0)]
+
+    compile_s, out, best = {}, {}, {}
+    for name, fn, y in cases:
+        t = time.perf_counter()
+        r = jax.block_until_ready(fn(y))
+        compile_s[name] = time.perf_counter() - t  # includes the first run
+        out[name] = r
+    for _ in range(a.repeats):
+        for name, fn, y in cases:
+            t = time.perf_counter()
+            jax.block_until_ready(fn(y))
+            best[name] = min(best.get(name, np.inf), time.perf_counter() - t)
+
+    ref = float(out["diffrax.Tsit5"][0][-1])
+    print(f"cycle model, 1500 rpm, fixed rail 1500 bar, {a.revolutions} rev = {t1 * 1e3:.1f} ms simulated; "
+          f"PID rtol=atol=1e-6; {jax.devices()[0].platform}, best of {a.repeats}")
+    hdr = f"{'solver':29s} {'acc/rej':>12s} {'us/step':>8s} {'s per sim s':>11s} {'compile s':>9s} " \
+          f"{'delivered g':>14s} {'rel. dev.':>9s} result"
+    print(hdr)
+    print("-" * len(hdr))
+    for name, _, _ in cases:
+        ys, acc, rej, res = out[name]
+        n = int(acc) + int(rej)
+        m = float(ys[-1])
+        first = compile_s[name] - best[name] if name != "diffrax.Tsit5 y0(1+2^-52)" else float("nan")
+        print(f"{name:29s} {int(acc):>6d}/{int(rej):<5d} {best[name] / n * 1e6:8.1f} {best[name] / t1:11.1f} "
+              f"{first:9.1f} {m:14.9f} {abs(m - ref) / abs(ref):9.1e} {int(res)}")
+    print(f"speed-up FastTsit5 vs diffrax.Tsit5 (wall per simulated s): "
+          f"{best['diffrax.Tsit5'] / best['FastTsit5']:.2f}x")
+
+
+if __name__ == "__main__":
+    main()
