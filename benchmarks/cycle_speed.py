@@ -9,8 +9,9 @@ the record but nothing asserts them (the machines are shared and noisy).
 Cases
 1. one operating point, 1500 rpm, 50 % IMV area, rail fixed at 1500 bar (thesis Figs 2.5, 3.2-3.5);
 2. the 41-point batch: the 31 training rows of shared/data/stationary_points_train.csv (rail fixed
-   at the measured pressure) plus 10 synthetic rows inside the same envelope, on one device and
-   sharded over the host's devices (``XLA_FLAGS=--xla_force_host_platform_device_count``);
+   at the measured pressure) plus 10 synthetic rows inside the same envelope, with the points
+   vectorized (``vmap``) or mapped (``lax.map``), on one device and sharded over the host's
+   devices (``XLA_FLAGS=--xla_force_host_platform_device_count``);
 3. compile time of the one-point solve in a fresh process with an empty persistent compilation
    cache (cold) and again with the cache filled (warm).
 """
@@ -131,9 +132,9 @@ def run(quick: bool = False) -> dict:
         rows = rows[:4]
     n = len(rows)
     brevs = 2
-    for n_dev in sorted({1, jax.local_device_count()}):
+    for mode, n_dev in [(m, d) for m in ("map", "vmap") for d in sorted({1, jax.local_device_count()})]:
         def fb():
-            fn = sim._compiled_batch(brevs, int(brevs * 360 / 2.0) + 1, True, cr.SolverOptions(), n_dev)
+            fn = sim._compiled_batch(brevs, int(brevs * 360 / 2.0) + 1, True, cr.SolverOptions(), n_dev, mode)
             r = fn(ps.params, ops)
             jax.block_until_ready(r)
             return r
@@ -141,7 +142,7 @@ def run(quick: bool = False) -> dict:
         wall_b = _timed(fb, 1)
         r = fb()
         sim_total = float(np.sum(brevs * 2 * np.pi / np.asarray(ops.speed)))
-        out["cases"].append({"case": f"cycle model, {n}-point batch, {n_dev} device(s)", "wall_s": wall_b,
+        out["cases"].append({"case": f"cycle model, {n}-point batch, {mode}, {n_dev} device(s)", "wall_s": wall_b,
                              "simulated_s": sim_total, "wall_per_sim_s": wall_b / sim_total,
                              "steps_max": int(np.max(r[2])), "steps_mean": float(np.mean(r[2]))})
 
