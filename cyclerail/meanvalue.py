@@ -65,11 +65,13 @@ controller and the input row times as ``step_ts``.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import functools
 import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import diffrax
 import equinox as eqx
@@ -81,11 +83,12 @@ import numpy as np
 from cyclerail import cycle
 from cyclerail.cycle import BAR, GRAM, MM
 from cyclerail.inputs import InputSchedule, constant_schedule, read_inputs_csv
-from cyclerail.kernels import hpv, icv, imv, injector, leakage, ocv, smooth
+from cyclerail.kernels import contact, hpv, icv, imv, injector, leakage, lowpressure, mdv, ocv, orifice, smooth
 from cyclerail.operating import OperatingPoint
 
 __all__ = [
-    "MeanValueOptions", "LinearLeakage", "MeanValueResult", "simulate_mean_value", "simulate_mean_value_batch",
+    "MeanValueOptions", "LinearLeakage", "MeanValueResult", "simulate_mean_value", "simulate_mean_value_batch", "solve",
+    "Rodas3", "system_flows",
     "hpp_mean_flows", "mean_plunger_leakage", "geometric_flow", "icv_limit_flow", "ocv_opening_pressure",
     "evaluate", "vector_field", "initial_state", "stored_masses", "fit_linear_leakage",
     "add_mean_value_args", "run_mean_value", "plot_mean_value",
@@ -93,7 +96,6 @@ __all__ = [
 
 ICV_ONE_WAY_WIDTH_PA = 1e3  # positive-part width of the one-way ICV pressure difference (0.01 bar)
 P_HP_MARGIN_PA = 1e5  # p_hp is kept >= intake pressure + 1 bar (start-up with an empty line)
-RAMP_NEWTON_STEPS = 2  # Newton steps inverting rho(p) on the compression/decompression ramps
 
 CUM_KEYS = ("lpp", "relief", "air_bleed", "imv", "venturi", "icv", "leak", "ocv", "orifice", "injected", "pilot",
             "static_leak", "mdv", "hpv")
@@ -143,6 +145,9 @@ class MeanValueOptions:
     - ``solver``: ``"kvaerno5"`` (default), ``"kvaerno4"``, ``"kvaerno3"``, or explicit
       ``"tsit5"`` (stability-bound on this stiff system: for comparison only)
     - ``rtol``, ``atol`` (solver units bar, g), ``dt0`` (s), ``max_steps``
+    - ``checkpoints``: reverse-mode only — diffrax ``RecursiveCheckpointAdjoint(checkpoints)``;
+      None (default) = recursive checkpointing with memory ~log(max_steps); ``= max_steps`` stores
+      every step (no recomputation: ~15 % less compile time, memory ∝ max_steps; for short runs)
     """
 
     leakage: str = "physical"
@@ -150,13 +155,14 @@ class MeanValueOptions:
     hpv_ball: str = "static"
     inlet_min_width: float = 2e-3
     quad_points: int = 8
-    solver: str = "kvaerno5"
+    solver: str = "rodas3"
     rtol: float = 1e-6
     atol: float = 1e-6
     pcoeff: float = 0.3
     icoeff: float = 0.4
     dt0: float = 1e-4
     max_steps: int = 500_000
+    checkpoints: int | None = None
 
     def __post_init__(self):
         from cyclerail.parameters import ParameterError
@@ -172,12 +178,122 @@ class MeanValueOptions:
         if self.solver not in _SOLVERS:
             raise ParameterError(f"solver: one of {sorted(_SOLVERS)}, got {self.solver!r}")
 
-    def make_solver(self):
+    def make_solver(self, dynamic: tuple = ()):
+        if self.solver == "rodas3":
+            return Rodas3(dynamic=tuple(dynamic))
         return _SOLVERS[self.solver]()
 
 
-_SOLVERS = {"kvaerno5": diffrax.Kvaerno5, "kvaerno4": diffrax.Kvaerno4, "kvaerno3": diffrax.Kvaerno3,
-            "tsit5": diffrax.Tsit5}
+class Rodas3(diffrax.AbstractAdaptiveSolver):
+    """Rodas3: 4-stage, order-3, L-stable, stiffly accurate Rosenbrock method with an order-2
+    embedded error estimate (Sandu et al. 1997, the KPP coefficient set), for small stiff ODEs.
+
+    Why (measured): the mean-value ODE is small (≈ 20 states) and stiff, so the cost is per step,
+    not per state; a Rosenbrock step is one Jacobian (forward mode, only over the ``dynamic``
+    state indices: the cumulative-flow states do not feed back, their Jacobian columns are exactly
+    0), one LU of ``I/(hγ) − J`` and three right-hand sides — no Newton iterations, nothing to fail
+    to converge, and far less to compile than diffrax's ESDIRK + root-finder stack (see the
+    module docstring). Non-autonomous terms are included (``∂f/∂t`` by forward mode), so the
+    order holds on input ramps. Dense output: cubic Hermite from ``f(t0, y0)``, ``f(t1, y1)``.
+
+    Stage equations (KPP form): ``(I/(hγ) − J) K_i = f(t + α_i h, y + Σ_j a_ij K_j) +
+    Σ_j (c_ij/h) K_j + γ_i h f_t``; ``y1 = y + Σ m_i K_i``, error ``= Σ e_i K_i`` (= K_4).
+    Works on a flat (1-D) state. Checked by its convergence order in the tests.
+    """
+
+    dynamic: tuple = ()  # indices of the states the right-hand side depends on (empty: all)
+    bound: float = 1e6  # |dynamic states| are clipped to this inside the stages (solver units)
+    term_structure: ClassVar = diffrax.AbstractTerm
+    interpolation_cls: ClassVar = diffrax.ThirdOrderHermitePolynomialInterpolation
+
+    gamma: ClassVar[float] = 0.5
+    a: ClassVar[tuple] = ((), (0.0,), (2.0, 0.0), (2.0, 0.0, 1.0))
+    c: ClassVar[tuple] = ((), (4.0,), (1.0, -1.0), (1.0, -1.0, -8.0 / 3.0))
+    alpha: ClassVar[tuple] = (0.0, 0.0, 1.0, 1.0)
+    gammas: ClassVar[tuple] = (0.5, 1.5, 0.0, 0.0)
+    m: ClassVar[tuple] = (2.0, 0.0, 1.0, 1.0)
+    e: ClassVar[tuple] = (0.0, 0.0, 0.0, 1.0)
+    new_f: ClassVar[tuple] = (True, False, True, True)  # stage 2 reuses f0 (a_21 = 0, alpha_2 = 0)
+
+    def order(self, terms):
+        return 3
+
+    def init(self, terms, t0, t1, y0, args):
+        return None
+
+    def func(self, terms, t0, y0, args):
+        return terms.vf(t0, y0, args)
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        h = t1 - t0
+        f = lambda t, y: terms.vf(t, y, args)  # noqa: E731
+        n, dtype = y0.shape[0], y0.dtype
+        idx = jnp.arange(n) if not self.dynamic else jnp.asarray(self.dynamic)
+        nd = idx.shape[0]
+        nb = nd + 2
+        # forward-difference steps for df/dt and the Jacobian columns df/dy[idx] (exactly 0
+        # columns elsewhere: the rhs does not depend on the other states)
+        eps = jnp.sqrt(jnp.finfo(dtype).eps)
+        dt_ = jnp.minimum(eps * jnp.maximum(jnp.abs(t0), 1.0), 0.5 * h)
+        dt_ = (t0 + dt_) - t0
+        dy = eps * jnp.maximum(jnp.abs(y0[idx]), 1.0)
+        dy = (y0[idx] + dy) - y0[idx]
+        fd_t = jnp.concatenate([jnp.stack([t0, t0 + dt_]), jnp.full((nd,), t0)])
+        fd_y = jnp.tile(y0[None, :], (nb, 1)).at[jnp.arange(2, nb), idx].add(dy)
+        # one right-hand-side evaluation per phase of a scan (the rhs is traced ONCE per step):
+        # phases 0 … nb-1 the forward-difference points (f0, t-step, y-steps), then the LU of
+        # I/(hγ) − J and the stages 1, 2 (which reuse f0: a_2j = 0, alpha_2 = 0); phases nb, nb+1:
+        # stages 3, 4 (alpha = 1: at t1); phase nb+2: f(t1, y1) for the dense output.
+        a_rows = jnp.array([list(self.a[2]) + [0.0, 0.0], list(self.a[3]) + [0.0], list(self.m)], dtype=dtype)
+        c_rows = jnp.array([list(self.c[2]) + [0.0, 0.0], list(self.c[3]) + [0.0], [0.0] * 4], dtype=dtype)
+        g_rows = jnp.array([self.gammas[2], self.gammas[3], 0.0], dtype=dtype)
+        eye = jnp.eye(n, dtype=dtype)
+
+        def phase(carry, k):
+            fbuf, ks, f_t, lu, piv, f1 = carry
+            j = jnp.clip(k - nb, 0, 2)
+            is_fd = k < nb
+            t_k = jnp.where(is_fd, fd_t[jnp.minimum(k, nb - 1)], t1)
+            y_k = jnp.where(is_fd, fd_y[jnp.minimum(k, nb - 1)], y0 + a_rows[j] @ ks)
+            # keep the rhs inside a box of finite states: a far too long trial step (e.g. over the
+            # unstable, self-holding MDV latch, h·γ·λ ≈ 1) can put stage states anywhere; the step
+            # is rejected by its error estimate anyway, and the box keeps inf/NaN out of its
+            # (discarded) values, which would otherwise poison reverse-mode gradients (0·inf).
+            y_k = y_k.at[idx].set(jnp.clip(y_k[idx], -self.bound, self.bound))
+            f_k = f(t_k, y_k)
+            fbuf = jnp.where(((jnp.arange(nb) == k) & is_fd)[:, None], f_k[None, :], fbuf)
+
+            def factor(_):
+                f0_ = fbuf[0]
+                ft_ = (fbuf[1] - f0_) / dt_
+                jac = jnp.zeros((n, n), dtype=dtype).at[:, idx].set(((fbuf[2:] - f0_[None, :]) / dy[:, None]).T)
+                lu_, piv_ = jax.scipy.linalg.lu_factor(eye / (h * self.gamma) - jac)
+                k0 = jax.scipy.linalg.lu_solve((lu_, piv_), f0_ + (self.gammas[0] * h) * ft_)
+                k1 = jax.scipy.linalg.lu_solve((lu_, piv_), f0_ + (self.c[1][0] / h) * k0 + (self.gammas[1] * h) * ft_)
+                return jnp.stack([k0, k1, ks[2], ks[3]]), ft_, lu_, piv_
+
+            ks, f_t, lu, piv = jax.lax.cond(k == nb - 1, factor, lambda _: (ks, f_t, lu, piv), None)
+            k_new = jax.scipy.linalg.lu_solve((lu, piv), f_k + (c_rows[j] @ ks) / h + (g_rows[j] * h) * f_t)
+            write = (~is_fd) & (j < 2)
+            ks = jnp.where(((jnp.arange(4) == j + 2) & write)[:, None], k_new[None, :], ks)
+            f1 = jnp.where(k == nb + 2, f_k, f1)
+            return (fbuf, ks, f_t, lu, piv, f1), None
+
+        z = jnp.zeros((n,), dtype=dtype)
+        # (identity LU before the factorization phase: the masked early solves stay finite, so no
+        # NaN reaches the gradient through the `where`s)
+        carry0 = (jnp.zeros((nb, n), dtype=dtype), jnp.zeros((4, n), dtype=dtype), z, eye,
+                  jnp.arange(n, dtype=jnp.int32), z)
+        (fbuf, ks, _, _, _, f1), _ = jax.lax.scan(phase, carry0, jnp.arange(nb + 3))
+        f0 = fbuf[0]
+        y1 = y0 + jnp.asarray(self.m, dtype=dtype) @ ks
+        y_err = jnp.asarray(self.e, dtype=dtype) @ ks
+        dense_info = dict(y0=y0, y1=y1, k0=h * f0, k1=h * f1)
+        return y1, y_err, dense_info, None, diffrax.RESULTS.successful
+
+
+_SOLVERS = {"rodas3": Rodas3, "kvaerno5": diffrax.Kvaerno5, "kvaerno4": diffrax.Kvaerno4,
+            "kvaerno3": diffrax.Kvaerno3, "tsit5": diffrax.Tsit5}
 
 
 class LinearLeakage(eqx.Module):
@@ -187,17 +303,19 @@ class LinearLeakage(eqx.Module):
     pressure, the HPP outlet). The thesis fitted them to its App. C data but does not publish
     them. Defaults: "to be fitted" — representative values from a least-squares fit of (2.42) to
     the physical cycle-average leakage (:func:`mean_plunger_leakage`) of ``xpi_default`` at 45
-    steady points over the measured envelope (500–2300 rpm, 0.85–1.67 A, 1000–2200 bar, fixed
-    rail; see :func:`fit_linear_leakage`). A pytree: differentiable, fittable.
+    steady points over the measured envelope ({500, 900, 1300, 1700, 2300} rpm × {0.85, 1.25,
+    1.67} A × {1000, 1600, 2200} bar, fixed rail, :func:`fit_linear_leakage`); the fit leaves a
+    relative RMS error of 25 % against the physical average (the thesis reports ≈ 20 % against its
+    data). A pytree: differentiable, fittable.
 
     Why not in the parameter schema: they are a property of the thesis' regression, not of the
     hardware — the physical default needs none — and belong with the data they are fitted to.
     """
 
-    a1_g_s_per_A: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(0.0))
-    a2_g_s_per_rpm: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(0.0))
-    a3_g_s_per_bar: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(0.0))
-    a4_g_s: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(0.0))
+    a1_g_s_per_A: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(-1.012))
+    a2_g_s_per_rpm: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(-3.602e-4))
+    a3_g_s_per_bar: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(9.356e-4))
+    a4_g_s: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(1.110))
 
     def flow(self, current_A, speed_rpm, p_outlet_Pa):
         """Leakage (kg/s) from IMV current (A), speed (rpm), HPP outlet pressure (Pa): thesis (2.42)."""
@@ -263,14 +381,6 @@ def icv_limit_flow(params, p_gallery, p_vapor, rho_lp, mu_lp):
     return 0.5 * S.n_plungers * one
 
 
-def _gauss(a, b, n):
-    x, w = _GL[n]
-    x = jnp.asarray(x)
-    w = jnp.asarray(w)
-    half = 0.5 * (b - a)
-    return a + half * (x + 1.0), half * w
-
-
 def mean_plunger_leakage(params, speed, T0, p_hp, p_in, m_stroke, rho_lp, mu_lp, quad_points: int = 8,
                          return_trace: bool = False):
     """Cycle-average plunger leakage of the whole pump (kg/s): thesis (2.33)–(2.41) averaged.
@@ -289,8 +399,9 @@ def mean_plunger_leakage(params, speed, T0, p_hp, p_in, m_stroke, rho_lp, mu_lp,
        the isentrope to ``p_hp`` (at ``V = m_b/ρ_hp``);
     4. discharge at ``p_hp`` to TDC.
 
-    On the ramps the pressure solves ``ρ(p) = m/V`` (linear guess + ``RAMP_NEWTON_STEPS`` Newton
-    steps on the fluid's isentropic density, explicit: no root finder in the right-hand side).
+    On the ramps the pressure solves ``ρ(p) = m/V`` on the fluid's isentrope, approximated by the
+    quadratic ``p(ρ)`` through the ends and the mid-pressure point (explicit, no root finder in the
+    right-hand side; within ~0.3 % of the exact inverse in pressure, tested).
     Each of the 5 pieces is integrated by ``quad_points``-point Gauss–Legendre in φ (its ends move
     with the state, so the quadrature follows the kinks). Mass is not reduced by the leakage
     itself (second order). Plungers are identical: the result is ``n_plungers ×`` one plunger.
@@ -329,31 +440,31 @@ def mean_plunger_leakage(params, speed, T0, p_hp, p_in, m_stroke, rho_lp, mu_lp,
     phi_fill = 2.0 * jnp.pi - jnp.arccos(u_of_volume(v_fill))
     phi_open = 2.0 * jnp.pi - jnp.arccos(u_of_volume(v_open))
 
-    def ramp_pressure(rho_target):
-        s = (rho_target - rho_in) / (rho_hp - rho_in)
-        p = p_in + jnp.clip(s, 0.0, 1.0) * (p_hp - p_in)
-        for _ in range(RAMP_NEWTON_STEPS):
-            r, dr = jax.jvp(lambda q: fl.compressed_density(q, T0), (p,), (jnp.ones_like(p),))
-            p = jnp.clip(p - (r - rho_target) / dr, p_in, p_hp)
-        return p
+    # isentrope p(ρ) on the ramps: quadratic through (ρ_in, p_in), (ρ_mid, p_mid), (ρ_hp, p_hp)
+    p_mid = 0.5 * (p_in + p_hp)
+    rho_mid = fl.compressed_density(p_mid, T0)
 
+    def ramp_pressure(rho):
+        r = jnp.clip(rho, rho_in, rho_hp)
+        l0 = (r - rho_mid) * (r - rho_hp) / ((rho_in - rho_mid) * (rho_in - rho_hp))
+        l1 = (r - rho_in) * (r - rho_hp) / ((rho_mid - rho_in) * (rho_mid - rho_hp))
+        l2 = (r - rho_in) * (r - rho_mid) / ((rho_hp - rho_in) * (rho_hp - rho_mid))
+        return l0 * p_in + l1 * p_mid + l2 * p_hp
+
+    # the 5 pieces as one vector of Gauss nodes: [a, b] per piece, ramp mass (0 for flat pieces)
     n = quad_points
-    pieces = [(0.0, phi_dec, "ramp", m_c), (phi_dec, jnp.pi, p_in, None), (jnp.pi, phi_fill, p_in, None),
-              (phi_fill, phi_open, "ramp", m_b), (phi_open, 2.0 * jnp.pi, p_hp, None)]
-    phis, wts, pcs = [], [], []
-    for a, b, pres, mass in pieces:
-        phi, w = _gauss(a, b, n)
-        x = 0.5 * h * (1.0 + jnp.cos(phi))
-        if isinstance(pres, str):
-            vol = v_c + a_pl * (h - x)
-            pc = ramp_pressure(mass / vol)
-        else:
-            pc = jnp.full((n,), 1.0) * pres
-        phis.append(phi)
-        wts.append(w)
-        pcs.append(pc)
-    phi, w, pc = jnp.concatenate(phis), jnp.concatenate(wts), jnp.concatenate(pcs)
+    gx, gw = (jnp.asarray(v) for v in _GL[n])
+    lo = jnp.stack([jnp.zeros(()), phi_dec, jnp.full((), jnp.pi), phi_fill, phi_open])
+    hi = jnp.stack([phi_dec, jnp.full((), jnp.pi), phi_fill, phi_open, jnp.full((), 2.0 * jnp.pi)])
+    half = 0.5 * (hi - lo)
+    phi = (lo[:, None] + half[:, None] * (gx[None, :] + 1.0)).reshape(-1)
+    w = (half[:, None] * gw[None, :]).reshape(-1)
+    is_ramp = jnp.repeat(jnp.array([True, False, False, True, False]), n)
+    flat_p = jnp.repeat(jnp.stack([p_in, p_in, p_in, p_in, p_hp]), n)
+    ramp_m = jnp.repeat(jnp.stack([m_c, m_c, m_b, m_b, m_b]), n)
     x = 0.5 * h * (1.0 + jnp.cos(phi))
+    vol = v_c + a_pl * (h - x)
+    pc = jnp.where(is_ramp, ramp_pressure(ramp_m / vol), flat_p)
     v_up = -0.5 * h * jnp.sin(phi) * omega_lobe
     rho_c = fl.compressed_density(pc, T0)
     T_c = T0 + fl.temperature_rise(pc)
@@ -370,11 +481,12 @@ def mean_plunger_leakage(params, speed, T0, p_hp, p_in, m_stroke, rho_lp, mu_lp,
 
 
 def hpp_mean_flows(params, op: OperatingPoint, p_lp2, p_line, c: dict, opts: "MeanValueOptions",
-                   lin: LinearLeakage | None = None) -> dict:
+                   lin: LinearLeakage | None = None, linear=None) -> dict:
     """Time-averaged HPP flows (kg/s) and pressures (Pa) at gallery pressure ``p_lp2`` and line
     pressure ``p_line``: thesis (2.29), (2.31)–(2.32), ICV limit, leakage (see module docstring).
 
-    ``c`` = :func:`cyclerail.cycle.precompute` ``(params, op)``. Returns a dict with ``p_open,
+    ``c`` = :func:`cyclerail.cycle.precompute` ``(params, op)``; ``linear``: None (use
+    ``opts.leakage``), a bool, or a traced 0/1 switch for the linear fit (2.42). Returns a dict with ``p_open,
     p_hp, rho_hp, m_geometric, m_icv_limit, m_icv`` (inlet), ``geometric_share`` (0…1: 1 where
     the geometric flow limits), ``p_intake, m_leak, m_target`` (= inlet − leakage).
     """
@@ -390,12 +502,17 @@ def hpp_mean_flows(params, op: OperatingPoint, p_lp2, p_line, c: dict, opts: "Me
     m_in = smooth.smooth_min(m_geo, m_lim, width)
     share = jax.nn.sigmoid((m_lim - m_geo) / width)  # d m_in / d m_geo
     p_in = pv + share * (p_lp2 - pv)
-    if opts.leakage == "physical":
-        strokes = op.speed / (2.0 * jnp.pi) * P.structure.lobes_per_plunger * P.structure.n_plungers
-        m_leak = mean_plunger_leakage(P, op.speed, T0, p_hp, p_in, m_in / strokes, rho_lp, mu_lp, opts.quad_points)
-    else:
-        lin = LinearLeakage() if lin is None else lin
-        m_leak = lin.flow(op.imv_current, op.speed * 60.0 / (2.0 * jnp.pi), p_line)
+    if linear is None:
+        linear = opts.leakage == "linear"
+    lin = LinearLeakage() if lin is None else lin
+    strokes = op.speed / (2.0 * jnp.pi) * P.structure.lobes_per_plunger * P.structure.n_plungers
+    physical = lambda: mean_plunger_leakage(P, op.speed, T0, p_hp, p_in, m_in / strokes, rho_lp, mu_lp,  # noqa: E731
+                                            opts.quad_points)
+    linear_fit = lambda: lin.flow(op.imv_current, op.speed * 60.0 / (2.0 * jnp.pi), p_line)  # noqa: E731
+    if isinstance(linear, bool):
+        m_leak = linear_fit() if linear else physical()
+    else:  # traced switch (one compilation serves both options)
+        m_leak = jnp.where(linear > 0.5, linear_fit(), physical())
     return dict(p_open=p_open, p_hp=p_hp, rho_hp=rho_hp, m_geometric=m_geo, m_icv_limit=m_lim, m_icv=m_in,
                 geometric_share=share, p_intake=p_in, m_leak=m_leak, m_target=m_in - m_leak)
 
@@ -403,26 +520,117 @@ def hpp_mean_flows(params, op: OperatingPoint, p_lp2, p_line, c: dict, opts: "Me
 # --------------------------------------------------------------------------------------------
 # the system
 # --------------------------------------------------------------------------------------------
-def _cycle_state(y, params):
-    """A cycle-model state carrying the mean-value pressures (plunger/valve entries are dummies)."""
-    n = params.structure.n_plungers
-    z = jnp.zeros((n,))
-    f = jnp.zeros(())
-    return dict(plunger_x=jnp.full((n,), 0.5) * params.hpp.stroke / MM, plunger_v=z, icv_x=z, icv_v=z, ocv_x=z,
-                ocv_v=z, chamber_q=jnp.full((n,), 1.0) * y["p_lp2"], p_lp1=y["p_lp1"], p_lp2=y["p_lp2"],
-                p_line=y["p_line"], p_rail=y["p_rail"], mdv_latch=y["mdv_latch"], hpv_i=y.get("hpv_i", f),
-                hpv_x=y.get("hpv_x", f), hpv_v=y.get("hpv_v", f))
+def _constants(params, op: OperatingPoint) -> dict:
+    """The subset of :func:`cyclerail.cycle.precompute` the mean-value model needs, computed the same way.
+
+    (Not the whole ``precompute``: its chamber and cam constants would only be traced and dropped,
+    and the mean-value right-hand side is compiled inside an implicit solver where trace size is
+    compile time.) ``tests/test_meanvalue.py`` checks these against ``cycle.precompute``.
+    """
+    P, fl = params, params.fluid
+    T0 = op.fuel_temperature
+    p_tank = P.environment.tank_pressure
+    return dict(
+        rho_lp=fl.density(p_tank, T0), mu_lp=fl.viscosity(p_tank, T0), beta_lp=fl.bulk_modulus(p_tank, T0),
+        p_vapor=fl.vapor_pressure(T0), a_imv=cycle.imv_effective_area(P, op),
+        a_orifice=0.25 * jnp.pi * P.orifice.diameter**2,
+        injection_gate=smooth.smoothstep01(op.injection_time / cycle.ET_GATE_S),
+    )
 
 
-def evaluate(t, y, params, sched: InputSchedule, fixed_rail: bool, opts: MeanValueOptions,
-             lin: LinearLeakage | None = None) -> dict:
-    """All physical quantities (SI) of the mean-value model at time ``t`` and state ``y``."""
+def system_flows(params, op: OperatingPoint, c: dict, p_lp1, p_lp2, p_line, p_rail, mdv_latch, hpv_i, hpv_x, hpv_v,
+                 hpv_ball: str = "dynamic") -> dict:
+    """LP system, line → rail orifice, MDV and HPV flows (SI): the cycle model's assembly
+    (:func:`cyclerail.cycle.evaluate`, same kernels, same arguments, same smoothing widths), for
+    pressures (Pa) that are states of the mean-value model.
+
+    Kept identical to ``cycle.evaluate`` line by line (a test compares every flow at random
+    states); the assembler may move this block into ``cycle.py`` and call it from both models.
+    ``hpv_ball="static"`` replaces the ball dynamics by :func:`kernels.hpv.static_mass_flow`.
+    """
+    P, S, fl = params, params.structure, params.fluid
+    env = P.environment
+    T0 = op.fuel_temperature
+    omega = op.speed
+    p_tank = env.tank_pressure
+    rho_lp, mu_lp = c["rho_lp"], c["mu_lp"]
+    rho_line, beta_line = fl.density(p_line, T0), fl.bulk_modulus(p_line, T0)
+    rho_rail, beta_rail = fl.density(p_rail, T0), fl.bulk_modulus(p_rail, T0)
+
+    # ---- low-pressure system (thesis 2.5), as cycle.evaluate
+    lp, rv = P.lpp, P.relief
+    omega_lpp = omega * lp.speed_ratio
+
+    def lpp_and_relief(p_in):
+        m_pump = lowpressure.gear_pump_flow(omega_lpp, lp.displacement, rho_lp, p_lp1 - p_in,
+                                            lp.gear_clearance, mu_lp, lp.constant_leak)
+        m_rel = lowpressure.relief_valve_flow(p_lp1, p_in, rv.inlet_area, rv.outlet_area, rv.preload,
+                                              rv.spring_rate, rv.lift_max, rv.seat_diameter, rv.cd,
+                                              rho_lp, 1e-6)
+        return m_pump, m_rel
+
+    m_pump0, m_rel0 = lpp_and_relief(p_tank)
+    p_lpp_in = lowpressure.filter_outlet_pressure(p_tank, m_pump0 - m_rel0, lp.filter_effective_area, rho_lp)
+    m_lpp, m_relief = lpp_and_relief(p_lpp_in)
+    m_air = lowpressure.fixed_orifice_flow(P.air_bleed.cd, P.air_bleed.diameter, rho_lp, p_lp1, p_tank)
+    m_imv = orifice.mass_flow(1.0, c["a_imv"], rho_lp, p_lp1, p_lp2, dp_width=cycle.LP_DP_WIDTH_PA)
+    m_vent = lowpressure.venturi_suction_flow(P.venturi.cd, P.venturi.diameter, rho_lp, p_lp2, p_tank)
+
+    # ---- fuel line -> rail orifice
+    fwd_r = p_line >= p_rail
+    m_orifice = orifice.mass_flow(P.orifice.cd, c["a_orifice"], jnp.where(fwd_r, rho_line, rho_rail), p_line, p_rail,
+                                  dp_width=cycle.HP_DP_WIDTH_PA)
+
+    # ---- MDV (thesis 1.1.1)
+    if S.mdv_enabled:
+        md = P.mdv
+        dlatch = mdv.latch_rate(mdv_latch, p_rail, md.trigger_pressure, cycle.MDV_LATCH_RATE, cycle.MDV_TRIGGER_WIDTH_PA)
+        m_mdv = mdv.dump_flow(mdv_latch, p_rail, p_tank, md.limp_home_pressure, md.max_area, md.regulation_band,
+                              md.cd, rho_rail)
+    else:
+        dlatch, m_mdv = jnp.zeros(()), jnp.zeros(())
+
+    # ---- HPV (paper (9)-(14)), optional
+    z = jnp.zeros(())
+    if S.hpv_enabled:
+        hv = P.hpv
+        di_h = imv.coil_current_rate(hpv_i, op.hpv_voltage, hv.resistance, hv.inductance)
+        if hpv_ball == "static":
+            m_hpv = hpv.static_mass_flow(p_rail, p_tank, hpv_i, rho_rail, hv.spring_rate, hv.preload,
+                                         hv.force_constant, hv.active_area, hv.cq, hv.seat_semi_angle, hv.ball_diameter)
+            a_h = v_h = z
+        else:
+            k_s = hv.seat_contact_stiffness
+            v_h = hpv_v
+            a_h = hpv.ball_acceleration(hpv_x, hpv_v, p_rail, p_tank, hpv_i, hv.mass, hv.spring_rate, hv.preload,
+                                        hv.friction, hv.force_constant, hv.active_area, hv.cq, hv.seat_semi_angle,
+                                        hv.ball_diameter, k_s, hv.seat_contact_penetration,
+                                        seat_damping=0.7 * contact.critical_damping(k_s, hv.mass))
+            m_hpv = hpv.mass_flow(hpv_x, p_rail, p_tank, rho_rail, hv.cq, hv.seat_semi_angle, hv.ball_diameter)
+    else:
+        di_h = a_h = v_h = m_hpv = z
+    return dict(p_lp1=p_lp1, p_lp2=p_lp2, p_line=p_line, p_rail=p_rail, p_lpp_in=p_lpp_in, rho_lp=rho_lp,
+                rho_line=rho_line, beta_line=beta_line, rho_rail=rho_rail, beta_rail=beta_rail, m_lpp=m_lpp,
+                m_relief=m_relief, m_air_bleed=m_air, m_imv=m_imv, m_venturi=m_vent, m_orifice=m_orifice,
+                m_mdv=m_mdv, m_hpv=m_hpv, imv_area=c["a_imv"], dlatch=dlatch, di_hpv=di_h, a_hpv=a_h, v_hpv=v_h)
+
+
+def evaluate(t, y, params, sched: InputSchedule, fixed_rail, opts: MeanValueOptions,
+             lin: LinearLeakage | None = None, linear=None) -> dict:
+    """All physical quantities (SI) of the mean-value model at time ``t`` and state ``y``.
+
+    ``fixed_rail``: bool or a traced 0/1 switch (rail pressure = ``op.rail_pressure``);
+    ``linear``: leakage switch, see :func:`hpp_mean_flows`.
+    """
     P, S = params, params.structure
     op = sched.at(t)
-    c = cycle.precompute(P, op)
-    e = cycle.evaluate(t, _cycle_state(y, P), P, op, fixed_rail, c)
-    p_lp2, p_line, p_rail = e["p_lp2"], e["p_line"], e["p_rail"]
-    hp = hpp_mean_flows(P, op, p_lp2, p_line, c, opts, lin)
+    c = _constants(P, op)
+    f = jnp.zeros(())
+    p_rail = jnp.where(jnp.asarray(fixed_rail) > 0.5, op.rail_pressure, y["p_rail"] * BAR)
+    e = system_flows(P, op, c, y["p_lp1"] * BAR, y["p_lp2"] * BAR, y["p_line"] * BAR, p_rail, y["mdv_latch"],
+                     y.get("hpv_i", f), y.get("hpv_x", f) * MM, y.get("hpv_v", f), opts.hpv_ball)
+    p_lp2, p_line = e["p_lp2"], e["p_line"]
+    hp = hpp_mean_flows(P, op, p_lp2, p_line, c, opts, lin, linear)
     m_ocv = y["pump_flow"] * GRAM if opts.pump_lag_s is not None else hp["m_target"]
 
     inj, env = P.injector, P.environment
@@ -433,30 +641,25 @@ def evaluate(t, y, params, sched: InputSchedule, fixed_rail: bool, opts: MeanVal
         inj.nozzle_effective_area, inj.delay_open, inj.delay_close, inj.ramp_open, inj.ramp_close,
         inj.pilot_effective_area, inj.pilot_close_delay, inj.pilot_ramp, inj.static_leakage_coefficient)
     gate = c["injection_gate"]
-
-    if S.hpv_enabled and opts.hpv_ball == "static":
-        hv = P.hpv
-        m_hpv = hpv.static_mass_flow(p_rail, env.tank_pressure, y["hpv_i"], e["rho_rail"], hv.spring_rate, hv.preload,
-                                     hv.force_constant, hv.active_area, hv.cq, hv.seat_semi_angle, hv.ball_diameter)
-    else:
-        m_hpv = e["m_hpv"]
-
-    out = {k: e[k] for k in ("p_lp1", "p_lp2", "p_line", "p_rail", "p_lpp_in", "rho_lp", "rho_line", "beta_line",
-                             "rho_rail", "beta_rail", "m_lpp", "m_relief", "m_air_bleed", "m_imv", "m_venturi",
-                             "m_orifice", "m_mdv", "imv_area", "dlatch", "di_hpv", "a_hpv", "v_hpv")}
+    out = dict(e)
     out.update(hp)
     out.update(m_ocv=m_ocv, m_injected=gate * fl_inj.injected, m_pilot=gate * fl_inj.pilot,
-               m_static_leak=fl_inj.leakage, m_hpv=m_hpv, beta_lp=c["beta_lp"], p_vapor=c["p_vapor"],
+               m_static_leak=fl_inj.leakage, beta_lp=c["beta_lp"], p_vapor=c["p_vapor"],
                speed_rpm=rpm, imv_current=op.imv_current, injection_time=op.injection_time,
                fuel_temperature=op.fuel_temperature, mdv_latch=y["mdv_latch"])
     return out
 
 
 def vector_field(t, y, args):
-    """``dy/dt`` (solver units per second). ``args = (params, sched, lin, fixed_rail, opts)``."""
-    params, sched, lin, fixed_rail, opts = args
+    """``dy/dt`` (solver units per second).
+
+    ``args = (params, sched, lin, fixed_rail, opts[, linear])``; ``fixed_rail`` and ``linear`` may be
+    traced 0/1 switches.
+    """
+    params, sched, lin, fixed_rail, opts = args[:5]
+    linear = args[5] if len(args) > 5 else None
     P, S = params, params.structure
-    e = evaluate(t, y, params, sched, fixed_rail, opts, lin)
+    e = evaluate(t, y, params, sched, fixed_rail, opts, lin, linear)
     k_lp = e["beta_lp"] / e["rho_lp"]
     m_lp1 = e["m_lpp"] - e["m_relief"] - e["m_air_bleed"] - e["m_imv"]
     m_lp2 = e["m_imv"] - e["m_venturi"] - e["m_icv"]
@@ -466,7 +669,8 @@ def vector_field(t, y, args):
         p_lp1=k_lp / P.lp_volumes.before_imv_volume * m_lp1 / BAR,
         p_lp2=k_lp / P.lp_volumes.after_imv_volume * m_lp2 / BAR,
         p_line=e["beta_line"] / (e["rho_line"] * P.line.volume) * m_line / BAR,
-        p_rail=(jnp.zeros(()) if fixed_rail else e["beta_rail"] / (e["rho_rail"] * cycle.rail_volume(P)) * m_rail / BAR),
+        p_rail=(1.0 - jnp.asarray(fixed_rail, dtype=jnp.float64))
+        * e["beta_rail"] / (e["rho_rail"] * cycle.rail_volume(P)) * m_rail / BAR,
         mdv_latch=e["dlatch"] if S.mdv_enabled else jnp.zeros(()),
     )
     if S.hpv_enabled:
@@ -480,8 +684,8 @@ def vector_field(t, y, args):
     return d
 
 
-def initial_state(params, sched: InputSchedule, fixed_rail: bool, opts: MeanValueOptions,
-                  lin: LinearLeakage | None = None, rail_pressure=None) -> dict:
+def initial_state(params, sched: InputSchedule, fixed_rail, opts: MeanValueOptions,
+                  lin: LinearLeakage | None = None, rail_pressure=None, linear=None) -> dict:
     """Start of a run (solver units): LP1 at the relief valve's cracking pressure, LP2 half-way to
     tank (as the cycle model), line and rail at ``rail_pressure`` (Pa; default the first row's
     ``rail_pressure``), MDV armed, HPV coil at rest, pump lag state at its equilibrium."""
@@ -500,7 +704,7 @@ def initial_state(params, sched: InputSchedule, fixed_rail: bool, opts: MeanValu
     if opts.pump_lag_s is not None:
         y["pump_flow"] = f
         opts0 = MeanValueOptions(**{**opts.__dict__, "pump_lag_s": None})
-        y["pump_flow"] = evaluate(sched.time[0], y, P, sched, fixed_rail, opts0, lin)["m_target"] / GRAM
+        y["pump_flow"] = evaluate(sched.time[0], y, P, sched, fixed_rail, opts0, lin, linear)["m_target"] / GRAM
     y["cum"] = {k: f for k in CUM_KEYS}
     return y
 
@@ -512,7 +716,7 @@ def stored_masses(y, params, sched: InputSchedule, opts: MeanValueOptions, t=Non
     P = params
     t = sched.time[0] if t is None else t
     op = sched.at(t)
-    c = cycle.precompute(P, op)
+    c = _constants(P, op)
     p_tank = P.environment.tank_pressure
     lp = lambda p, v: c["rho_lp"] * v * (1.0 + (p - p_tank) / c["beta_lp"])  # noqa: E731
     T0 = op.fuel_temperature
@@ -529,41 +733,96 @@ def stored_masses(y, params, sched: InputSchedule, opts: MeanValueOptions, t=Non
 # driver
 # --------------------------------------------------------------------------------------------
 def _flat_field(t, yflat, args):
-    params, sched, lin, fixed_rail, opts, unravel = args
-    d = vector_field(t, unravel(yflat), (params, sched, lin, fixed_rail, opts))
+    params, sched, lin, sw, opts, unravel = args
+    d = vector_field(t, unravel(yflat), (params, sched, lin, sw["fixed_rail"], opts, sw["linear"]))
     return jax.flatten_util.ravel_pytree(d)[0]
 
 
 def _save_fn(t, yflat, args):
-    params, sched, lin, fixed_rail, opts, unravel = args
+    params, sched, lin, sw, opts, unravel = args
     y = unravel(yflat)
-    e = evaluate(t, y, params, sched, fixed_rail, opts, lin)
+    e = evaluate(t, y, params, sched, sw["fixed_rail"], opts, lin, sw["linear"])
     out = {name: e[key] for name, (key, _, _) in TRACES.items()}
     out["cum"] = y["cum"]
     out["state"] = {k: v for k, v in y.items() if k != "cum"}
     return out
 
 
-def _solve_one(params, sched, lin, rail0, *, n_save: int, fixed_rail: bool, opts: MeanValueOptions):
-    t0, t1 = sched.time[0], sched.time[-1]
+def _dynamic_indices(ytree) -> tuple:
+    """Positions (in the raveled state) of the states the right-hand side depends on: all but ``cum``."""
+    out, pos = [], 0
+    for path, leaf in jax.tree_util.tree_flatten_with_path(ytree)[0]:
+        size = int(np.prod(np.shape(leaf)))
+        if getattr(path[0], "key", None) != "cum":
+            out.extend(range(pos, pos + size))
+        pos += size
+    return tuple(out)
+
+
+def _solve_one(params, sched, lin, rail0, sw, *, n_save: int, opts: MeanValueOptions):
+    """One solve. ``sched`` may be padded with rows after ``sw["t1"]`` (the end of the run);
+    ``sw``: dynamic switches ``fixed_rail``, ``linear`` (0/1) and the end time ``t1``."""
+    t0, t1 = sched.time[0], sw["t1"]
     ts = t0 + jnp.linspace(0.0, 1.0, n_save) * (t1 - t0)
-    y0, unravel = jax.flatten_util.ravel_pytree(initial_state(params, sched, fixed_rail, opts, lin, rail0))
+    y0tree = initial_state(params, sched, sw["fixed_rail"], opts, lin, rail0, sw["linear"])
+    y0, unravel = jax.flatten_util.ravel_pytree(y0tree)
     ctrl = diffrax.PIDController(rtol=opts.rtol, atol=opts.atol, pcoeff=opts.pcoeff, icoeff=opts.icoeff)
     ctrl = diffrax.ClipStepSizeController(ctrl, step_ts=sched.time)
-    args = (params, sched, lin, fixed_rail, opts, unravel)
+    args = (params, sched, lin, sw, opts, unravel)
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(_flat_field), opts.make_solver(), t0=t0, t1=t1, dt0=opts.dt0, y0=y0, args=args,
-        saveat=diffrax.SaveAt(ts=ts, fn=_save_fn), stepsize_controller=ctrl, max_steps=opts.max_steps, throw=False,
+        diffrax.ODETerm(_flat_field), opts.make_solver(_dynamic_indices(y0tree)), t0=t0, t1=t1, dt0=opts.dt0, y0=y0,
+        args=args, saveat=diffrax.SaveAt(ts=ts), stepsize_controller=ctrl, max_steps=opts.max_steps, throw=False,
+        adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=opts.checkpoints),
     )
-    return sol.ys, sol.result._value, sol.stats["num_accepted_steps"], sol.stats["num_rejected_steps"]
+    # traces from the saved states: one vmapped evaluation outside the integration loop (traced once)
+    ys = jax.vmap(lambda t, y: _save_fn(t, y, args))(ts, sol.ys)
+    return ys, sol.result._value, sol.stats["num_accepted_steps"], sol.stats["num_rejected_steps"]
+
+
+def _compile_key(opts: MeanValueOptions) -> MeanValueOptions:
+    """Options that change the compiled program (the leakage choice is a traced switch)."""
+    return dataclasses.replace(opts, leakage="physical")
 
 
 @functools.lru_cache(maxsize=32)
-def _compiled(n_save: int, fixed_rail: bool, opts: MeanValueOptions, batched: bool):
-    f = functools.partial(_solve_one, n_save=n_save, fixed_rail=fixed_rail, opts=opts)
+def _compiled(n_save: int, opts: MeanValueOptions, batched: bool):
+    f = functools.partial(_solve_one, n_save=n_save, opts=opts)
     if batched:
-        f = jax.vmap(f, in_axes=(None, 0, None, 0))
+        f = jax.vmap(f, in_axes=(None, 0, None, 0, 0))
     return jax.jit(f)
+
+
+def _bucket_rows(n: int) -> int:
+    """Padded row count (compilations are shared between schedules of the same bucket)."""
+    return max(8, 1 << (max(n, 2) - 1).bit_length())
+
+
+def _pad(sched: InputSchedule, n_rows: int) -> InputSchedule:
+    """Append rows 1 s apart after the last one, repeating its values (never reached by the run)."""
+    k = n_rows - sched.n_rows
+    if k <= 0:
+        return sched
+    last = sched.time[..., -1:]
+    extra = last + jnp.arange(1, k + 1, dtype=jnp.float64)
+    rep = lambda v: jnp.concatenate([v, jnp.repeat(v[..., -1:], k, axis=-1)], axis=-1)  # noqa: E731
+    return InputSchedule(time=jnp.concatenate([sched.time, extra], axis=-1), imv_by_area=sched.imv_by_area,
+                         **{f: rep(getattr(sched, f)) for f in ("speed", "imv_current", "imv_area_fraction",
+                                                                "injection_time", "fuel_temperature",
+                                                                "rail_pressure", "hpv_voltage")})
+
+
+def _switches(sched, fixed_rail, linear, batch=None):
+    """Dynamic switches: ``fixed_rail`` and ``linear`` are bools or (per point) sequences of bools."""
+    f = lambda v: jnp.asarray(np.asarray(v, dtype=float))  # noqa: E731
+    sw = dict(fixed_rail=f(fixed_rail), linear=f(linear), t1=sched.time[..., -1])
+    if batch is not None:
+        sw["fixed_rail"] = jnp.broadcast_to(sw["fixed_rail"], (batch,))
+        sw["linear"] = jnp.broadcast_to(sw["linear"], (batch,))
+    return sw
+
+
+_LEAKAGE_RECORD = {"physical": "physical: cycle-average of the plunger leakage, thesis (2.33)-(2.41)",
+                   "linear": "linear fit, thesis (2.42)"}
 
 
 @dataclass
@@ -590,7 +849,7 @@ class MeanValueResult:
     stats: dict
     points: list[str]
     params_name: str
-    fixed_rail: bool
+    fixed_rail: bool | list
     averaging_start_s: float | np.ndarray
     meta: dict = field(default_factory=dict)
     model: str = "mean-value"
@@ -606,8 +865,10 @@ class MeanValueResult:
         sel = lambda d: {k: (sel(v) if isinstance(v, dict) else np.asarray(v)[i]) for k, v in d.items()}  # noqa: E731
         return MeanValueResult(self.time_s[i], sel(self.traces), self.units, sel(self.means), sel(self.final),
                                sel(self.summary), sel(self.cum), sel(self.state), sel(self.stats), [self.points[i]],
-                               self.params_name, self.fixed_rail, float(np.asarray(self.averaging_start_s)[i]),
-                               dict(self.meta))
+                               self.params_name,
+                               self.fixed_rail[i] if isinstance(self.fixed_rail, list) else self.fixed_rail,
+                               float(np.asarray(self.averaging_start_s)[i]),
+                               {k: (v[i] if isinstance(v, list) else v) for k, v in self.meta.items()})
 
     def summary_row(self) -> dict:
         """Flat dict of the summary and means (one point)."""
@@ -727,9 +988,7 @@ def _build(ys, codes, nacc, nrej, sched, name, fixed_rail, opts, lin, points, ba
         i0 = int(np.clip(np.searchsorted(time_s, a0 - 1e-12), 0, n_save - 2))
         means, final, summary = _summarize(ys, time_s, i0, fixed_rail)
         avg = float(time_s[i0])
-    meta = {"leakage_model": ("physical: cycle-average of the plunger leakage, thesis (2.33)-(2.41)"
-                              if opts.leakage == "physical" else "linear fit, thesis (2.42)"),
-            "options": {k: v for k, v in opts.__dict__.items()}}
+    meta = {"leakage_model": _LEAKAGE_RECORD[opts.leakage], "options": {k: v for k, v in opts.__dict__.items()}}
     if opts.leakage == "linear":
         meta["linear_leakage"] = (lin or LinearLeakage()).as_dict()
     return MeanValueResult(
@@ -791,9 +1050,11 @@ def simulate_mean_value(params, inputs, duration_s: float | None = None, *, fixe
     sched = _as_schedule(inputs, duration_s)
     ns = _n_save(sched, n_save, save_dt_s)
     rail0 = None if rail_pressure_bar is None else jnp.asarray(rail_pressure_bar * BAR)
-    fn = _compiled(ns, bool(fixed_rail), options, False)
+    fn = _compiled(ns, _compile_key(options), False)
     lin = linear_leakage if linear_leakage is not None else LinearLeakage()
-    ys, code, nacc, nrej = fn(p, sched, lin, rail0 if rail0 is not None else sched.rail_pressure[0])
+    sw = _switches(sched, bool(fixed_rail), options.leakage == "linear")
+    ys, code, nacc, nrej = fn(p, _pad(sched, _bucket_rows(sched.n_rows)), lin,
+                              rail0 if rail0 is not None else sched.rail_pressure[0], sw)
     points = [sched.describe() if sched.n_rows > 2 or isinstance(inputs, (str, Path)) else _describe_op(sched)]
     _check(code, points, ys)
     res = _build(ys, code, nacc, nrej, sched, name, bool(fixed_rail), options, lin, points, False, averaging_start_s)
@@ -801,21 +1062,42 @@ def simulate_mean_value(params, inputs, duration_s: float | None = None, *, fixe
     return res
 
 
+def solve(params, sched: InputSchedule, *, n_save: int, fixed_rail: bool = False, leakage: str | None = None,
+          rail_pressure=None, options: MeanValueOptions = MeanValueOptions(),
+          linear_leakage: LinearLeakage | None = None):
+    """Differentiable core of one run: ``(saved, result_code)`` — jit/grad/vmap-able in ``params``,
+    ``sched`` and ``linear_leakage`` (``n_save``, the switches and ``options`` are static Python values).
+
+    ``saved`` has every trace of :data:`TRACES` in SI on the ``n_save``-point time grid, ``cum``
+    (g) and ``state`` (solver units). ``rail_pressure``: initial line/rail pressure (Pa; default
+    the first row's). Example: ``jax.grad(lambda P: solve(P, s, n_save=2)[0]["p_rail"][-1])``.
+    """
+    lin = LinearLeakage() if linear_leakage is None else linear_leakage
+    sw = _switches(sched, bool(fixed_rail), (leakage or options.leakage) == "linear")
+    sw["linear"] = (leakage or options.leakage) == "linear"  # static here: only the chosen leakage is traced
+    rail0 = sched.rail_pressure[0] if rail_pressure is None else jnp.asarray(rail_pressure, dtype=jnp.float64)
+    ys, code, _, _ = _solve_one(params, _pad(sched, _bucket_rows(sched.n_rows)), lin, rail0, sw, n_save=n_save,
+                                opts=_compile_key(options))
+    return ys, code
+
+
 def _describe_op(sched, i=None):
     s = sched if i is None else jax.tree.map(lambda a: a[i], sched)
     return s.first().describe() + f", {float(s.time[-1] - s.time[0]):g} s"
 
 
-def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *, fixed_rail: bool = False,
+def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *, fixed_rail=False,
                               options: MeanValueOptions = MeanValueOptions(),
                               linear_leakage: LinearLeakage | None = None, rail_pressure_bar=None,
                               n_save: int | None = None, save_dt_s: float | None = None,
-                              averaging_start_s: float | None = None) -> MeanValueResult:
+                              averaging_start_s: float | None = None, leakage=None) -> MeanValueResult:
     """A batch of runs in one ``vmap``-ed, jit-compiled solve (leading axis of ``inputs``).
 
     ``inputs``: a batched OperatingPoint (``operating.stack`` / ``read_points_csv``; each held for
     ``duration_s``) or a batched InputSchedule (``inputs.stack_schedules``: same number of rows).
-    ``rail_pressure_bar``: None, a scalar or one value per point. Other arguments as
+    ``rail_pressure_bar``: None, a scalar or one value per point. ``fixed_rail`` (bool) and
+    ``leakage`` (None = ``options.leakage``, ``"physical"``/``"linear"``) may also be given per
+    point: they are traced switches, one compilation serves every mix. Other arguments as
     :func:`simulate_mean_value`.
     """
     p, name = _as_params(params)
@@ -827,11 +1109,23 @@ def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *
     rail0 = (sched.rail_pressure[:, 0] if rail_pressure_bar is None
              else jnp.broadcast_to(jnp.asarray(rail_pressure_bar, dtype=jnp.float64) * BAR, (nb,)))
     lin = linear_leakage if linear_leakage is not None else LinearLeakage()
-    fn = _compiled(ns, bool(fixed_rail), options, True)
-    ys, code, nacc, nrej = fn(p, sched, lin, rail0)
+    fn = _compiled(ns, _compile_key(options), True)
+    from cyclerail.parameters import ParameterError
+
+    leak = [options.leakage] * nb if leakage is None else ([leakage] * nb if isinstance(leakage, str) else list(leakage))
+    fixed = [bool(fixed_rail)] * nb if np.ndim(fixed_rail) == 0 else [bool(v) for v in fixed_rail]
+    if len(leak) != nb or len(fixed) != nb or any(k not in _LEAKAGE_RECORD for k in leak):
+        raise ParameterError(f"leakage / fixed_rail: one value per point ({nb}); leakage in {sorted(_LEAKAGE_RECORD)}")
+    sw = _switches(sched, fixed, [k == "linear" for k in leak], batch=nb)
+    ys, code, nacc, nrej = fn(p, _pad(sched, _bucket_rows(sched.n_rows)), lin, rail0, sw)
     points = [(_describe_op(sched, i) if sched.n_rows == 2 else sched.describe(i)) for i in range(nb)]
     _check(code, points, ys)
-    return _build(ys, code, nacc, nrej, sched, name, bool(fixed_rail), options, lin, points, True, averaging_start_s)
+    res = _build(ys, code, nacc, nrej, sched, name, fixed if np.ndim(fixed_rail) else bool(fixed_rail), options, lin,
+                 points, True, averaging_start_s)
+    res.meta["leakage_model"] = [_LEAKAGE_RECORD[k] for k in leak]
+    if "linear" in leak:
+        res.meta["linear_leakage"] = lin.as_dict()
+    return res
 
 
 # --------------------------------------------------------------------------------------------
