@@ -242,8 +242,10 @@ class CycleResult:
         return pd.DataFrame(self.trace_columns())
 
     def to_json(self) -> dict:
+        summary = ([self.point(i).summary_row() for i in range(len(self.points))] if self.batched
+                   else self.summary_row())
         return {"points": self.points, "params": self.params_name, "fixed_rail": self.fixed_rail,
-                "warmup_revolutions": self.warmup_revolutions, "summary": self.summary_row(),
+                "warmup_revolutions": self.warmup_revolutions, "summary": summary,
                 "stats": {k: np.asarray(v).tolist() for k, v in self.stats.items()}, **self.meta}
 
     def plot(self, out_dir: str | Path) -> list[Path]:

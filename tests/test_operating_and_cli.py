@@ -115,3 +115,22 @@ def test_console_script_runs_simulate(tmp_path):
     r = subprocess.run([sys.executable, "-m", "cyclerail", "simulate", "--speed-rpm", "99999", "--out", str(out)],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "speed_rpm" in r.stderr
+
+
+def test_cli_simulate_points_table(tmp_path, capsys):
+    """`cyclerail simulate --points FILE.csv`: one summary row per point, extra columns pass through."""
+    pts = tmp_path / "pts.csv"
+    pts.write_text("case,imv_area_percent,engine_speed_rpm,rail_pressure_bar\n7,30,1500,1500\n8,70,1800,1400\n")
+    out = tmp_path / "table"
+    assert cli.main(["simulate", "--points", str(pts), "--revolutions", "2", "--warmup-revolutions", "0",
+                     "--save-step-deg", "5", "--out", str(out)]) == 0
+    assert "2/2 points" in capsys.readouterr().out
+    import csv
+
+    rows = list(csv.DictReader(open(out / "summary.csv")))
+    assert [r["case"] for r in rows] == ["7", "8"] and all(r["status"] == "converged" for r in rows)
+    assert float(rows[1]["mean_hpp_delivered_g_s"]) > float(rows[0]["mean_hpp_delivered_g_s"]) > 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert len(summary["summary"]) == 2
+    header = (out / "traces.csv").open().readline()
+    assert header.startswith("point,crank_angle_deg")
