@@ -203,7 +203,7 @@ def singles(ps):
     return [cr.simulate(ps, op, **BATCH_KW) for op in _batch_points()]
 
 
-@pytest.mark.parametrize("mode", ["map", "vmap"])
+@pytest.mark.parametrize("mode", ["map", pytest.param("vmap", marks=pytest.mark.slow)])
 def test_batch_agrees_with_separate_runs_and_compiles_once(ps, singles, mode):
     """8 points in one batched, sharded call = 8 separate runs, to the solver tolerance.
 
