@@ -154,6 +154,40 @@ def precompute(params, op) -> dict:
     )
 
 
+def low_pressure_flows(params, c: dict, omega, p_lp1, p_lp2) -> dict:
+    """Flows of the low-pressure system (kg/s), thesis 2.5, shared by the cycle and mean-value models.
+
+    Gear LPP (2.7)–(2.8) behind the suction filter (cross-coupling restriction: its outlet
+    pressure from the flow, with one fixed-point pass on that flow — the filter drop is a small
+    fraction of the pump head), massless relief valve (2.9) from the LPP outlet back to its inlet,
+    air bleed to tank, the IMV as an orifice with the effective area ``c["a_imv"]`` and the venturi
+    from the HPP gallery to tank; constant fluid properties ``c["rho_lp"]``, ``c["mu_lp"]``.
+    """
+    P = params
+    p_tank = P.environment.tank_pressure
+    rho_lp, mu_lp = c["rho_lp"], c["mu_lp"]
+    lp, rv = P.lpp, P.relief
+    omega_lpp = omega * lp.speed_ratio
+
+    def lpp_and_relief(p_in):
+        m_pump = lowpressure.gear_pump_flow(omega_lpp, lp.displacement, rho_lp, p_lp1 - p_in,
+                                            lp.gear_clearance, mu_lp, lp.constant_leak)
+        m_rel = lowpressure.relief_valve_flow(p_lp1, p_in, rv.inlet_area, rv.outlet_area, rv.preload,
+                                              rv.spring_rate, rv.lift_max, rv.seat_diameter, rv.cd,
+                                              rho_lp, 1e-6)
+        return m_pump, m_rel
+
+    m_pump0, m_rel0 = lpp_and_relief(p_tank)
+    p_lpp_in = lowpressure.filter_outlet_pressure(p_tank, m_pump0 - m_rel0, lp.filter_effective_area, rho_lp)
+    m_lpp, m_relief = lpp_and_relief(p_lpp_in)
+    return dict(
+        p_lpp_in=p_lpp_in, m_lpp=m_lpp, m_relief=m_relief,
+        m_air_bleed=lowpressure.fixed_orifice_flow(P.air_bleed.cd, P.air_bleed.diameter, rho_lp, p_lp1, p_tank),
+        m_imv=orifice.mass_flow(1.0, c["a_imv"], rho_lp, p_lp1, p_lp2, dp_width=LP_DP_WIDTH_PA),
+        m_venturi=lowpressure.venturi_suction_flow(P.venturi.cd, P.venturi.diameter, rho_lp, p_lp2, p_tank),
+    )
+
+
 def evaluate(t, y, params, op, fixed_rail: bool, c: dict | None = None):
     """All physical quantities (SI) of the system at time ``t`` and state ``y``.
 
@@ -234,25 +268,10 @@ def evaluate(t, y, params, op, fixed_rail: bool, c: dict | None = None):
     f_plunger = f_cam - (p_c - p_cb) * a_pl
 
     # ---- low-pressure system (thesis 2.5)
-    lp, rv = P.lpp, P.relief
-    omega_lpp = omega * lp.speed_ratio
-
-    def lpp_and_relief(p_in):
-        m_pump = lowpressure.gear_pump_flow(omega_lpp, lp.displacement, rho_lp, p_lp1 - p_in,
-                                            lp.gear_clearance, mu_lp, lp.constant_leak)
-        m_rel = lowpressure.relief_valve_flow(p_lp1, p_in, rv.inlet_area, rv.outlet_area, rv.preload,
-                                              rv.spring_rate, rv.lift_max, rv.seat_diameter, rv.cd,
-                                              rho_lp, 1e-6)
-        return m_pump, m_rel
-
-    # suction filter: cross-coupling restriction (thesis 2.5), one fixed-point pass on its flow
-    m_pump0, m_rel0 = lpp_and_relief(p_tank)
-    p_lpp_in = lowpressure.filter_outlet_pressure(p_tank, m_pump0 - m_rel0, lp.filter_effective_area, rho_lp)
-    m_lpp, m_relief = lpp_and_relief(p_lpp_in)
-    m_air = lowpressure.fixed_orifice_flow(P.air_bleed.cd, P.air_bleed.diameter, rho_lp, p_lp1, p_tank)
-    a_imv = c["a_imv"]
-    m_imv = orifice.mass_flow(1.0, a_imv, rho_lp, p_lp1, p_lp2, dp_width=LP_DP_WIDTH_PA)
-    m_vent = lowpressure.venturi_suction_flow(P.venturi.cd, P.venturi.diameter, rho_lp, p_lp2, p_tank)
+    lpf = low_pressure_flows(P, c, omega, p_lp1, p_lp2)
+    m_lpp, m_relief, m_air, m_imv, m_vent = (lpf[k] for k in ("m_lpp", "m_relief", "m_air_bleed", "m_imv",
+                                                             "m_venturi"))
+    p_lpp_in, a_imv = lpf["p_lpp_in"], c["a_imv"]
 
     # ---- fuel line -> rail orifice
     a_or = c["a_orifice"]
