@@ -269,16 +269,19 @@ def read_inputs_csv(path: str | Path, fuel_temperature_C: float = 40.0, rail_pre
 # --------------------------------------------------------------------------------------------
 # the synthetic 20-minute drive-like cycle
 # --------------------------------------------------------------------------------------------
-# (speed rpm, IMV current A, injection time ms): operating combinations of the measured stationary
-# points (thesis App. C, shared/data/stationary_points_train.csv, rounded), i.e. combinations the
-# real system held at 1000-2200 bar. Ordered by load for each speed.
+# (speed rpm -> [(IMV current A, injection time ms), ...]): the measured stationary points at
+# 1500 bar rail pressure (thesis App. C, shared/data/stationary_points_train.csv), ordered by load.
+# One rail level on purpose: the real system held each of these combinations at 1500 bar, so a
+# blend of them asks an open-loop model for ~1500 bar throughout (no swings between the 1000 and
+# 2200 bar rows of the table).
 _ANCHORS = {
-    500: [(1.61, 0.11), (1.55, 0.44), (1.45, 1.92), (1.25, 4.98)],
-    700: [(1.61, 0.12), (1.55, 0.49), (1.45, 1.76), (1.25, 4.66), (1.15, 5.72)],
-    1200: [(1.67, 0.18), (1.61, 0.41), (1.45, 1.05), (1.35, 2.06), (1.25, 2.96), (1.15, 4.17), (0.95, 6.05),
-           (0.85, 8.0)],
-    1900: [(1.67, 0.35), (1.55, 0.53), (1.45, 0.85), (1.35, 1.22), (1.05, 3.46), (0.95, 4.32), (0.85, 5.28)],
-    2300: [(1.67, 0.22), (1.55, 0.52), (1.45, 0.77), (1.35, 1.02), (1.15, 2.09), (1.05, 2.79), (0.85, 4.31)],
+    500: [(1.450, 1.923), (1.250, 4.976)],
+    700: [(1.450, 1.759), (1.250, 4.660), (1.150, 5.718)],
+    1200: [(1.610, 0.410), (1.450, 1.046), (1.350, 2.064), (1.250, 2.956), (1.150, 4.166), (0.950, 6.053)],
+    1900: [(1.670, 0.351), (1.550, 0.532), (1.450, 0.852), (1.350, 1.215), (1.050, 3.456), (0.950, 4.318),
+           (0.850, 5.283)],
+    2300: [(1.670, 0.217), (1.550, 0.523), (1.450, 0.766), (1.350, 1.019), (1.150, 2.094), (1.050, 2.789),
+           (0.850, 4.308)],
 }
 _SPEEDS = np.array(sorted(_ANCHORS))
 
@@ -307,9 +310,9 @@ def drive_cycle_20min_rows(duration_s: float = 1200.0, seed: int = 4, fuel_tempe
     overrun (fuel cut to a minimum injection, IMV nearly closed), steps and ramps.
 
     Deterministic (``numpy.random.default_rng(seed)``). Every row lies inside the measured envelope
-    (500–2300 rpm, 0.85–1.67 A, 0.11–8.0 ms); each (speed, current, injection time) is a blend of
-    measured combinations (``_ANCHORS``) so the open-loop rail pressure stays in the range the real
-    system held. Segments: holds of 4–40 s, ramps of 1–12 s, and steps (0.2 s ramps). Returns a
+    (500–2300 rpm, 0.85–1.67 A, 0.2–6.1 ms); each (speed, current, injection time) is a blend of
+    the measured combinations at 1500 bar (``_ANCHORS``), so a model calibrated to those points is
+    asked for ~1500 bar throughout (open loop: the rail is not regulated). Segments: holds of 4–40 s, ramps of 1–12 s, and steps (0.2 s ramps). Returns a
     list of dicts with the CSV columns (values rounded for the file).
     """
     rng = np.random.default_rng(seed)

@@ -7,12 +7,14 @@ reason for it).
 
 What is shared, literally
 -------------------------
-The low-pressure system (LPP, suction filter, relief valve, air bleed, IMV, venturi), the fuel
-line → rail orifice, the static injector leakage, the MDV and the HPV coil/ball are evaluated by
-calling :func:`cyclerail.cycle.evaluate` itself on a cycle-model state assembled from the
-mean-value state (the plunger/valve entries are dummies whose outputs are not used; XLA removes
-them). The constants come from :func:`cyclerail.cycle.precompute`. So the two models cannot drift
-apart in those parts; ``tests/test_meanvalue.py`` checks the flows against ``cycle.evaluate``.
+The low-pressure system (LPP, suction filter, relief valve, air bleed, IMV, venturi) is the cycle
+model's own function :func:`cyclerail.cycle.low_pressure_flows`; the fuel line → rail orifice,
+the MDV and the HPV coil/ball (:func:`system_flows`) call the same kernels with the same
+arguments and smoothing widths as :func:`cyclerail.cycle.evaluate`, and the constants
+(:func:`_constants`) are computed as in :func:`cyclerail.cycle.precompute`;
+``tests/test_meanvalue.py`` checks every one of these flows and constants against
+``cycle.evaluate`` / ``cycle.precompute`` at random states, so the two models cannot drift apart.
+Line and rail use the p,T-dependent fluid, the LP volumes the constant-property law, as there.
 
 The pump, time-averaged (this module)
 -------------------------------------
@@ -55,11 +57,14 @@ State (dict pytree, solver units as in the cycle model: bar, g, A, mm, m/s):
 ``hpv_i`` (A) and, for ``hpv_ball="dynamic"``, ``hpv_x, hpv_v`` (mm, m/s); with a pump lag:
 ``pump_flow`` (g/s); ``cum`` (g): cumulative mass of every flow path.
 
-Numerics (measured on the 2-core development CPU, see ``run_mean_value`` / the report): the MV
-ODE is stiff — the LP volumes behind the choked ICV and the relief valve, and the line behind the
-orifice, have eigenvalues of 1e3–1e6 1/s against input time scales of seconds — so an explicit
-solver is stability-bound; the default is the L-stable ESDIRK ``diffrax.Kvaerno5`` with a PID
-controller and the input row times as ``step_ts``.
+Numerics (measured on the 2-core development CPU): the MV ODE is small (≈ 20 states) and stiff —
+the LP volumes behind the choked ICV and the relief valve, and the line behind the orifice, have
+eigenvalues of 1e3–1e6 1/s against input time scales of seconds — so an explicit solver is
+stability-bound (Tsit5: ~20 000 steps per simulated second). The default solver is
+:class:`Rodas3` (L-stable Rosenbrock, one finite-difference Jacobian and one LU per step, the
+right-hand side traced once per step), with a PID controller and the input row times as
+``step_ts``: ~12 steps per simulated second on the 20-minute drive cycle at rtol 1e-6, about
+1/3 of the compile time of diffrax's Kvaerno5 (ESDIRK + Newton) and ~2× faster at run time.
 """
 
 from __future__ import annotations
@@ -83,7 +88,7 @@ import numpy as np
 from cyclerail import cycle
 from cyclerail.cycle import BAR, GRAM, MM
 from cyclerail.inputs import InputSchedule, constant_schedule, read_inputs_csv
-from cyclerail.kernels import contact, hpv, icv, imv, injector, leakage, lowpressure, mdv, ocv, orifice, smooth
+from cyclerail.kernels import contact, hpv, icv, imv, injector, leakage, mdv, ocv, orifice, smooth
 from cyclerail.operating import OperatingPoint
 
 __all__ = [
@@ -226,7 +231,7 @@ class Rodas3(diffrax.AbstractAdaptiveSolver):
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         h = t1 - t0
-        f = lambda t, y: terms.vf(t, y, args)  # noqa: E731
+        f = jax.checkpoint(lambda t, y: terms.vf(t, y, args))
         n, dtype = y0.shape[0], y0.dtype
         idx = jnp.arange(n) if not self.dynamic else jnp.asarray(self.dynamic)
         nd = idx.shape[0]
@@ -557,24 +562,11 @@ def system_flows(params, op: OperatingPoint, c: dict, p_lp1, p_lp2, p_line, p_ra
     rho_line, beta_line = fl.density(p_line, T0), fl.bulk_modulus(p_line, T0)
     rho_rail, beta_rail = fl.density(p_rail, T0), fl.bulk_modulus(p_rail, T0)
 
-    # ---- low-pressure system (thesis 2.5), as cycle.evaluate
-    lp, rv = P.lpp, P.relief
-    omega_lpp = omega * lp.speed_ratio
-
-    def lpp_and_relief(p_in):
-        m_pump = lowpressure.gear_pump_flow(omega_lpp, lp.displacement, rho_lp, p_lp1 - p_in,
-                                            lp.gear_clearance, mu_lp, lp.constant_leak)
-        m_rel = lowpressure.relief_valve_flow(p_lp1, p_in, rv.inlet_area, rv.outlet_area, rv.preload,
-                                              rv.spring_rate, rv.lift_max, rv.seat_diameter, rv.cd,
-                                              rho_lp, 1e-6)
-        return m_pump, m_rel
-
-    m_pump0, m_rel0 = lpp_and_relief(p_tank)
-    p_lpp_in = lowpressure.filter_outlet_pressure(p_tank, m_pump0 - m_rel0, lp.filter_effective_area, rho_lp)
-    m_lpp, m_relief = lpp_and_relief(p_lpp_in)
-    m_air = lowpressure.fixed_orifice_flow(P.air_bleed.cd, P.air_bleed.diameter, rho_lp, p_lp1, p_tank)
-    m_imv = orifice.mass_flow(1.0, c["a_imv"], rho_lp, p_lp1, p_lp2, dp_width=cycle.LP_DP_WIDTH_PA)
-    m_vent = lowpressure.venturi_suction_flow(P.venturi.cd, P.venturi.diameter, rho_lp, p_lp2, p_tank)
+    # ---- low-pressure system (thesis 2.5): the cycle model's own function
+    lpf = cycle.low_pressure_flows(P, c, omega, p_lp1, p_lp2)
+    m_lpp, m_relief, m_air, m_imv, m_vent = (lpf[k] for k in ("m_lpp", "m_relief", "m_air_bleed", "m_imv",
+                                                             "m_venturi"))
+    p_lpp_in = lpf["p_lpp_in"]
 
     # ---- fuel line -> rail orifice
     fwd_r = p_line >= p_rail
@@ -771,7 +763,8 @@ def _solve_one(params, sched, lin, rail0, sw, *, n_save: int, opts: MeanValueOpt
     args = (params, sched, lin, sw, opts, unravel)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(_flat_field), opts.make_solver(_dynamic_indices(y0tree)), t0=t0, t1=t1, dt0=opts.dt0, y0=y0,
-        args=args, saveat=diffrax.SaveAt(ts=ts), stepsize_controller=ctrl, max_steps=opts.max_steps, throw=False,
+        args=args, saveat=(diffrax.SaveAt(t0=True, t1=True) if n_save == 2 else diffrax.SaveAt(ts=ts)),
+        stepsize_controller=ctrl, max_steps=opts.max_steps, throw=False,
         adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=opts.checkpoints),
     )
     # traces from the saved states: one vmapped evaluation outside the integration loop (traced once)
@@ -946,6 +939,7 @@ def _summarize(ys, time_s, i0, fixed_rail):
         "geometric_limit_share": wm(tr["geometric_share"] > 0.5),
         "final_p_hp_bar": float(tr["p_hp"][-1] / BAR),
         "mdv_tripped": float(np.max(tr["mdv_latch"]) > 0.5),
+        "mdv_trip_time_s": float(t[np.argmax(tr["mdv_latch"] > 0.5)]) if np.max(tr["mdv_latch"]) > 0.5 else float("nan"),
     }
     return means, final, summary
 
@@ -1042,12 +1036,15 @@ def simulate_mean_value(params, inputs, duration_s: float | None = None, *, fixe
         options: :class:`MeanValueOptions` (static); linear_leakage: (2.42) coefficients.
         rail_pressure_bar: initial line/rail pressure (bar); default the first row's rail pressure.
         n_save / save_dt_s: saved time grid (default ≤ 2001 points over the run).
-        averaging_start_s: start of the window of ``means`` (default: second half of a run).
+        averaging_start_s: start of the window of ``means`` (default: the second half of a
+            constant-point run, the whole run for time-varying inputs).
     Returns:
         :class:`MeanValueResult`. Raises :class:`SimulationError` if the solve fails.
     """
     p, name = _as_params(params)
     sched = _as_schedule(inputs, duration_s)
+    if averaging_start_s is None and not isinstance(inputs, OperatingPoint):
+        averaging_start_s = float(sched.time[0])  # time-varying inputs: mean over the whole run
     ns = _n_save(sched, n_save, save_dt_s)
     rail0 = None if rail_pressure_bar is None else jnp.asarray(rail_pressure_bar * BAR)
     fn = _compiled(ns, _compile_key(options), False)
@@ -1348,6 +1345,9 @@ def _print(res: MeanValueResult) -> None:
     print(f"  rail pressure mean/min/max {s['mean_p_rail_bar']:.1f}/{s['min_p_rail_bar']:.1f}/{s['max_p_rail_bar']:.1f} bar, "
           f"before/after IMV {s['mean_p_lp1_bar']:.2f}/{s['mean_p_lp2_bar']:.2f} bar, "
           f"geometric limit {100 * s['geometric_limit_share']:.0f} % of the time")
+    if s["mdv_tripped"]:
+        print(f"  WARNING: the MDV tripped at t = {s['mdv_trip_time_s']:.3g} s (rail above "
+              f"structure/mdv trigger pressure): the rail is in limp-home mode from then on")
 
 
 def write_summary_json(res: MeanValueResult, path: Path, extra: dict | None = None) -> Path:
