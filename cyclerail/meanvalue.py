@@ -63,8 +63,9 @@ eigenvalues of 1e3–1e6 1/s against input time scales of seconds — so an expl
 stability-bound (Tsit5: ~20 000 steps per simulated second). The default solver is
 :class:`Rodas3` (L-stable Rosenbrock, one finite-difference Jacobian and one LU per step, the
 right-hand side traced once per step), with a PID controller and the input row times as
-``step_ts``: ~12 steps per simulated second on the 20-minute drive cycle at rtol 1e-6, about
-1/3 of the compile time of diffrax's Kvaerno5 (ESDIRK + Newton) and ~2× faster at run time.
+``step_ts``: 8–12 steps per simulated second on the 20-minute drive cycle at rtol 1e-6; compile
+~6 s, the 20-minute run ~3 s. diffrax's Kvaerno5 (ESDIRK + Newton, same right-hand side) needed
+~30 s to compile and did not finish the 20-minute run in 14 minutes.
 """
 
 from __future__ import annotations
