@@ -19,10 +19,12 @@ def add_simulate_parser(sub) -> None:
         "simulate",
         help="crank-angle simulation of the cycle model (one point or --points FILE.csv)",
         description=(
-            "Simulate the cycle model. Without arguments: 1500 rpm, 50 %% IMV area, rail fixed at "
+            "Simulate the cycle model. Without arguments: 1500 rpm, 50 % IMV area, rail fixed at "
             "1500 bar (the conditions of thesis Figs 2.5 and 3.2-3.5) on the built-in parameter set."
         ),
     )
+    s.add_argument("--model", choices=("cycle", "mean-value"), default="cycle",
+                   help="cycle model (crank-angle resolved, default) or mean-value model")
     s.add_argument("--params", default="xpi_default", help="parameter set name or TOML file")
     s.add_argument("--set", action="append", metavar="KEY=VALUE", help="parameter override, e.g. rail.volume_cm3=40")
     s.add_argument("--speed-rpm", type=float)
@@ -40,6 +42,9 @@ def add_simulate_parser(sub) -> None:
     s.add_argument("--rtol", type=float, default=None, help="solver relative tolerance (default 1e-6)")
     s.add_argument("--out", default="cyclerail-out", help="output directory")
     s.add_argument("--no-plots", action="store_true")
+    from cyclerail.meanvalue import add_mean_value_args
+
+    add_mean_value_args(s)  # --inputs, --duration-s, --save-dt-s (both models), --leakage, --pump-lag-ms
     s.set_defaults(func=cmd_simulate)
 
 
@@ -78,7 +83,39 @@ def cmd_simulate(a) -> int:
               "fixed_rail": fixed, "revolutions": a.revolutions, "warmup_revolutions": a.warmup_revolutions,
               "solver": opts.__dict__}
     t0 = time.perf_counter()
-    if a.points:
+    if a.model == "mean-value":
+        from cyclerail import meanvalue as mv
+
+        res, paths, mv_record = mv.run_mean_value(a, ps, out)
+        record.update(mv_record)
+        record.pop("solver", None)
+        record.pop("revolutions", None)
+        record.pop("warmup_revolutions", None)
+        paths.append(mv.write_summary_json(res, out / "summary.json", {"run": record}))
+        for p in paths:
+            print(f"wrote {p}")
+        print(f"done in {time.perf_counter() - t0:.1f} s (including compilation)")
+        return 0
+    if a.inputs:
+        from cyclerail.cycle_inputs import simulate_cycle_inputs
+        from cyclerail.inputs import read_inputs_csv
+
+        sched = read_inputs_csv(a.inputs, fuel_temperature_C=a.fuel_temperature_C)
+        print(f"cycle model, {sched.describe()} (free rail) ...", flush=True)
+        res = simulate_cycle_inputs(ps, sched, options=opts, save_dt_s=a.save_dt_s or 0.05,
+                                    rail_pressure_bar=a.rail_pressure_bar,
+                                    progress=lambda d, tot: print(f"  {d:.2f}/{tot:.2f} s simulated", flush=True))
+        record["fixed_rail"] = False
+        record["inputs"] = str(a.inputs)
+        paths = [res.to_csv(out / "traces.csv")]
+        if not a.no_plots:
+            paths += res.plot(out)
+        m = res.means
+        print("mean flows over the run (g/s): " + ", ".join(
+            f"{k} {m[k]:.3f}" for k in ("hpp_inlet", "hpp_delivered", "hpp_leakage", "injected", "pilot")))
+        print(f"rail pressure mean/min/max {res.summary['mean_p_rail_bar']:.1f}/{res.summary['min_p_rail_bar']:.1f}/"
+              f"{res.summary['max_p_rail_bar']:.1f} bar")
+    elif a.points:
         ops, rows = operating.read_points_csv(a.points, rail_pressure_bar=a.rail_pressure_bar)
         n = ops.batch_shape[0]
         print(f"simulating {n} operating points from {a.points} ({'fixed' if fixed else 'free'} rail, "

@@ -1,0 +1,55 @@
+"""Cycle model vs mean-value model at thesis App. D points (cyclerail.compare)."""
+
+import json
+
+import numpy as np
+import pytest
+
+import cyclerail as cr
+from cyclerail.compare import DEFAULT_POINTS, QUANTITIES, compare_models, write_comparison
+
+
+@pytest.fixture(scope="module")
+def rows():
+    """Cases 11 and 12 (IMV 80 % and 100 %, 1500 rpm, 1500 bar): the pump, not the IMV, limits
+    the inlet — where both models describe the same physics (the full table is
+    ``cyclerail compare``; the starved cases are discussed in the README)."""
+    ops, all_rows = cr.read_points_csv(DEFAULT_POINTS)
+    idx = [i for i, r in enumerate(all_rows) if r["case"] in ("11", "12")]
+    sub = cr.stack([cr.operating_point(speed_rpm=float(all_rows[i]["engine_speed_rpm"]),
+                                       imv_area_percent=float(all_rows[i]["imv_area_percent"]),
+                                       rail_pressure_bar=float(all_rows[i]["rail_pressure_bar"])) for i in idx])
+    return compare_models(cr.load_params(), (sub, [all_rows[i] for i in idx]), revolutions=4,
+                          warmup_revolutions=2, save_step_deg=5.0)
+
+
+def test_shipped_points_are_the_shared_appendix_d_table():
+    shared = DEFAULT_POINTS.resolve().parents[2].parent / "shared" / "data" / DEFAULT_POINTS.name
+    if not shared.exists():
+        pytest.skip("../shared not present")
+    assert DEFAULT_POINTS.read_text() == shared.read_text()
+
+
+def test_models_agree_within_one_percent_when_the_pump_limits(rows):
+    for r in rows:
+        for q in ("hpp_inlet", "hpp_delivered", "p_before_imv"):
+            assert abs(r[f"{q}_rel_diff"]) <= 0.01, (r["case"], q, r[f"{q}_cycle"], r[f"{q}_mean_value"])
+        # the leakage is the smaller number of the two (~1 g/s): 3 %
+        assert abs(r["hpp_leakage_rel_diff"]) <= 0.03, (r["case"], r["hpp_leakage_cycle"], r["hpp_leakage_mean_value"])
+        # mass bookkeeping of each model: inlet = delivered + leakage over whole cycles
+        assert r["hpp_inlet_cycle"] == pytest.approx(r["hpp_delivered_cycle"] + r["hpp_leakage_cycle"], rel=2e-3)
+        assert r["hpp_inlet_mean_value"] == pytest.approx(r["hpp_delivered_mean_value"] + r["hpp_leakage_mean_value"],
+                                                          rel=1e-6)
+
+
+def test_comparison_files(rows, tmp_path):
+    paths = write_comparison(rows, tmp_path)
+    names = {p.name for p in paths}
+    assert names == {"comparison.csv", "comparison.json", "comparison.md", "comparison.png"}
+    data = json.loads((tmp_path / "comparison.json").read_text())
+    assert [d["case"] for d in data] == ["11", "12"]
+    for q in QUANTITIES:
+        assert np.isfinite(data[0][f"{q}_cycle"]) and np.isfinite(data[0][f"{q}_mean_value"])
+    md = (tmp_path / "comparison.md").read_text()
+    assert md.count("\n") == 4 and "hpp_inlet cycle" in md
+    assert (tmp_path / "comparison.png").stat().st_size > 10_000
