@@ -53,13 +53,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from cyclerail import cycle, operating, parameters
-from cyclerail.solver import FastTsit5
+from cyclerail.solver import FastTsit5, Ros34PW2
 
 
 def build(revolutions: int):
     P = parameters.load().params
     op = operating.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
-    y0, unravel = jax.flatten_util.ravel_pytree(cycle.initial_state(P, op, True))
+    y0_tree = cycle.initial_state(P, op, True)
+    y0, unravel = jax.flatten_util.ravel_pytree(y0_tree)
     C = cycle.precompute(P, op)
     t1 = revolutions * 2 * np.pi / float(op.speed)
 
@@ -69,12 +70,12 @@ def build(revolutions: int):
     def delivered(t, y, args):
         return jnp.sum(unravel(y)["cum"]["ocv"])
 
-    def make(solver):
+    def make(solver, tol=1e-6):
         @jax.jit
         def run(y0):
             sol = diffrax.diffeqsolve(
                 diffrax.ODETerm(f), solver, 0.0, t1, 1e-7, y0,
-                stepsize_controller=diffrax.PIDController(rtol=1e-6, atol=1e-6, pcoeff=0.3, icoeff=0.3),
+                stepsize_controller=diffrax.PIDController(rtol=tol, atol=tol, pcoeff=0.3, icoeff=0.3),
                 saveat=diffrax.SaveAt(ts=jnp.linspace(0.0, t1, 361), fn=delivered),
                 max_steps=200_000 * revolutions, throw=False,
             )
@@ -82,6 +83,7 @@ def build(revolutions: int):
 
         return run
 
+    make.jacobian = cycle.stiff_jacobian(y0_tree)
     return y0, t1, make
 
 
@@ -91,6 +93,8 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--variants", action="store_true",
                     help="also FastTsit5(unroll=False) and FastTsit5(isolate_stages=False)")
+    ap.add_argument("--rosenbrock", action="store_true",
+                    help="also Ros34PW2 with cycle.stiff_jacobian (J every 1 and 4 steps) at rtol=atol=1e-4")
     a = ap.parse_args(argv)
 
     y0, t1, make = build(a.revolutions)
@@ -105,6 +109,9 @@ def main(argv=None):
         cases += [("FastTsit5(unroll=False)", make(FastTsit5(unroll=False)), y0),
                   ("FastTsit5(isolate_stages=F)", make(FastTsit5(isolate_stages=False)), y0)]
 
+    if a.rosenbrock:
+        cases += [("Ros34PW2 1e-4 J/step", make(Ros34PW2(jacobian=make.jacobian), 1e-4), y0),
+                  ("Ros34PW2 1e-4 J/4 steps", make(Ros34PW2(jacobian=make.jacobian, jacobian_every=4), 1e-4), y0)]
     compile_s, out, best = {}, {}, {}
     for name, fn, y in cases:
         t = time.perf_counter()

@@ -410,6 +410,43 @@ def initial_state(params, op, fixed_rail: bool):
     )
 
 
+def flat_state_index(y) -> dict:
+    """Flat positions (numpy int arrays) of every leaf of state ``y`` in ``ravel_pytree(y)``."""
+    leaves, treedef = jax.tree.flatten(y)
+    sizes = [int(np.size(leaf)) for leaf in leaves]
+    starts = np.cumsum([0] + sizes[:-1])
+    return jax.tree.unflatten(treedef, [np.arange(a, a + n).reshape(np.shape(leaf))
+                                        for a, n, leaf in zip(starts, sizes, leaves)])
+
+
+STIFF_BLOCK_STATES = ("chamber_q", "icv_x", "icv_v", "ocv_x", "ocv_v", "plunger_x", "plunger_v")
+STIFF_SHARED_STATES = ("p_lp2", "p_line", "p_lp1")
+
+
+def stiff_jacobian(y):
+    """The Jacobian structure the linearly implicit solver (``solver.Ros34PW2``) keeps.
+
+    Measured on the default point (``benchmarks/solver_compare.py --stiff``; eigen-analysis with
+    ``jax.jacfwd`` of the flat field along a trajectory): the step size of an explicit method is
+    held by (a) each chamber coupled to its open ICV, a real eigenvalue −(1.8–2.8)·10⁶ 1/s during
+    intake = ``G β/(ρ V)`` with the ICV conductance ``G = ṁ/(2Δp)`` ≈ 7e-7 kg/(s·Pa) at
+    ~0.5 bar intake drop, β ≈ 1.5 GPa and V ≈ 1 cm³ — the liquid's compressibility against a
+    wide-open valve, physical, not an artefact of a smoothing width — and (b) the valves and
+    plungers on their seat/stop/cam contacts (5–7·10⁵ rad/s, k/m of the contact stiffness).
+    Both live in the per-plunger block below; the chamber rows also depend on the gallery and
+    line pressures (kept as shared columns: without them the W-method is unstable above
+    h ≈ 1e-5 s). The gallery/line rows' dependence on the plungers (≤ 1.6e5 1/s) can stay
+    explicit (W-method step operator stable up to 1e-4 s, measured).
+    """
+    from cyclerail.solver import BlockJacobian
+
+    ix = flat_state_index(y)
+    n = int(np.size(ix["chamber_q"]))
+    blocks = tuple(tuple(int(np.ravel(ix[name])[k]) for name in STIFF_BLOCK_STATES) for k in range(n))
+    shared = tuple(int(np.ravel(ix[name])[0]) for name in STIFF_SHARED_STATES)
+    return BlockJacobian(blocks=blocks, shared=shared)
+
+
 def stored_masses(y, params, op) -> dict:
     """Fluid mass (kg) held in each control volume for state ``y`` (mass-balance checks).
 

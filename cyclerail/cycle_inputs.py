@@ -115,7 +115,7 @@ def _solve_chunk(params, sched, y0, ta, tb, step_ts, *, n_save: int, opts: Solve
     ts = ta + jnp.linspace(0.0, 1.0, n_save) * (tb - ta)
     saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=_save), diffrax.SubSaveAt(t1=True)])
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(_field), opts.make_solver(), t0=ta, t1=tb, dt0=opts.dt0, y0=y0,
+        diffrax.ODETerm(_field), opts.make_solver(cycle.stiff_jacobian(unravel(y0))), t0=ta, t1=tb, dt0=opts.dt0, y0=y0,
         args=(params, sched, unravel), saveat=saveat,
         stepsize_controller=opts.make_controller(step_ts), max_steps=max_steps, throw=False,
     )

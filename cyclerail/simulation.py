@@ -59,6 +59,7 @@ class SolverOptions:
     max_steps_per_revolution: int = 200_000
     solver: str = "fast_tsit5"
     fixed_step: float | None = None  # seconds; constant steps instead of the adaptive controller
+    jacobian_every: int = 4  # "ros34pw2" only: re-linearise every this many accepted steps
 
     def make_controller(self, step_ts):
         if self.fixed_step is not None:
@@ -66,11 +67,20 @@ class SolverOptions:
         ctrl = diffrax.PIDController(rtol=self.rtol, atol=self.atol, pcoeff=self.pcoeff, icoeff=self.icoeff)
         return diffrax.ClipStepSizeController(ctrl, step_ts=step_ts)
 
-    def make_solver(self):
+    def make_solver(self, jacobian=None):
+        """The diffrax solver; ``jacobian`` (a ``solver.BlockJacobian``) is used by "ros34pw2"."""
         from cyclerail import solver as fast
 
-        return {"tsit5": diffrax.Tsit5, "dopri5": diffrax.Dopri5, "dopri8": diffrax.Dopri8,
-                "fast_tsit5": fast.FastTsit5, "fast_dopri5": fast.FastDopri5}[self.solver]()
+        if self.solver == "ros34pw2":
+            if jacobian is None:
+                raise ValueError("SolverOptions(solver='ros34pw2') needs the Jacobian structure "
+                                 "(cycle.stiff_jacobian)")
+            return fast.Ros34PW2(jacobian=jacobian, jacobian_every=self.jacobian_every)
+        table = {"tsit5": diffrax.Tsit5, "dopri5": diffrax.Dopri5, "dopri8": diffrax.Dopri8,
+                 "fast_tsit5": fast.FastTsit5, "fast_dopri5": fast.FastDopri5}
+        if self.solver not in table:
+            raise ValueError(f"SolverOptions.solver: one of {sorted(table) + ['ros34pw2']}, got {self.solver!r}")
+        return table[self.solver]()
 
 
 # Traces saved on the crank-angle grid: name -> (key in cycle.evaluate, SI->display factor, unit)
@@ -142,10 +152,11 @@ def _solve_one(params, op, *, revolutions: int, n_save: int, fixed_rail: bool, o
     omega = op.speed
     t1 = revolutions * 2 * jnp.pi / omega
     ts = jnp.linspace(0.0, 1.0, n_save) * t1
-    y0, unravel = jax.flatten_util.ravel_pytree(cycle.initial_state(params, op, fixed_rail))
+    y0_tree = cycle.initial_state(params, op, fixed_rail)
+    y0, unravel = jax.flatten_util.ravel_pytree(y0_tree)
     ctrl = opts.make_controller(_edges(params, op, revolutions))
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(_flat_field), opts.make_solver(), t0=0.0, t1=t1,
+        diffrax.ODETerm(_flat_field), opts.make_solver(cycle.stiff_jacobian(y0_tree)), t0=0.0, t1=t1,
         dt0=opts.dt0 if opts.fixed_step is None else opts.fixed_step, y0=y0,
         args=(params, op, fixed_rail, unravel, cycle.precompute(params, op)), saveat=diffrax.SaveAt(ts=ts, fn=_save_fn),
         stepsize_controller=ctrl, max_steps=opts.max_steps_per_revolution * revolutions, throw=False,

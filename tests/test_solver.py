@@ -293,3 +293,86 @@ def test_grad_through_recursive_checkpoint_adjoint(variant):
     u0, e = 0.2, math.exp(-T1)
     np.testing.assert_allclose(float(g[0]), e / (u0**2 * (1 + (1 / u0 - 1) * e) ** 2), rtol=1e-6)
     np.testing.assert_allclose(float(g[1]), T1 * math.cos(A_ROT * T1), rtol=1e-6)
+
+
+# --- Ros34PW2: linearly implicit Rosenbrock-W method with a structured Jacobian ----------------
+from cyclerail.solver import BlockJacobian, Ros34PW2  # noqa: E402
+
+# Non-autonomous, nonlinear 4-state problem: a pendulum driven in time, a state it drives, and
+# a stiff (rate 50) first-order lag of the pendulum angle.
+def _driven(t, y, args):
+    return jnp.stack([y[1], -jnp.sin(y[0]) + 0.1 * jnp.cos(3 * t), -y[2] * y[0] + jnp.sin(t),
+                      -50.0 * (y[3] - y[0])])
+
+
+Y0_DRIVEN = jnp.array([1.0, 0.0, 1.0, 0.5])
+JACOBIANS = {"none (explicit W)": BlockJacobian(blocks=()),
+             "dense": BlockJacobian(blocks=((0, 1, 2, 3),)),
+             "blocks + shared": BlockJacobian(blocks=((2,), (3,)), shared=(0, 1))}
+
+
+@pytest.fixture(scope="module")
+def driven_reference():
+    return diffrax.diffeqsolve(diffrax.ODETerm(_driven), diffrax.Tsit5(), 0.0, 2.0, 1e-3, Y0_DRIVEN,
+                               stepsize_controller=diffrax.PIDController(rtol=1e-13, atol=1e-13),
+                               max_steps=100_000).ys[-1]
+
+
+@pytest.mark.parametrize("name", list(JACOBIANS))
+def test_ros34pw2_is_third_order_for_any_jacobian_approximation(name, driven_reference):
+    """The W-method property: order 3 whatever matrix stands in for J (here: 0, exact, partial).
+
+    Constant steps h = 2/80 … 2/320 (small enough for the explicit variant's stability on the
+    rate-50 mode); halving h must divide the global error by 2³ = 8 (observed order 2.8–3.2).
+    """
+    errs = []
+    for n in (80, 160, 320):
+        sol = diffrax.diffeqsolve(diffrax.ODETerm(_driven), Ros34PW2(jacobian=JACOBIANS[name]), 0.0, 2.0,
+                                  2.0 / n, Y0_DRIVEN, max_steps=1000)
+        errs.append(float(jnp.max(jnp.abs(sol.ys[-1] - driven_reference))))
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all((orders > 2.8) & (orders < 3.2)), (errs, orders)
+
+
+def test_block_jacobian_values_and_grouping():
+    """Blocks, shared columns, shared diagonal and ∂f/∂t equal jax.jacfwd entries (hand-checked rows)."""
+    bj = JACOBIANS["blocks + shared"]
+    t, y = 0.3, jnp.array([0.7, -0.2, 1.3, 0.4])
+    f, (jb, jc, ds), ft = bj(lambda tt, z: _driven(tt, z, None), t, y)
+    full = np.asarray(jax.jacfwd(_driven, argnums=1)(t, y, None))
+    np.testing.assert_allclose(np.asarray(f), np.asarray(_driven(t, y, None)), rtol=1e-14)
+    # block (2,): ∂f2/∂y2 = -y0; block (3,): ∂f3/∂y3 = -50
+    np.testing.assert_allclose([float(jb[0][0, 0]), float(jb[1][0, 0])], [-0.7, -50.0], rtol=1e-14)
+    np.testing.assert_allclose(np.asarray(jc[0]), full[2:3, 0:2], rtol=1e-14)  # row 2, columns 0,1
+    np.testing.assert_allclose(np.asarray(jc[1]), full[3:4, 0:2], rtol=1e-14)
+    np.testing.assert_allclose(np.asarray(ds), [full[0, 0], full[1, 1]], rtol=1e-14)
+    # ∂f/∂t = (0, -0.3 sin 3t, cos t, 0)
+    np.testing.assert_allclose(np.asarray(ft), [0.0, -0.3 * math.sin(0.9), math.cos(0.3), 0.0], atol=1e-14)
+
+
+def test_ros34pw2_is_stable_far_beyond_the_explicit_limit():
+    """Stiff linear system (eigenvalues −1, −2000, −50 ± 400i) with h = 0.01, i.e. h·2000 = 20:
+
+    an explicit method diverges (Tsit5's real stability interval is ~3.5), the W-method with the
+    exact (dense) Jacobian is L-stable and matches expm(M t) y0; with J = 0 it blows up too.
+    """
+    h, n = 0.01, 100
+    exact = linear_exact(1.0)
+    good = diffrax.diffeqsolve(diffrax.ODETerm(linear), Ros34PW2(jacobian=BlockJacobian(blocks=((0, 1, 2, 3),))),
+                               0.0, 1.0, h, Y0_STIFF, max_steps=n + 1).ys[-1]
+    np.testing.assert_allclose(np.asarray(good), exact, rtol=2e-3, atol=2e-4)
+    bad = diffrax.diffeqsolve(diffrax.ODETerm(linear), Ros34PW2(), 0.0, 1.0, h, Y0_STIFF, max_steps=n + 1).ys[-1]
+    assert not np.all(np.abs(np.asarray(bad)) < 10.0)
+
+
+def test_ros34pw2_adaptive_with_stale_jacobian_matches_exact():
+    """Adaptive (PID, rtol 1e-8) with J refreshed only every 4th step: still the exact solution."""
+    ts = jnp.linspace(0.0, 1.0, 5)
+    for every in (1, 4):
+        sol = diffrax.diffeqsolve(diffrax.ODETerm(linear),
+                                  Ros34PW2(jacobian=BlockJacobian(blocks=((0, 1, 2, 3),)), jacobian_every=every),
+                                  0.0, 1.0, 1e-4, Y0_STIFF, saveat=diffrax.SaveAt(ts=ts),
+                                  stepsize_controller=diffrax.PIDController(rtol=1e-8, atol=1e-8), max_steps=20_000)
+        np.testing.assert_allclose(np.asarray(sol.ys[-1]), linear_exact(1.0), rtol=1e-5, atol=1e-7)
+        # dense output (cubic Hermite) between steps
+        np.testing.assert_allclose(np.asarray(sol.ys[2]), linear_exact(0.5), rtol=1e-5, atol=1e-7)
