@@ -1,0 +1,539 @@
+"""Stationary operating points of the mean-value and cycle models (issue 5).
+
+For an operating point (speed, IMV current or area, injection time, fuel temperature) the
+*stationary state* is the state at which every volume's mass balance is zero — for the rail,
+the cycle-averaged one (thesis 2.7, (2.43)): what the HPP delivers through the orifice equals
+what the injectors take (injected + pilot + static leakage), the MDV and the HPV. The rail
+pressure is an *output*; ``op.rail_pressure`` is only the initial guess.
+
+Both models are solved *directly*, as root finds, not by integrating seconds of rail transient:
+
+Mean-value model (:func:`mean_value_stationary`)
+    Newton's method (:class:`optimistix.Newton`) on the non-cumulative states of
+    :mod:`cyclerail.meanvalue` (``p_lp1, p_lp2, p_line, p_rail`` in bar; with
+    ``structure.hpv_enabled`` also the HPV ball lift for ``hpv_ball="dynamic"``). The residual is
+    the net mass flow into each volume in g/s (the vector field times the volume's capacitance
+    ``ρV/β``, so all residuals have one unit and one tolerance), computed by
+    :func:`cyclerail.meanvalue.evaluate` — the same physics as the transient model, nothing
+    re-written. The stationary values of the other states follow in closed form: MDV latch 0
+    (armed: a stationary point above the trigger pressure is reported, status
+    ``"mdv tripped ..."``), HPV coil current ``V/R`` (paper (12) at rest), pump-lag state = its
+    target (paper (8) has unit DC gain). The unknowns are transformed so that the dominant flow
+    laws are linear in them (``p_rail = z²``, ``p_lp2 = p_v + z²``, ``p_line = p_rail + z|z|``:
+    injectors, choked ICV and orifice go as √Δp) and start from a guess built of closed-form pieces
+    (:func:`_mv_initial_guess`); the iterates are kept in a box where the fluid laws are valid
+    (rail ≤ :data:`P_RAIL_MAX_BAR`). Gradients with respect to the parameters come from the
+    implicit function theorem (optimistix's ``ImplicitAdjoint``: one linear solve with the
+    Jacobian at the root, no differentiation through the iterations). Batched by ``vmap``: one
+    compilation for any number of points (batches are padded to a power of two ≥ 8).
+
+Cycle model (:func:`cycle_stationary`)
+    A root find on the rail pressure ``p`` of ``g(p) = ṁ_orifice(p) − ṁ_rail,out(p)`` (g/s),
+    cycle-averaged over whole 720° injection cycles of the cycle model in fixed-rail mode after
+    warm-up revolutions that bring the pump to its periodic state (see the function). Warm-started
+    from the mean-value answer.
+
+Results are :class:`StationaryResult`. Output flow names (g/s), the measured quantities of
+``shared/data/stationary_points_train.csv``:
+
+- ``total_injected_flow_g_s``: injected by all active injectors
+- ``pilot_leakage_flow_g_s``: pilot (control-valve) flow of all active injectors
+- ``total_return_flow_g_s``: pilot + static injector leakage + HPP plunger leakage + air bleed +
+  venturi + MDV + HPV (everything that returns to tank)
+- ``total_flow_g_s``: through the whole system = IMV + air bleed (``shared/README.md``)
+
+and the model's own flows ``hpp_inlet``, ``hpp_delivered``, ``hpp_leakage``, ``imv``,
+``air_bleed``, ``venturi``, ``static_leakage``, ``mdv``, ``hpv``, ``orifice`` (g/s).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from dataclasses import dataclass
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from cyclerail import meanvalue as mv
+from cyclerail.cycle import BAR, GRAM
+from cyclerail.inputs import constant_schedule
+from cyclerail.operating import OperatingPoint
+
+__all__ = [
+    "StationaryResult", "StationaryOptions", "mean_value_stationary", "mean_value_stationary_core",
+    "mean_value_residual", "cycle_stationary", "OUTPUT_FLOWS", "flows_from_evaluation",
+]
+
+# measured-data names (g/s) of the stationary outputs
+OUTPUT_FLOWS = ("total_injected_flow_g_s", "pilot_leakage_flow_g_s", "total_return_flow_g_s", "total_flow_g_s")
+
+RESIDUAL_TOL_G_S = 1e-6  # |net mass flow| into every volume at an accepted stationary point (g/s)
+
+# XLA:CPU options of the stationary programs: compile time dominates (measured on the 2-core
+# development machine, 31 points: optimization level 2 compiled in 31 s and ran in 0.15 s, level 0
+# compiled in 23 s and ran in 0.26 s — the run is negligible next to the compile)
+FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+
+
+@dataclass(frozen=True)
+class StationaryOptions:
+    """Static settings of the mean-value stationary solve (changing them recompiles).
+
+    - ``rtol``, ``atol``: Newton step tolerances on the unknowns (bar); the residual must also be
+      below ``atol`` g/s (optimistix Cauchy termination) and, to be reported converged, below
+      :data:`RESIDUAL_TOL_G_S`
+    - ``max_steps``: Newton iterations
+    """
+
+    rtol: float = 1e-10
+    atol: float = 1e-8
+    max_steps: int = 60
+
+
+class StationaryResult(eqx.Module):
+    """Stationary operating point(s), batched like the operating points.
+
+    - ``state``: the model's state dict (solver units) at the stationary point; for the
+      mean-value model usable as ``y0`` of :func:`cyclerail.meanvalue.evaluate` /
+      ``vector_field`` (``cum`` = 0)
+    - ``rail_pressure_Pa``: stationary rail pressure (Pa)
+    - ``flows``: dict of g/s arrays (:data:`OUTPUT_FLOWS` and the model's own flows)
+    - ``converged``: bool array; ``status``: list of strings ("converged" or the reason)
+    - ``iterations``: root-finder iterations; ``residual_g_s``: max |net mass flow| (g/s)
+    - ``model``: "mean-value" or "cycle"
+    """
+
+    state: dict
+    rail_pressure_Pa: jax.Array
+    flows: dict
+    converged: jax.Array
+    status: list = eqx.field(static=True)
+    iterations: jax.Array
+    residual_g_s: jax.Array
+    model: str = eqx.field(static=True, default="mean-value")
+
+    @property
+    def rail_pressure_bar(self):
+        return self.rail_pressure_Pa / BAR
+
+    def row(self, i: int | None = None) -> dict:
+        """The outputs of point ``i`` (or of an unbatched result) as a flat dict of floats/str."""
+        g = (lambda a: float(np.asarray(a))) if i is None else (lambda a: float(np.asarray(a)[i]))
+        out = {"predicted_rail_pressure_bar": g(self.rail_pressure_Pa) / BAR}
+        for k in OUTPUT_FLOWS:
+            out[f"predicted_{k}"] = g(self.flows[k])
+        out["status"] = self.status[0 if i is None else i]
+        return out
+
+
+# --------------------------------------------------------------------------------------------
+# mean-value model
+# --------------------------------------------------------------------------------------------
+_UNKNOWNS = ("p_lp1", "p_lp2", "p_line", "p_rail")
+
+
+def _unknown_names(params, opts: mv.MeanValueOptions) -> tuple:
+    S = params.structure
+    names = list(_UNKNOWNS)
+    if S.hpv_enabled and opts.hpv_ball == "dynamic":
+        names.append("hpv_x")
+    return tuple(names)
+
+
+def _mv_options(opts: mv.MeanValueOptions | None) -> mv.MeanValueOptions:
+    opts = mv.MeanValueOptions() if opts is None else opts
+    # the stationary point does not depend on the pump lag (unit DC gain): solve without it
+    return dataclasses.replace(opts, pump_lag_s=None)
+
+
+def _full_state(x: dict, params, op, opts: mv.MeanValueOptions) -> dict:
+    """Mean-value state dict (solver units) from the unknowns ``x`` plus the closed-form states."""
+    S = params.structure
+    z = jnp.zeros(())
+    y = dict(p_lp1=x["p_lp1"], p_lp2=x["p_lp2"], p_line=x["p_line"], p_rail=x["p_rail"], mdv_latch=z)
+    if S.hpv_enabled:
+        y["hpv_i"] = op.hpv_voltage / params.hpv.resistance  # paper (12) at rest
+        if opts.hpv_ball == "dynamic":
+            y["hpv_x"] = x["hpv_x"]
+            y["hpv_v"] = z
+    y["cum"] = {k: z for k in mv.CUM_KEYS}
+    return y
+
+
+def _evaluate(y, params, op, opts, lin, linear):
+    sched = constant_schedule(op, 1.0)
+    return mv.evaluate(0.0, y, params, sched, 0.0, opts, lin, linear)
+
+
+def _balances(e: dict) -> dict:
+    """Net mass flow into each volume (g/s) from a :func:`meanvalue.evaluate` dict."""
+    return dict(
+        p_lp1=(e["m_lpp"] - e["m_relief"] - e["m_air_bleed"] - e["m_imv"]) / GRAM,
+        p_lp2=(e["m_imv"] - e["m_venturi"] - e["m_icv"]) / GRAM,
+        p_line=(e["m_ocv"] - e["m_orifice"]) / GRAM,
+        p_rail=(e["m_orifice"] - e["m_injected"] - e["m_pilot"] - e["m_static_leak"] - e["m_mdv"] - e["m_hpv"]) / GRAM,
+    )
+
+
+def mean_value_residual(x: dict, params, op: OperatingPoint, opts: mv.MeanValueOptions | None = None,
+                        lin: mv.LinearLeakage | None = None, linear=None) -> dict:
+    """Residual of the mean-value stationary problem at the unknowns ``x`` (dict, solver units):
+    the net mass flow into LP1, LP2, line and rail (g/s) and, for a dynamic HPV ball, its net
+    force (N). Zero at the stationary point. Unbatched."""
+    opts = _mv_options(opts)
+    y = _full_state(x, params, op, opts)
+    e = _evaluate(y, params, op, opts, lin, linear)
+    r = _balances(e)
+    if "hpv_x" in x:
+        r["hpv_x"] = e["a_hpv"] * params.hpv.mass
+    return r
+
+
+def flows_from_evaluation(e: dict) -> dict:
+    """Output flows (g/s) of a stationary point from a :func:`meanvalue.evaluate` dict."""
+    g = lambda k: e[k] / GRAM  # noqa: E731
+    out = dict(
+        hpp_inlet=g("m_icv"), hpp_delivered=g("m_ocv"), hpp_leakage=g("m_leak"), imv=g("m_imv"), lpp=g("m_lpp"),
+        relief=g("m_relief"), air_bleed=g("m_air_bleed"), venturi=g("m_venturi"), orifice=g("m_orifice"),
+        injected=g("m_injected"), pilot=g("m_pilot"), static_leakage=g("m_static_leak"), mdv=g("m_mdv"),
+        hpv=g("m_hpv"),
+    )
+    out["total_injected_flow_g_s"] = out["injected"]
+    out["pilot_leakage_flow_g_s"] = out["pilot"]
+    out["total_return_flow_g_s"] = (out["pilot"] + out["static_leakage"] + out["hpp_leakage"] + out["air_bleed"]
+                                    + out["venturi"] + out["mdv"] + out["hpv"])
+    out["total_flow_g_s"] = out["imv"] + out["air_bleed"]
+    return out
+
+
+# Unknowns of the Newton iterations (``z``, dimensionless numbers of order 1–50) and the map to
+# the states (bar): chosen so that the dominant flow laws are *linear* in the unknowns, which
+# makes Newton's method converge from far away (measured: 5–12 iterations on the training table
+# against frequent divergence with the pressures themselves as unknowns):
+#   p_lp2  = p_vapor + z_lp2²          choked ICV limit ∝ sqrt(p_lp2 − p_vapor)  → ∝ |z_lp2|,
+#                                       and p_lp2 can never fall below the vapor pressure
+#   p_rail = z_rail²                    injected and pilot flows ∝ sqrt(p_rail)   → ∝ |z_rail|
+#   p_line = p_rail + z_line·|z_line|   orifice flow ∝ sqrt(p_line − p_rail)     → ∝ z_line
+#   p_lp1  = z_lp1                      (relief valve: already nearly linear)
+def _to_states(z: dict, params, op) -> dict:
+    pv = params.fluid.vapor_pressure(op.fuel_temperature) / BAR
+    p_rail = z["p_rail"] ** 2
+    # (line floored at 2 bar: a trial step far below a low rail must not hand the fluid laws a
+    # negative pressure — never active at a root, where the line is above the rail)
+    p_line = jnp.maximum(p_rail + z["p_line"] * jnp.abs(z["p_line"]), 2.0)
+    x = dict(p_lp1=z["p_lp1"], p_lp2=pv + z["p_lp2"] ** 2, p_line=p_line, p_rail=p_rail)
+    if "hpv_x" in z:
+        x["hpv_x"] = z["hpv_x"]
+    return x
+
+
+def _from_states(x: dict, params, op) -> dict:
+    pv = params.fluid.vapor_pressure(op.fuel_temperature) / BAR
+    d = x["p_line"] - x["p_rail"]
+    z = dict(p_lp1=x["p_lp1"], p_lp2=jnp.sqrt(jnp.maximum(x["p_lp2"] - pv, 1e-6)),
+             p_line=jnp.sign(d) * jnp.sqrt(jnp.abs(d)), p_rail=jnp.sqrt(jnp.maximum(x["p_rail"], 1e-6)))
+    if "hpv_x" in x:
+        z["hpv_x"] = x["hpv_x"]
+    return z
+
+
+def _mv_initial_guess(params, op, opts, lin=None, linear=None) -> dict:
+    """Starting point of the Newton iterations (states, solver units), from closed-form pieces.
+
+    - LP1 at the relief valve's cracking pressure (it regulates near there at every measured
+      point).
+    - LP2 from the two regimes of the HPP inlet (thesis 2.6.3): IMV-limited (the ICV limit is
+      choked, ``ṁ ≈ c·sqrt(p_lp2 − p_v)``; with the IMV ``ṁ = a·sqrt(p_lp1 − p_lp2)`` the balance
+      gives ``p_lp2 = (a² p_lp1 + c² p_v)/(a² + c²)``) or geometric-limited (the IMV passes the
+      geometric flow (2.31): ``p_lp2 = p_lp1 − (ṁ_geo/a)²``) — the larger of the two.
+    - rail: the HPP delivery (inlet − leakage) against the injector outflow at
+      ``op.rail_pressure``, scaled by the square-root law of the injectors (thesis (2.43)),
+      clipped to a factor 2.5 around it and to [20, 3500] bar; line: the orifice drop (2.6) that passes the delivery.
+
+    Newton cannot start anywhere: the smooth min(geometric, ICV) has a near-zero slope on the
+    wrong side, so the LP2 guess must be in the right regime (measured: from a fixed 1 bar guess
+    Newton diverged at 20 of the 31 training points).
+    """
+    P = params
+    c = mv._constants(P, op)
+    rho, mu, pv = c["rho_lp"], c["mu_lp"], c["p_vapor"]
+    p_tank = P.environment.tank_pressure
+    p1 = p_tank + P.relief.preload / P.relief.inlet_area
+    a = jnp.maximum(c["a_imv"], 1e-12) * jnp.sqrt(2.0 * rho)
+    dpr = 1e5
+    cc = mv.icv_limit_flow(P, pv + dpr, pv, rho, mu) / jnp.sqrt(dpr)
+    p2_choked = (a**2 * p1 + cc**2 * pv) / (a**2 + cc**2)
+    p_r0 = op.rail_pressure
+    rho_hp = P.fluid.compressed_density(p_r0 + 20 * BAR + mv.ocv_opening_pressure(P), op.fuel_temperature)
+    geo = mv.geometric_flow(P, op.speed, rho, rho_hp)
+    p2 = jnp.clip(jnp.maximum(p2_choked, p1 - (geo / a) ** 2), pv + 0.01 * BAR, p1 - 0.01 * BAR)
+    x = dict(p_lp1=p1 / BAR, p_lp2=p2 / BAR, p_line=p_r0 / BAR + 10.0, p_rail=p_r0 / BAR)
+    if P.structure.hpv_enabled and opts.hpv_ball == "dynamic":
+        x["hpv_x"] = jnp.zeros(())
+    e = _evaluate(_full_state(x, P, op, opts), P, op, opts, lin, linear)
+    delivered = jnp.maximum(e["m_icv"] - e["m_leak"], 1e-6)
+    out = jnp.maximum(e["m_injected"] + e["m_pilot"] + e["m_static_leak"], 1e-9)
+    # (clipped to a factor 2.5 around the given pressure: where the injectors take little, the
+    # balance is set by the leakages and the square-root scaling would overshoot)
+    p_rail = jnp.clip(p_r0 * (delivered / out) ** 2, jnp.maximum(p_r0 / 2.5, 20 * BAR), jnp.minimum(2.5 * p_r0, 3500 * BAR))
+    rho_line = P.fluid.density(p_rail, op.fuel_temperature)
+    dp = (delivered / (P.orifice.cd * c["a_orifice"] * jnp.sqrt(2.0 * rho_line))) ** 2
+    x.update(p_rail=p_rail / BAR, p_line=(p_rail + jnp.clip(dp, 0.1 * BAR, 500 * BAR)) / BAR)
+    return jax.tree.map(lambda v: jax.lax.stop_gradient(jnp.asarray(v, dtype=jnp.float64)), x)
+
+
+def _bounds(params, op, names):
+    """Box of the Newton iterates (in the unknowns z): keeps every trial state inside the range
+    where the fluid laws are valid (LP ≤ 50 bar, rail 1–5000 bar, line − rail in ±1000 bar)."""
+    lo = dict(p_lp1=0.5 * params.environment.tank_pressure / BAR, p_lp2=0.0, p_line=-jnp.sqrt(1000.0), p_rail=1.0)
+    hi = dict(p_lp1=50.0, p_lp2=jnp.sqrt(50.0), p_line=jnp.sqrt(1000.0), p_rail=jnp.sqrt(P_RAIL_MAX_BAR))
+    lo["hpv_x"], hi["hpv_x"] = -1.0, 10.0
+    f = lambda d: {k: jnp.asarray(d[k], dtype=jnp.float64) for k in names}  # noqa: E731
+    return f(lo), f(hi)
+
+
+def mean_value_stationary_core(params, op: OperatingPoint, x0: dict | None = None, *,
+                               opts: mv.MeanValueOptions | None = None,
+                               sopts: StationaryOptions = StationaryOptions(),
+                               lin: mv.LinearLeakage | None = None, linear=None, fixed_rail=None):
+    """Differentiable core of one (unbatched) stationary solve: ``(x, e, result, steps, resid)``.
+
+    ``x``: the unknown states at the root (solver units, dict), ``e``: :func:`meanvalue.evaluate`
+    there, ``result``: 0 when Newton succeeded, ``steps``: its iterations, ``resid``: max |net
+    mass flow| (g/s) of the volumes solved for. ``x0``: initial guess (states; default
+    :func:`_mv_initial_guess`). ``fixed_rail``: None or a (traced) 0/1 switch: 1 holds the rail
+    at ``op.rail_pressure`` and solves only LP1, LP2 and line (the rail's net inflow is then
+    ``_balances(e)["p_rail"]``: the calibration's equation error). jit/vmap/grad-able in
+    ``params`` and ``op``; gradients by implicit differentiation (optimistix ``ImplicitAdjoint``).
+    """
+    opts = _mv_options(opts)
+    if x0 is None:
+        x0 = _mv_initial_guess(params, op, opts, lin, linear)
+    fixed = jnp.zeros(()) if fixed_rail is None else jnp.asarray(fixed_rail, dtype=jnp.float64)
+    if fixed_rail is not None:
+        x0 = {**x0, "p_rail": jnp.where(fixed > 0.5, op.rail_pressure / BAR, x0["p_rail"])}
+    z0 = jax.tree.map(jax.lax.stop_gradient, _from_states(x0, params, op))
+
+    def fn(z, a):
+        P, o = a
+        r = mean_value_residual(_to_states(z, P, o), P, o, opts, lin, linear)
+        if fixed_rail is not None:  # rail held: its equation pins z_rail to the given pressure
+            r["p_rail"] = jnp.where(fixed > 0.5, z["p_rail"] - jnp.sqrt(o.rail_pressure / BAR), r["p_rail"])
+        return r
+
+    lo, hi = _bounds(params, op, tuple(z0))
+    sol = optx.root_find(fn, optx.Newton(rtol=sopts.rtol, atol=sopts.atol), z0, args=(params, op),
+                         options=dict(lower=lo, upper=hi), max_steps=sopts.max_steps, throw=False)
+    x = _to_states(sol.value, params, op)
+    finite = jnp.all(jnp.stack([jnp.isfinite(v) for v in jax.tree.leaves(x)]))
+    code = jnp.where((sol.result == optx.RESULTS.successful) & finite, 0, 1)
+    y = _full_state(x, params, op, opts)
+    e = _evaluate(y, params, op, opts, lin, linear)
+    b = _balances(e)
+    b["p_rail"] = (1.0 - fixed) * b["p_rail"]
+    resid = jnp.max(jnp.stack([jnp.abs(v) for v in jax.tree.leaves(b)]))
+    return x, e, code, sol.stats["num_steps"], resid
+
+
+@functools.lru_cache(maxsize=16)
+def _compiled_mv(opts: mv.MeanValueOptions, sopts: StationaryOptions, batched: bool, with_x0: bool, linear: bool):
+    def one(params, op, lin, x0):
+        x, e, code, steps, resid = mean_value_stationary_core(params, op, x0 if with_x0 else None, opts=opts,
+                                                              sopts=sopts, lin=lin, linear=linear)
+        return x, flows_from_evaluation(e), e["p_rail"], code, steps, resid
+
+    f = jax.vmap(one, in_axes=(None, 0, None, 0)) if batched else one
+    return jax.jit(f, compiler_options=FAST_COMPILE)
+
+
+P_RAIL_MAX_BAR = 5000.0  # upper end of the Newton box (fluid laws valid; far above the MDV trigger)
+
+
+def _status_strings(params, codes, resid, p_rail) -> list[str]:
+    codes, resid, p_rail = (np.atleast_1d(np.asarray(a)) for a in (codes, resid, p_rail))
+    trig = float(np.asarray(params.mdv.trigger_pressure)) if params.structure.mdv_enabled else np.inf
+    out = []
+    for i in range(codes.size):
+        if not np.isfinite(resid[i]) or not np.isfinite(p_rail[i]):
+            out.append("failed: non-finite state (no stationary point found)")
+        elif p_rail[i] >= 0.999 * P_RAIL_MAX_BAR * BAR and (codes[i] != 0 or resid[i] > RESIDUAL_TOL_G_S):
+            out.append(f"no stationary point below {P_RAIL_MAX_BAR:.0f} bar: the HPP delivers more than the rail "
+                       "can lose (the MDV would trip)")
+        elif codes[i] != 0 or resid[i] > RESIDUAL_TOL_G_S:
+            out.append(f"not converged: Newton stopped with a max mass-flow residual of {resid[i]:.3g} g/s")
+        elif p_rail[i] > trig:
+            out.append(f"mdv tripped: stationary rail pressure {p_rail[i] / BAR:.0f} bar is above "
+                       f"mdv.trigger_pressure ({trig / BAR:.0f} bar); the real system goes to limp-home")
+        elif p_rail[i] < 2.0 * BAR:
+            out.append(f"no rail pressure: the HPP delivers nothing at this point ({p_rail[i] / BAR:.3g} bar)")
+        else:
+            out.append("converged")
+    return out
+
+
+def _bucket(n: int) -> int:
+    """Padded batch size (one compilation serves all tables of the same bucket)."""
+    return max(8, 1 << (max(n, 1) - 1).bit_length())
+
+
+def mean_value_stationary(params, ops: OperatingPoint, *, opts: mv.MeanValueOptions | None = None, y0=None,
+                          sopts: StationaryOptions = StationaryOptions(),
+                          linear_leakage: mv.LinearLeakage | None = None, progress=None) -> StationaryResult:
+    """Stationary state of the mean-value model at one or a batch of operating points.
+
+    Args:
+        params: ParameterSet or its SI pytree (``Params``).
+        ops: an :class:`~cyclerail.operating.OperatingPoint`, single or batched (leading axis);
+            its ``rail_pressure`` is the initial guess of the rail pressure only.
+        opts: :class:`~cyclerail.meanvalue.MeanValueOptions` (leakage model etc.; the pump lag is
+            irrelevant for a stationary point).
+        y0: optional initial guess, a mean-value state dict (solver units) batched like ``ops``
+            (e.g. a previous result's ``.state``); default: the closed-form guess of
+            :func:`_mv_initial_guess`.
+        sopts: :class:`StationaryOptions`.
+        linear_leakage: coefficients of (2.42) when ``opts.leakage == "linear"``.
+        progress: optional ``progress(done, total)`` callback; the table is then solved in chunks.
+    Returns:
+        :class:`StationaryResult` (``model="mean-value"``), batched like ``ops``.
+
+    Every call runs one ``vmap``-ed program over a batch padded to a power of two (≥ 8) by
+    repeating the last point, so tables of similar size (and single points) share one
+    compilation.
+    """
+    p = getattr(params, "params", params)
+    opts0 = mv.MeanValueOptions() if opts is None else opts
+    o = _mv_options(mv._compile_key(opts0))
+    linear = opts0.leakage == "linear"
+    lin = mv.LinearLeakage() if linear_leakage is None else linear_leakage
+    single = not ops.batch_shape
+    bops = jax.tree.map(lambda a: jnp.asarray(a)[None], ops) if single else ops
+    n = bops.batch_shape[0]
+    names = _unknown_names(p, o)
+    with_x0 = y0 is not None
+    if with_x0:
+        x0 = {k: jnp.reshape(jnp.asarray(y0[k], dtype=jnp.float64), (n,)) for k in names}
+    else:
+        x0 = {k: jnp.zeros((n,)) for k in names}
+    chunk = _bucket(n) if progress is None else min(_bucket(n), 32)
+    fn = _compiled_mv(o, sopts, True, with_x0, linear)
+    parts = []
+    for start in range(0, n, chunk):
+        idx = np.minimum(np.arange(start, start + chunk), n - 1)
+        sub = jax.tree.map(lambda a: a[idx], bops)
+        out = fn(p, sub, lin, {k: v[idx] for k, v in x0.items()})
+        k = min(chunk, n - start)
+        parts.append(jax.tree.map(lambda a: np.asarray(a)[:k], out))
+        if progress is not None:
+            progress(start + k, n)
+    x, flows, p_rail, code, steps, resid = jax.tree.map(lambda *a: np.concatenate(a), *parts)
+    state = jax.vmap(lambda xx, op: _full_state(xx, p, op, o))(jax.tree.map(jnp.asarray, x), bops)
+    if opts0.pump_lag_s is not None:
+        state["pump_flow"] = jnp.asarray(flows["hpp_delivered"])
+    status = _status_strings(p, code, resid, p_rail)
+    conv = np.array([s_ == "converged" for s_ in status])
+    flows = {k: jnp.asarray(v) for k, v in flows.items()}
+    res = dict(state=state, rail_pressure_Pa=jnp.asarray(p_rail), flows=flows, converged=jnp.asarray(conv),
+               iterations=jnp.asarray(steps), residual_g_s=jnp.asarray(resid))
+    if single:
+        res = jax.tree.map(lambda a: a[0], res)
+    return StationaryResult(status=status, model="mean-value", **res)
+
+
+# --------------------------------------------------------------------------------------------
+# cycle model
+# --------------------------------------------------------------------------------------------
+def _cycle_rail_balance(res) -> tuple[np.ndarray, dict]:
+    """Cycle-mean net rail inflow (g/s) of a fixed-rail batch run, and the mean flows (g/s)."""
+    m = res.means
+    out = m["injected"] + m["pilot"] + m["static_leakage"] + m["mdv"] + m["hpv"]
+    return np.asarray(m["orifice"] - out), m
+
+
+def cycle_stationary(params, ops: OperatingPoint, *, revolutions: int = 6, warmup_revolutions: int = 2,
+                     max_iter: int = 5, rtol: float = 1e-3, mv_result: StationaryResult | None = None,
+                     options=None, progress=None, save_step_deg: float = 2.0) -> StationaryResult:
+    """Stationary rail pressure of the cycle model: a root find on the rail pressure ``p`` of the
+    cycle-averaged rail balance ``g(p) = mean ṁ_orifice − mean(ṁ_injected + ṁ_pilot + ṁ_static +
+    ṁ_MDV + ṁ_HPV)`` (g/s), thesis (2.43), over the periodic pump cycle.
+
+    Each evaluation of ``g`` is one batched cycle-model run (:func:`cyclerail.simulation.simulate_batch`)
+    in fixed-rail mode at the current ``p`` of every point: ``warmup_revolutions`` bring the pump,
+    the valves, the line and the LP volumes into their periodic state, the means are taken over
+    the remaining whole 720° injection cycles. The iteration is the secant method on the scalar
+    ``g`` per point (vectorized over the batch), warm-started from the mean-value stationary
+    answer (``mv_result`` or :func:`mean_value_stationary`) and its 2 % neighbour; stop when the
+    secant step is below ``rtol·p``. (A root finder of optimistix would need ``∂g/∂p``: forward
+    mode through thousands of explicit steps per revolution, which doubles the cost of every
+    evaluation; the secant needs none. The iteration loop is over root-finder steps, each a
+    compiled batch solve — not a time loop.) The answer is periodic-state exact up to the cycle
+    means' resolution; a free-rail transient reaches the same pressure (slow-lane test).
+
+    Returns a :class:`StationaryResult` (``model="cycle"``): ``state`` holds the final cycle
+    state of the last fixed-rail run (solver units), ``flows`` the cycle means (g/s) with the
+    names of :data:`OUTPUT_FLOWS`, ``iterations`` the number of batch runs.
+    """
+    from cyclerail import simulation as sim
+
+    p = getattr(params, "params", params)
+    single = not ops.batch_shape
+    bops = jax.tree.map(lambda a: jnp.asarray(a)[None], ops) if single else ops
+    n = bops.batch_shape[0]
+    if mv_result is None:
+        mv_result = mean_value_stationary(params, bops)
+    p0 = np.asarray(mv_result.rail_pressure_Pa, dtype=float).reshape(n)
+    p0 = np.clip(np.where(np.isfinite(p0), p0, np.asarray(bops.rail_pressure)), 50 * BAR, 3000 * BAR)
+    opts = sim.SolverOptions() if options is None else options
+    total = max_iter + 1
+
+    def run(pr, k):
+        o = eqx.tree_at(lambda q: q.rail_pressure, bops, jnp.asarray(pr))
+        r = sim.simulate_batch(params, o, revolutions=revolutions, warmup_revolutions=warmup_revolutions,
+                               save_step_deg=save_step_deg, fixed_rail=True, options=opts)
+        if progress is not None:
+            progress(min(k + 1, total) * n, total * n)
+        g, m = _cycle_rail_balance(r)
+        return g, m, r
+
+    pa, pb = p0, p0 * 1.02
+    ga, _, _ = run(pa, 0)
+    gb, m, r = run(pb, 1)
+    done = np.zeros(n, dtype=bool)
+    it = 2
+    step = np.full(n, np.inf)
+    while it <= max_iter and not done.all():
+        dg = gb - ga
+        ok = np.abs(dg) > 1e-12
+        pn = np.where(ok, pb - gb * (pb - pa) / np.where(ok, dg, 1.0), pb)
+        pn = np.clip(pn, 0.5 * pb, 1.5 * pb)
+        step = np.abs(pn - pb)
+        pa, ga = pb, gb
+        pb = np.where(done, pb, pn)
+        gb, m, r = run(pb, it)
+        it += 1
+        done = done | (step < rtol * pb)
+    status = []
+    for i in range(n):
+        if not np.isfinite(gb[i]):
+            status.append("failed: non-finite cycle means")
+        elif step[i] < rtol * pb[i] or abs(gb[i]) < 1e-3 * max(1.0, float(m["orifice"][i])):
+            status.append("converged")
+        else:
+            status.append(f"not converged: rail balance {gb[i]:.3g} g/s after {it} cycle runs "
+                          f"(last step {step[i] / BAR:.3g} bar)")
+    # the fixed-rail run at pb: flows at the final pressure (the last correction is < rtol·p)
+    flows = {k: jnp.asarray(v) for k, v in m.items()}
+    flows["total_injected_flow_g_s"] = flows["injected"]
+    flows["pilot_leakage_flow_g_s"] = flows["pilot"]
+    flows["total_return_flow_g_s"] = flows["total_return"]
+    flows["total_flow_g_s"] = flows["total_flow"]
+    state = jax.tree.map(lambda a: jnp.asarray(np.asarray(a)[:, -1]), r.state)
+    res = dict(state=state, rail_pressure_Pa=jnp.asarray(pb), flows=flows,
+               converged=jnp.asarray(np.array([s_ == "converged" for s_ in status])),
+               iterations=jnp.full((n,), it), residual_g_s=jnp.asarray(np.abs(gb)))
+    if single:
+        res = jax.tree.map(lambda a: a[0], res)
+    return StationaryResult(status=status, model="cycle", **res)

@@ -1,0 +1,194 @@
+"""``cyclerail stationary`` and ``cyclerail calibrate`` (issue 5).
+
+    cyclerail stationary --points FILE.csv [--model mean-value|cycle] [--params FILE] --out results.csv
+    cyclerail calibrate --data ../shared/data/stationary_points_train.csv --model mean-value --out FILE.toml
+                        [--resume] [--steps N1 N2] [--cv-folds 5] [--report-dir DIR]
+
+``stationary`` reads any CSV with the columns ``engine_speed_rpm``, ``imv_current_A`` (or
+``imv_area_percent``), ``injection_time_ms`` and optional ``fuel_temperature_C`` /
+``rail_pressure_bar`` (the latter only as the initial guess), keeps every column, and adds
+``predicted_rail_pressure_bar``, ``predicted_total_injected_flow_g_s``,
+``predicted_pilot_leakage_flow_g_s``, ``predicted_total_return_flow_g_s``,
+``predicted_total_flow_g_s`` and ``status``. Without ``--params`` the shipped calibrated set of
+the chosen model is used (:data:`DEFAULT_PARAMS`).
+"""
+
+from __future__ import annotations
+
+import csv
+import sys
+import time
+from pathlib import Path
+
+# shipped calibrated parameter set per model (README: one set per model where the calibrations differ).
+# The mean-value set was calibrated with the thesis' linear HPP leakage (2.42), whose coefficients
+# live in the sidecar NAME.leakage.json next to the TOML; the cycle model has the physical leakage
+# only, and uses the set calibrated with it.
+DEFAULT_PARAMS = {"mean-value": "xpi_calibrated_linear", "cycle": "xpi_calibrated"}
+
+OUT_COLUMNS = ("predicted_rail_pressure_bar", "predicted_total_injected_flow_g_s", "predicted_pilot_leakage_flow_g_s",
+               "predicted_total_return_flow_g_s", "predicted_total_flow_g_s", "status")
+
+
+def _progress_line(done, total, t0, what="points"):
+    sys.stdout.write(f"\r  {done}/{total} {what} solved  ({time.perf_counter() - t0:.1f} s)")
+    sys.stdout.flush()
+    if done >= total:
+        sys.stdout.write("\n")
+
+
+def _load_params(name):
+    from cyclerail.parameters import load
+
+    return load(name)
+
+
+def _params_path(name) -> Path:
+    from cyclerail.parameters import _builtin_path
+
+    p = Path(name)
+    return p if (p.suffix == ".toml" or p.exists()) else _builtin_path(str(name))
+
+
+def cmd_stationary(a) -> int:
+    from cyclerail import stationary as st
+    from cyclerail.operating import read_points_csv
+
+    ps = _load_params(a.params or DEFAULT_PARAMS[a.model])
+    ops, rows = read_points_csv(a.points)
+    n = len(rows)
+    print(f"{a.model} stationary points: {n} rows from {a.points}, parameters {ps.name}", flush=True)
+    t0 = time.perf_counter()
+    prog = (lambda d, t: _progress_line(d, t, t0)) if not a.quiet else None
+    if a.model == "mean-value":
+        from cyclerail import meanvalue as mv
+        from cyclerail.fitting.calibrate import read_leakage_sidecar
+
+        lin = read_leakage_sidecar(_params_path(a.params or DEFAULT_PARAMS[a.model]))
+        opts = mv.MeanValueOptions(leakage="linear" if lin is not None else "physical")
+        if lin is not None:
+            print(f"  HPP leakage: thesis (2.42) linear fit from {_params_path(a.params or DEFAULT_PARAMS[a.model]).stem}"
+                  ".leakage.json", flush=True)
+        res = st.mean_value_stationary(ps, ops, opts=opts, linear_leakage=lin, progress=prog)
+    else:
+        res = st.cycle_stationary(ps, ops, progress=prog)
+    wall = time.perf_counter() - t0
+    out_rows = []
+    for i, row in enumerate(rows):
+        r = dict(row)
+        vals = res.row(i)
+        for k in OUT_COLUMNS:
+            v = vals[k]
+            r[k] = v if isinstance(v, str) else f"{v:.6g}"
+        out_rows.append(r)
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cols = list(rows[0]) + [c for c in OUT_COLUMNS if c not in rows[0]]
+    with open(out, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=cols)
+        w.writeheader()
+        w.writerows(out_rows)
+    n_ok = sum(s == "converged" for s in res.status)
+    print(f"wrote {out}: {n_ok}/{n} converged, {wall:.1f} s")
+    for i, s in enumerate(res.status):
+        if s != "converged":
+            print(f"  row {i + 1}: {s}")
+    return 0 if n_ok == n else 1
+
+
+def cmd_calibrate(a) -> int:
+    import numpy as np
+
+    from cyclerail.fitting import calibrate as C
+
+    if a.model != "mean-value":
+        print("error: cycle-model calibration is not implemented yet (see README, issue 5); use --model mean-value",
+              file=sys.stderr)
+        return 2
+    base = _load_params(a.base)
+    data = C.load_data(a.data)
+    cal = C.Calibration(base, leakage=a.leakage)
+    out = Path(a.out)
+    report = Path(a.report_dir) if a.report_dir else out.parent / (out.stem + "_report")
+    print(f"calibrating the {a.model} model on {data.n} points of {a.data} (base {base.name}), "
+          f"steps {a.steps[0]} equation-error + {a.steps[1]} output-error", flush=True)
+    ck = Path(a.checkpoint) if a.checkpoint else out.parent / out.stem
+    res = C.calibrate(data, base, steps=tuple(a.steps), lr=a.lr, checkpoint=ck, checkpoint_every=a.checkpoint_every,
+                      resume=a.resume, cal=cal)
+    print(f"final loss {res.final_loss:.5g} ({res.wall_s:.1f} s)")
+    C.write_toml(res, out)
+    print(f"wrote {out}")
+    if res.linear_leakage is not None:
+        print(f"wrote {C.leakage_sidecar(out)}")
+    pred = C.predict(res.parameter_set, data, linear_leakage=res.linear_leakage)
+    err = C.errors_table(pred, data)
+    _print_table(data, pred, err, "training points (fitted)")
+    cv = None
+    if a.cv_folds and a.cv_folds > 1:
+        print(f"{a.cv_folds}-fold cross-validation ...", flush=True)
+        cv = C.cross_validate(data, base, k=a.cv_folds, steps=tuple(a.steps), lr=a.lr, cal=cal)
+        cv_err = C.errors_table(cv["pred"], data)
+        _print_table(data, cv["pred"], cv_err, f"{a.cv_folds}-fold cross-validation (held-out predictions)")
+    paths = C.report_plots(data, pred, report, cv)
+    for p in paths:
+        print(f"wrote {p}")
+    summary = {k: (v["max_abs_percent"], v["median_abs_percent"]) for k, v in err.items()}
+    ok = summary["rail_pressure_bar"][0] <= 5 and summary["rail_pressure_bar"][1] <= 2 and \
+        summary["total_injected_flow_g_s"][0] <= 3
+    print("goals (training): rail max <= 5 %, median <= 2 %, injected max <= 3 %: " + ("met" if ok else "NOT met"))
+    if cv is not None:
+        cmax = float(np.max(np.abs(C.errors_table(cv["pred"], data)["rail_pressure_bar"]["rel_percent"])))
+        print(f"goal (cross-validation): rail max <= 7 %: {'met' if cmax <= 7 else 'NOT met'} ({cmax:.2f} %)")
+    return 0
+
+
+def _print_table(data, pred, err, title):
+    print(f"\n{title}: errors in % of the measured value")
+    hdr = f"{'case':>5} {'rpm':>5} {'I/A':>5} {'ET/ms':>6} | {'p meas':>7} {'p pred':>7} {'err%':>6} | " \
+          f"{'inj':>6} {'err%':>6} | {'pilot':>6} {'err%':>6} | {'return':>6} {'err%':>6} | {'total':>6} {'err%':>6}"
+    print(hdr)
+    for i, r in enumerate(data.rows):
+        e = lambda k: err[k]["rel_percent"][i]  # noqa: E731
+        print(f"{r.get('case', i + 1):>5} {r['engine_speed_rpm']:>5} {r['imv_current_A']:>5} {r['injection_time_ms']:>6} | "
+              f"{data.targets['rail_pressure_bar'][i]:7.0f} {pred['rail_pressure_bar'][i]:7.0f} {e('rail_pressure_bar'):6.2f} | "
+              f"{pred['total_injected_flow_g_s'][i]:6.2f} {e('total_injected_flow_g_s'):6.1f} | "
+              f"{pred['pilot_leakage_flow_g_s'][i]:6.2f} {e('pilot_leakage_flow_g_s'):6.1f} | "
+              f"{pred['total_return_flow_g_s'][i]:6.2f} {e('total_return_flow_g_s'):6.1f} | "
+              f"{pred['total_flow_g_s'][i]:6.2f} {e('total_flow_g_s'):6.1f}")
+    print("  max |err| %:    " + ", ".join(f"{k} {v['max_abs_percent']:.2f}" for k, v in err.items()))
+    print("  median |err| %: " + ", ".join(f"{k} {v['median_abs_percent']:.2f}" for k, v in err.items()))
+    bad = [f"case {data.rows[i].get('case', i + 1)}: {s}" for i, s in enumerate(pred.get("status", [])) if s != "converged"]
+    for b in bad:
+        print("  " + b)
+
+
+def add_stationary_parser(sub) -> None:
+    p = sub.add_parser("stationary", help="stationary rail pressure and flows for a table of operating points")
+    p.add_argument("--points", required=True, help="CSV: engine_speed_rpm, imv_current_A (or imv_area_percent), "
+                   "injection_time_ms[, fuel_temperature_C, rail_pressure_bar as initial guess]; other columns pass through")
+    p.add_argument("--model", choices=("mean-value", "cycle"), default="mean-value")
+    p.add_argument("--params", default=None, help=f"parameter set name or TOML (default per model: {DEFAULT_PARAMS})")
+    p.add_argument("--out", required=True, help="output CSV")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(func=cmd_stationary)
+
+
+def add_calibrate_parser(sub) -> None:
+    p = sub.add_parser("calibrate", help="fit the unmeasured parameters to stationary test-cell points")
+    p.add_argument("--data", required=True, help="measured table (columns of stationary_points_train.csv)")
+    p.add_argument("--model", choices=("mean-value", "cycle"), default="mean-value")
+    p.add_argument("--out", required=True, help="parameter-set TOML to write (base = --base + fitted keys)")
+    p.add_argument("--base", default="xpi_default", help="base parameter set (default xpi_default)")
+    p.add_argument("--leakage", choices=("physical", "linear"), default="linear",
+                   help="HPP leakage of the mean-value model: the thesis' linear fit (2.42), fitted too (default; "
+                        "coefficients written to OUT.leakage.json), or the physical (2.33)-(2.41) with the fitted clearance")
+    p.add_argument("--steps", type=int, nargs=2, default=(200, 600), metavar=("N_EQ", "N_OUT"),
+                   help="Adam steps of the equation-error and output-error phases")
+    p.add_argument("--lr", type=float, default=0.04, help="Adam learning rate (on the unconstrained parameters)")
+    p.add_argument("--checkpoint-every", type=int, default=25, help="write a checkpoint every N steps")
+    p.add_argument("--checkpoint", default=None, help="checkpoint path prefix (default: next to --out, "
+                   "OUT.ckpt.eqx / OUT.ckpt.json)")
+    p.add_argument("--resume", action="store_true", help="resume from the checkpoint (--checkpoint or next to --out)")
+    p.add_argument("--cv-folds", type=int, default=5, help="k of the k-fold cross-validation (0: none)")
+    p.add_argument("--report-dir", default=None, help="folder of the PNG report (default OUT_report/)")
+    p.set_defaults(func=cmd_calibrate)

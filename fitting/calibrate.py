@@ -1,0 +1,609 @@
+"""Gradient calibration of the stationary model against the measured test-cell points (issue 5).
+
+    cyclerail calibrate --data ../shared/data/stationary_points_train.csv --model mean-value --out fit.toml
+
+What is fitted (:data:`FIT_PARAMS`, :data:`IMV_GRID_A`) — the parameters the thesis could not
+measure, each meaning the same thing at every operating point (no per-point factor):
+
+- the IMV effective area versus current (thesis 2.5.3, Fig. 2.3): a table on the fixed current
+  grid :data:`IMV_GRID_A` (every measured current is a node), parametrised monotone by
+  :func:`cyclerail.kernels.imv.monotone_table_from_increments` (``table[k+1]/table[k] =
+  exp(−softplus(raw_k))``: every real vector is a valid non-increasing, positive table); the
+  value at 0 A is ``imv.max_effective_area`` (no data there, kept);
+- injector: nozzle effective area and opening/closing delays (paper (15), thesis (2.43));
+- pilot leakage law: pilot (control-valve) effective area and its close delay;
+- injector static leakage coefficient; plunger radial clearance (thesis (2.33)–(2.41));
+- low-pressure system: air-bleed and venturi diameters (thesis 2.5), relief-valve preload and
+  spring rate (the LP pressure level before the IMV and its rise with the relief flow, thesis
+  (2.9)), gear-pump displacement (2.7) (with the relief flow it sets how the LP pressure varies
+  with speed).
+
+Bounds by reparametrisation: a scalar ``θ = lo + (hi − lo)·sigmoid(u)`` (``"lin"``) or
+``θ = exp(log lo + (log hi − log lo)·sigmoid(u))`` (``"log"``), the optimizer works on ``u``.
+
+Loss: the mean over points of the squared, uncertainty-scaled errors of the rail pressure and of
+the four measured flows (:data:`SIGMA`, stated measurement uncertainties). Two phases:
+
+1. *equation error* (rail held at the measured pressure, the mean-value stationary solve of LP1,
+   LP2 and line only): the rail's net inflow ``r`` (g/s) is turned into the pressure error it
+   implies to first order, ``δp = p·r/(½(ṁ_inj + ṁ_pilot) + ṁ_static + ṁ_leak)`` (the injector
+   flows grow with √p, the leakages with p) — well defined for any parameters, so it brings a
+   far-off start (the default set puts most points above 5000 bar) into range;
+2. *output error*: the free-rail stationary solve (``cyclerail.stationary``), the predicted rail
+   pressure against the measured one — what the goals are stated in. Gradients by implicit
+   differentiation of the root (optimistix).
+
+Optimizer: optax Adam (learning rate ``lr``, cosine decay per phase). Checkpoints (``.ckpt.eqx``
++ ``.ckpt.json`` next to the output) every ``checkpoint_every`` steps; ``resume=True`` restarts
+from the last one. The written TOML has ``base = "xpi_default"`` and every fitted key with its
+provenance (data file, date, model, final loss).
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from cyclerail import meanvalue as mv
+from cyclerail import stationary as st
+from cyclerail.cycle import BAR
+from cyclerail.kernels import imv as imv_kernel
+from cyclerail.operating import read_points_csv
+from cyclerail.units import UNITS
+
+__all__ = ["FIT_PARAMS", "IMV_GRID_A", "SIGMA", "Calibration", "CalibrationData", "load_data", "calibrate",
+           "cross_validate", "predict", "errors_table", "write_toml", "report_plots"]
+
+# currents of the fitted IMV table (A): every measured current is a node
+IMV_GRID_A = (0.0, 0.6, 0.85, 0.95, 1.05, 1.15, 1.25, 1.35, 1.45, 1.55, 1.61, 1.67, 1.8, 2.2)
+
+# fitted scalar parameters: key -> (lower, upper, "lin"|"log") in file units (inside the schema ranges,
+# narrowed to the physically plausible band of shared/README.md where it gives one)
+FIT_PARAMS: dict[str, tuple[float, float, str]] = {
+    "injector.nozzle_effective_area_mm2": (0.10, 0.45, "log"),
+    "injector.delay_open_ms": (0.0, 1.0, "lin"),
+    "injector.delay_close_ms": (0.0, 1.0, "lin"),
+    "injector.ramp_open_ms": (0.01, 1.0, "log"),
+    "injector.ramp_close_ms": (0.01, 2.0, "log"),
+    "injector.pilot_effective_area_mm2": (0.002, 0.08, "log"),
+    "injector.pilot_close_delay_ms": (0.0, 2.0, "lin"),
+    "injector.pilot_ramp_ms": (0.01, 2.0, "log"),
+    "injector.static_leakage_coefficient_mg_per_s_per_bar": (1e-5, 0.01, "log"),
+    "leakage.clearance_um": (0.5, 5.0, "log"),
+    "air_bleed.diameter_mm": (0.3, 1.2, "log"),
+    "venturi.diameter_mm": (0.05, 1.0, "log"),
+    "relief.preload_N": (12.0, 50.0, "lin"),
+    "relief.spring_rate_N_per_mm": (0.5, 100.0, "log"),
+    "lpp.displacement_cm3_per_rev": (2.0, 12.0, "log"),
+}
+
+# stated measurement uncertainties (1 sigma): absolute + relative part.
+# - rail pressure: set by the test-cell controller (1500/1900/2200 bar), sensor + control ~1 %;
+# - injected flow and pilot leakage: beakers on scales over timed runs (thesis 2.5.3, App. C),
+#   ~0.05 g/s resolution; pilot from the sixth beaker, hence its larger relative part;
+# - total flow and total return: measured in a *separate* run (shared/README). Their difference
+#   should equal the injected flow (total = IMV + air bleed, return = pilot + static + HPP leakage
+#   + air bleed + venturi, and at a stationary point IMV = venturi + leakage + injected + pilot +
+#   static); in the training file it differs from the injected flow of the other run by -55 ... +9 %
+#   (median -11 %, the 27 points with > 1 g/s injected; e.g. case 41: 57.95 - 15.20 = 42.75 against
+#   47.49 g/s), so these two are given 5 %.
+SIGMA = {
+    "rail_pressure_bar": (5.0, 0.01),
+    "total_injected_flow_g_s": (0.05, 0.01),
+    "pilot_leakage_flow_g_s": (0.03, 0.04),
+    "total_return_flow_g_s": (0.2, 0.05),
+    "total_flow_g_s": (0.2, 0.05),
+}
+TARGETS = tuple(SIGMA)
+FLOW_TARGETS = TARGETS[1:]
+
+
+def _si(key: str) -> float:
+    unit = key.split(".", 1)[1]
+    for u in sorted(UNITS, key=len, reverse=True):
+        if unit.endswith("_" + u) or unit == u:
+            return UNITS[u][0]
+    return 1.0
+
+
+def _getter(key: str):
+    sec, k = key.split(".", 1)
+    from cyclerail.parameters.schema import SCHEMA
+
+    f = next(f for f in SCHEMA[sec] if f.key == k)
+    return lambda P: getattr(getattr(P, sec), f.name)
+
+
+@dataclass(frozen=True)
+class CalibrationData:
+    """Measured points: batched operating points (``rail_pressure`` = the measured one) and
+    targets/uncertainties (file units), one row per point."""
+
+    ops: object
+    rows: list
+    targets: dict  # name -> (n,) np.ndarray
+    sigma: dict  # name -> (n,) np.ndarray
+    path: str
+
+    @property
+    def n(self) -> int:
+        return len(self.rows)
+
+    def subset(self, idx) -> "CalibrationData":
+        idx = np.asarray(idx)
+        return CalibrationData(jax.tree.map(lambda a: a[idx], self.ops), [self.rows[i] for i in idx],
+                               {k: v[idx] for k, v in self.targets.items()},
+                               {k: v[idx] for k, v in self.sigma.items()}, self.path)
+
+
+def load_data(path) -> CalibrationData:
+    """Read a measured table (columns of ``stationary_points_train.csv``)."""
+    ops, rows = read_points_csv(path)
+    missing = [k for k in TARGETS if k not in rows[0]]
+    if missing:
+        from cyclerail.parameters import ParameterError
+
+        raise ParameterError(f"{path}: calibration needs the measured columns {missing}")
+    targets = {k: np.array([float(r[k]) for r in rows]) for k in TARGETS}
+    sigma = {k: SIGMA[k][0] + SIGMA[k][1] * np.abs(targets[k]) for k in TARGETS}
+    return CalibrationData(ops, rows, targets, sigma, str(path))
+
+
+class Calibration:
+    """The fitted parametrisation around a base parameter set.
+
+    ``theta`` (a dict of unconstrained arrays: one per :data:`FIT_PARAMS` key, ``imv_raw`` for the
+    IMV table increments) ↔ SI parameter pytree (:meth:`params`) ↔ file-unit values
+    (:meth:`values`).
+    """
+
+    def __init__(self, base, fit_keys=tuple(FIT_PARAMS), leakage: str = "physical"):
+        cur = list(base.values["imv.table_current_A"])
+        area = list(base.values["imv.table_effective_area_mm2"])
+        grid = list(IMV_GRID_A)
+        a_max = float(base.values["imv.max_effective_area_mm2"])
+        new_area = np.interp(grid, cur, area)
+        new_area = np.minimum.accumulate(np.clip(new_area, 1e-3, a_max))
+        new_area[0] = a_max
+        self.base_set = base.replace({"imv.table_current_A": grid, "imv.table_effective_area_mm2": list(new_area)},
+                                     source="calibration grid (fitting/calibrate.py IMV_GRID_A)")
+        self.leakage = leakage
+        self.fit_keys = tuple(k for k in fit_keys if not (leakage == "linear" and k == "leakage.clearance_um"))
+        self.a_max_si = a_max * 1e-6
+        self.base = self.base_set.params
+
+    # ---- parametrisation
+    def theta0(self) -> dict:
+        th = {}
+        for k in self.fit_keys:
+            lo, hi, kind = FIT_PARAMS[k]
+            v = float(self.base_set.values[k])
+            v = min(max(v, lo + 1e-3 * (hi - lo)), hi - 1e-3 * (hi - lo))
+            s = (math.log(v / lo) / math.log(hi / lo)) if kind == "log" else (v - lo) / (hi - lo)
+            th[k] = jnp.asarray(np.float64(math.log(s / (1 - s))))
+        area = np.asarray(self.base_set.values["imv.table_effective_area_mm2"], dtype=float)
+        step = np.clip(-np.log(area[1:] / area[:-1]), 1e-3, 30.0)  # softplus(raw) = step
+        th["imv_raw"] = jnp.asarray(np.log(np.expm1(step)).astype(np.float64))
+        if self.leakage == "linear":
+            d = mv.LinearLeakage().as_dict()
+            th["lin"] = jnp.asarray(np.array([d["a1_g_s_per_A"], 1e3 * d["a2_g_s_per_rpm"], 1e3 * d["a3_g_s_per_bar"],
+                                              d["a4_g_s"]], dtype=np.float64))
+        return th
+
+    def linear_leakage(self, theta):
+        """Coefficients of the thesis' linear leakage (2.42) for ``theta`` (``leakage="linear"``)."""
+        if self.leakage != "linear":
+            return None
+        u = theta["lin"]
+        return mv.LinearLeakage(u[0], 1e-3 * u[1], 1e-3 * u[2], u[3])
+
+    @property
+    def options(self):
+        return mv.MeanValueOptions(leakage=self.leakage)
+
+    def scalar(self, k, u):
+        lo, hi, kind = FIT_PARAMS[k]
+        s = jax.nn.sigmoid(u)
+        v = jnp.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * s) if kind == "log" else lo + (hi - lo) * s
+        return jnp.clip(v, lo, hi)  # (exp/log rounding at a saturated sigmoid)
+
+    def params(self, theta):
+        """SI parameter pytree for ``theta``."""
+        P = self.base
+        for k in self.fit_keys:
+            P = eqx.tree_at(_getter(k), P, self.scalar(k, theta[k]) * _si(k))
+        table = imv_kernel.monotone_table_from_increments(self.a_max_si, theta["imv_raw"])
+        return eqx.tree_at(lambda q: q.imv.table_effective_area, P, table)
+
+    def values(self, theta) -> dict:
+        """Fitted values in file units (``{'section.key': value}``)."""
+        out = {k: float(self.scalar(k, theta[k])) for k in self.fit_keys}
+        table = np.asarray(imv_kernel.monotone_table_from_increments(self.a_max_si, theta["imv_raw"])) * 1e6
+        out["imv.table_current_A"] = list(IMV_GRID_A)
+        out["imv.table_effective_area_mm2"] = [float(f"{a:.6g}") for a in table]
+        out["imv.table_effective_area_mm2"][0] = float(self.base_set.values["imv.max_effective_area_mm2"])
+        return out
+
+    def parameter_set(self, theta, source="calibrated"):
+        vals = self.values(theta)
+        return self.base_set.replace(vals, source=source)
+
+
+# --------------------------------------------------------------------------------------------
+# loss
+# --------------------------------------------------------------------------------------------
+def _point_errors(P, op, tgt, sig, fixed, opts, lin=None):
+    """Scaled errors of one point (dict name -> scalar) and diagnostics."""
+    x, e, code, steps, resid = st.mean_value_stationary_core(P, op, None, opts=opts, fixed_rail=fixed, lin=lin,
+                                                             linear=lin is not None)
+    fl = st.flows_from_evaluation(e)
+    r_rail = st._balances(e)["p_rail"]  # g/s (fixed rail: the equation error; free rail: ~0)
+    sens = 0.5 * (fl["injected"] + fl["pilot"]) + fl["static_leakage"] + fl["hpp_leakage"] + 1e-3
+    p_meas = op.rail_pressure / BAR
+    p_free = e["p_rail"] / BAR
+    p_pred = jnp.where(fixed > 0.5, p_meas * (1.0 + r_rail / sens), p_free)
+    err = {"rail_pressure_bar": (p_pred - tgt["rail_pressure_bar"]) / sig["rail_pressure_bar"]}
+    for k in FLOW_TARGETS:
+        err[k] = (fl[k] - tgt[k]) / sig[k]
+    ok = (code == 0) & (resid < 1e-4) & jnp.isfinite(p_pred)
+    pred = {"rail_pressure_bar": p_pred, **{k: fl[k] for k in FLOW_TARGETS}}
+    return err, ok, pred, steps
+
+
+def make_loss(cal: Calibration, opts: mv.MeanValueOptions | None = None):
+    """``loss(theta, ops, targets, sigma, weights, fixed) -> (loss, aux)``: the weighted mean over
+    points of the sum of squared scaled errors; points whose solve failed get weight 0 (counted in
+    ``aux["n_failed"]``). ``fixed`` (traced 0/1, scalar or per point): equation error (phase 1) or
+    output error (phase 2). In phase 2 a point whose free-rail solve failed at the previous step is
+    taken with its equation error at the next one (so it keeps pulling the parameters back into
+    the range where it has a stationary point)."""
+    o = st._mv_options(opts)
+
+    def loss(theta, ops, targets, sigma, weights, fixed):
+        P = cal.params(theta)
+        lin = cal.linear_leakage(theta)
+        fx = jnp.broadcast_to(jnp.asarray(fixed, dtype=jnp.float64), weights.shape)
+        err, ok, pred, steps = jax.vmap(lambda op, t, s, f: _point_errors(P, op, t, s, f, o, lin))(ops, targets, sigma, fx)
+        per = sum(jnp.where(ok, v, 0.0) ** 2 for v in err.values())
+        w = weights * ok
+        val = jnp.sum(w * per) / jnp.maximum(jnp.sum(weights), 1.0)
+        return val, dict(per_point=per, ok=ok, pred=pred, n_failed=jnp.sum(weights * (1 - ok)), steps=steps)
+
+    return loss
+
+
+_VG_CACHE: dict = {}
+
+
+def value_and_grad_fn(cal: Calibration, opts=None, fast_compile: bool = False):
+    """The jit-compiled ``value_and_grad`` of :func:`make_loss` (one compilation per calibration
+    setup and batch size; data, weights and the phase are traced arguments). ``fast_compile``:
+    XLA optimization level 0 (:data:`cyclerail.stationary.FAST_COMPILE`): ~40 % less compile
+    time, ~2–3× slower steps — for short runs (tests)."""
+    key = (id(cal), opts, fast_compile)
+    if key not in _VG_CACHE:
+        _VG_CACHE[key] = jax.jit(jax.value_and_grad(make_loss(cal, opts), has_aux=True),
+                                 compiler_options=st.FAST_COMPILE if fast_compile else None)
+    return _VG_CACHE[key]
+
+
+def _arrays(data: CalibrationData):
+    return ({k: jnp.asarray(v) for k, v in data.targets.items()}, {k: jnp.asarray(v) for k, v in data.sigma.items()})
+
+
+# --------------------------------------------------------------------------------------------
+# the optimization
+# --------------------------------------------------------------------------------------------
+@dataclass
+class CalibrationResult:
+    theta: dict
+    parameter_set: object
+    loss_history: list
+    final_loss: float
+    phase_steps: tuple
+    wall_s: float
+    n_points: int
+    data_path: str
+    model: str = "mean-value"
+    linear_leakage: object = None  # mv.LinearLeakage when the (2.42) leakage was fitted
+    leakage: str = "physical"
+
+
+def _progress(step, total, loss, phase, t0, extra=""):
+    width = 30
+    done = int(width * step / max(total, 1))
+    bar = "#" * done + "." * (width - done)
+    sys.stdout.write(f"\r  [{bar}] step {step}/{total} phase {phase} loss {loss:10.4g}  {time.perf_counter() - t0:6.1f} s{extra}")
+    sys.stdout.flush()
+
+
+def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, weights=None,
+              checkpoint: str | Path | None = None, checkpoint_every: int = 25, resume: bool = False,
+              progress: bool = True, opts=None, cal: Calibration | None = None, fast_compile: bool = False,
+              stop_after: int | None = None) -> CalibrationResult:
+    """Fit :data:`FIT_PARAMS` and the IMV curve to ``data`` (mean-value stationary model).
+
+    ``steps = (phase-1 steps, phase-2 steps)`` (see module docstring); ``weights``: per-point
+    0/1 (cross-validation folds); ``checkpoint``: path prefix for checkpoints, ``resume``:
+    restart from it; ``stop_after``: stop after this many steps of this call (an interrupted
+    run, for tests of ``resume``).
+    """
+    from cyclerail.parameters import load
+
+    base = load("xpi_default") if base is None else base
+    cal = Calibration(base) if cal is None else cal
+    vg = value_and_grad_fn(cal, opts, fast_compile)
+    tg, sg = _arrays(data)
+    w = jnp.ones((data.n,)) if weights is None else jnp.asarray(weights, dtype=jnp.float64)
+    total = int(sum(steps))
+    theta = cal.theta0()
+
+    def schedule(n):
+        return optax.cosine_decay_schedule(lr, max(n, 1), alpha=0.05)
+
+    opts_ = [optax.adam(schedule(n)) for n in steps]
+    state = opts_[0].init(theta)
+    history, k0 = [], 0
+    failed0 = np.zeros(data.n)
+    ck = None if checkpoint is None else Path(checkpoint)
+    if resume and ck is not None and Path(str(ck) + ".ckpt.json").exists():
+        meta = json.loads(Path(str(ck) + ".ckpt.json").read_text())
+        k0 = int(meta["step"])
+        ph = 0 if k0 < steps[0] else 1
+        tmpl = (theta, opts_[ph].init(theta))
+        theta, state = eqx.tree_deserialise_leaves(str(ck) + ".ckpt.eqx", tmpl)
+        history = meta["history"]
+        failed0 = np.asarray(meta.get("failed", np.zeros(data.n)), dtype=float)
+        if progress:
+            print(f"  resuming from step {k0} ({ck}.ckpt.*)")
+    t0 = time.perf_counter()
+    failed = jnp.asarray(failed0)
+    end = total if stop_after is None else min(total, k0 + stop_after)
+    scale, prev = 1.0, None
+    k = k0
+    while k < end:
+        ph = 0 if k < steps[0] else 1
+        if k == steps[0] and (prev is None or prev[2] < k):
+            state = opts_[1].init(theta)
+        fixed = jnp.ones((data.n,)) if ph == 0 else failed
+        try:
+            try:
+                (val, aux), g = jax.block_until_ready(vg(theta, data.ops, tg, sg, w, fixed))
+            except Exception:  # noqa: BLE001 - lineax refuses a non-finite Jacobian at a diverged root
+                if ph == 0:
+                    raise
+                # a free-rail solve ended on a non-finite state and the implicit-gradient linear
+                # solve failed: take this step with every point's equation error (rail held)
+                fixed = jnp.ones((data.n,))
+                (val, aux), g = jax.block_until_ready(vg(theta, data.ops, tg, sg, w, fixed))
+        except Exception as exc:  # noqa: BLE001
+            # the last update led to parameters where a root find diverged: go back to the
+            # previous parameters and take the step again at half the size (backtracking)
+            if prev is None or scale < 1e-3:
+                raise RuntimeError(f"calibration step {k + 1}: the stationary solve failed at the current "
+                                   f"parameters and backtracking did not help ({type(exc).__name__})") from exc
+            theta, state, k = prev
+            scale *= 0.5
+            if progress:
+                print(f"\n  step {k + 1}: a root find diverged at the updated parameters; step size x{scale:g}")
+            history = [h for h in history if h[0] < k]
+            continue
+        failed = jnp.where(fixed > 0.5, 0.0, 1.0 - aux["ok"])
+        prev = (theta, state, k)
+        upd, state = opts_[ph].update(g, state, theta)
+        theta = optax.apply_updates(theta, jax.tree.map(lambda u: scale * u, upd))
+        scale = min(1.0, 2.0 * scale)
+        history.append([k, ph + 1, float(val), float(aux["n_failed"])])
+        if progress:
+            _progress(k + 1, total, float(val), ph + 1, t0, f", {int(aux['n_failed'])} failed" if aux["n_failed"] else "")
+        if ck is not None and ((k + 1) % checkpoint_every == 0 or k + 1 == end):
+            ck.parent.mkdir(parents=True, exist_ok=True)
+            eqx.tree_serialise_leaves(str(ck) + ".ckpt.eqx", (theta, state))
+            Path(str(ck) + ".ckpt.json").write_text(json.dumps({"step": k + 1, "history": history,
+                                                                "failed": np.asarray(failed).tolist()}))
+        k += 1
+    try:
+        (val, aux), _ = jax.block_until_ready(vg(theta, data.ops, tg, sg, w, jnp.zeros((data.n,))))
+        final = float(val)
+    except Exception:  # noqa: BLE001 (see above): report the last step's loss
+        final = float(history[-1][2]) if history else float("nan")
+    if progress:
+        print()
+    ps = cal.parameter_set(theta, source="calibrated")
+    return CalibrationResult(theta, ps, history, final, tuple(steps), time.perf_counter() - t0, int(np.sum(np.asarray(w))),
+                             data.path, linear_leakage=cal.linear_leakage(theta), leakage=cal.leakage)
+
+
+# --------------------------------------------------------------------------------------------
+# predictions, errors, cross-validation
+# --------------------------------------------------------------------------------------------
+def predict(ps, data: CalibrationData, opts=None, linear_leakage=None) -> dict:
+    """Free-rail stationary predictions (file units) at the points of ``data``, plus status."""
+    if linear_leakage is not None:
+        opts = mv.MeanValueOptions(leakage="linear")
+    res = st.mean_value_stationary(ps, data.ops, opts=opts, linear_leakage=linear_leakage)
+    out = {"rail_pressure_bar": np.asarray(res.rail_pressure_Pa) / BAR}
+    for k in FLOW_TARGETS:
+        out[k] = np.asarray(res.flows[k])
+    out["status"] = list(res.status)
+    return out
+
+
+def errors_table(pred: dict, data: CalibrationData) -> dict:
+    """Relative errors (%) per point and their max/median per quantity."""
+    out = {}
+    for k in TARGETS:
+        m = data.targets[k]
+        rel = 100 * (pred[k] - m) / np.maximum(np.abs(m), 1e-9)
+        out[k] = dict(rel_percent=rel, abs=pred[k] - m, max_abs_percent=float(np.max(np.abs(rel))),
+                      median_abs_percent=float(np.median(np.abs(rel))))
+    return out
+
+
+def folds(n: int, k: int = 5, seed: int = 0) -> list[np.ndarray]:
+    """Deterministic k-fold split of ``range(n)`` (shuffled with ``seed``)."""
+    idx = np.random.default_rng(seed).permutation(n)
+    return [np.sort(idx[i::k]) for i in range(k)]
+
+
+def cross_validate(data: CalibrationData, base=None, *, k: int = 5, steps=(150, 250), lr=0.05, progress=True,
+                   opts=None, cal=None) -> dict:
+    """k-fold cross-validation: fit on (k−1)/k of the points, predict the held-out fold (free-rail
+    stationary solve with the fold's parameters). Returns the held-out predictions (file units,
+    every point once, with the solver status) and the fold index of each point."""
+    from cyclerail.parameters import load
+
+    base = load("xpi_default") if base is None else base
+    cal = Calibration(base) if cal is None else cal
+    pred = {kk: np.full(data.n, np.nan) for kk in TARGETS}
+    status = [""] * data.n
+    fold_of = np.zeros(data.n, dtype=int)
+    for f, test in enumerate(folds(data.n, k)):
+        train = np.setdiff1d(np.arange(data.n), test)
+        if progress:
+            print(f"  fold {f + 1}/{k}: held out cases {[data.rows[i].get('case', i) for i in test]}")
+        # the held-out points are not solved during the fit at all (not merely weighted 0): their
+        # root finds may diverge at parameters fitted without them, and must not stop the fit
+        r = calibrate(data.subset(train), base, steps=steps, lr=lr, progress=progress, opts=opts, cal=cal)
+        p = predict(r.parameter_set, data.subset(test), opts, r.linear_leakage)
+        for kk in TARGETS:
+            pred[kk][test] = p[kk]
+        for j, i in enumerate(test):
+            status[i] = p["status"][j]
+        fold_of[test] = f
+    pred["status"] = status
+    return dict(pred=pred, fold=fold_of)
+
+
+# --------------------------------------------------------------------------------------------
+# output: TOML with provenance, plots
+# --------------------------------------------------------------------------------------------
+def write_toml(res: CalibrationResult, path, cal: Calibration | None = None, base_name: str = "xpi_default",
+               extra_comment: str = "") -> Path:
+    """Parameter-set TOML: ``base = ...`` plus every fitted key, each with its provenance."""
+    ps = res.parameter_set
+    when = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
+    keys = list(FIT_PARAMS) + ["imv.table_current_A", "imv.table_effective_area_mm2"]
+    src = (f"calibrated by fitting/calibrate.py ({res.model} stationary model) to {Path(res.data_path).name} "
+           f"({res.n_points} points), {when}, final loss {res.final_loss:.4g}")
+    lines = [f"# cyclerail parameter set: calibrated {res.model} model, HPP leakage "
+             + ("thesis (2.42) linear fit (coefficients in " + leakage_sidecar(path).name + ")"
+                if res.linear_leakage is not None else "physical (2.33)-(2.41)"),
+             f"# fitted to {res.data_path}",
+             f"# date {when}; optimizer optax Adam, steps (equation-error, output-error) = {res.phase_steps}",
+             f"# final loss (mean over points of the squared uncertainty-scaled errors) = {res.final_loss:.6g}",
+             "# uncertainties (1 sigma, abs + rel): " + ", ".join(f"{k} {a:g}+{100 * r:g}%" for k, (a, r) in SIGMA.items())]
+    if extra_comment:
+        lines += [f"# {ln}" for ln in extra_comment.splitlines()]
+    lines += ["", f'base = "{base_name}"']
+    by_sec: dict = {}
+    for k in keys:
+        sec, kk = k.split(".", 1)
+        by_sec.setdefault(sec, []).append((kk, ps.values[k]))
+
+    def fmt(v):
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(fmt(x) for x in v) + "]"
+        return repr(float(f"{float(v):.6g}"))
+
+    for sec, items in by_sec.items():
+        lines.append(f"\n[{sec}]")
+        for kk, v in items:
+            s = src if not kk.startswith("table_current") else "calibration grid: every measured current is a node (fitting/calibrate.py IMV_GRID_A)"
+            lines.append(f'{kk} = {{ value = {fmt(v)}, source = "{s}" }}')
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n")
+    if res.linear_leakage is not None:
+        side = leakage_sidecar(path)
+        side.write_text(json.dumps({"model": "linear fit, thesis (2.42): leak [g/s] = a1*I [A] + a2*N [rpm] + "
+                                             "a3*p_line [bar] + a4", "source": src,
+                                    **res.linear_leakage.as_dict()}, indent=2) + "\n")
+    return path
+
+
+def leakage_sidecar(toml_path) -> Path:
+    """Path of the (2.42) leakage coefficients written next to a calibrated TOML
+    (``NAME.leakage.json``: the coefficients are not hardware parameters of the schema, see
+    :class:`cyclerail.meanvalue.LinearLeakage`)."""
+    p = Path(toml_path)
+    return p.with_name(p.stem + ".leakage.json")
+
+
+def read_leakage_sidecar(toml_path):
+    """:class:`~cyclerail.meanvalue.LinearLeakage` from the sidecar of ``toml_path``, or None."""
+    side = leakage_sidecar(toml_path)
+    if not side.is_file():
+        return None
+    d = json.loads(side.read_text())
+    return mv.LinearLeakage(*[jnp.asarray(float(d[k])) for k in ("a1_g_s_per_A", "a2_g_s_per_rpm", "a3_g_s_per_bar",
+                                                                   "a4_g_s")])
+
+
+def report_plots(data: CalibrationData, pred: dict, out_dir, cv: dict | None = None, title: str = "") -> list[Path]:
+    """PNGs: measured vs predicted per case (like thesis Fig. 3.8), parity plot, CV parity."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cases = [r.get("case", str(i + 1)) for i, r in enumerate(data.rows)]
+    x = np.arange(data.n)
+    paths = []
+    labels = {"rail_pressure_bar": "rail pressure (bar)", "total_injected_flow_g_s": "injected (g/s)",
+              "pilot_leakage_flow_g_s": "pilot leakage (g/s)", "total_return_flow_g_s": "total return (g/s)",
+              "total_flow_g_s": "total flow (g/s)"}
+    fig, axs = plt.subplots(len(TARGETS), 1, figsize=(11, 12), sharex=True)
+    for ax, k in zip(axs, TARGETS):
+        ax.plot(x, data.targets[k], "o", ms=5, label="measured")
+        ax.plot(x, pred[k], "x", ms=6, label="predicted (calibrated)")
+        if cv is not None:
+            ax.plot(x, cv["pred"][k], "+", ms=7, label="5-fold CV (held out)")
+        ax.set_ylabel(labels[k], fontsize=8)
+        ax.grid(alpha=0.3)
+    axs[0].legend(fontsize=8, ncol=3)
+    axs[0].set_title(f"Measured vs predicted per case (cf. thesis Fig. 3.8){title}", fontsize=9)
+    axs[-1].set_xticks(x)
+    axs[-1].set_xticklabels(cases, fontsize=7)
+    axs[-1].set_xlabel("case (stationary_points_train.csv)")
+    fig.tight_layout()
+    fig.savefig(out / "calibration_cases.png", dpi=110)
+    plt.close(fig)
+    paths.append(out / "calibration_cases.png")
+
+    for name, src in (("calibration_parity.png", pred), ("calibration_cv_parity.png", cv["pred"] if cv else None)):
+        if src is None:
+            continue
+        fig, axs = plt.subplots(1, len(TARGETS), figsize=(17, 3.8))
+        for ax, k in zip(axs, TARGETS):
+            m, p = data.targets[k], src[k]
+            lo, hi = float(np.nanmin([m.min(), np.nanmin(p)])), float(np.nanmax([m.max(), np.nanmax(p)]))
+            ax.plot([lo, hi], [lo, hi], "k-", lw=0.8)
+            tol = 0.05 if k == "rail_pressure_bar" else 0.03
+            ax.plot([lo, hi], [lo * (1 - tol), hi * (1 - tol)], "k:", lw=0.6)
+            ax.plot([lo, hi], [lo * (1 + tol), hi * (1 + tol)], "k:", lw=0.6)
+            ax.plot(m, p, "o", ms=4)
+            ax.set_xlabel(f"measured {labels[k]}", fontsize=8)
+            ax.set_ylabel("predicted", fontsize=8)
+            ax.grid(alpha=0.3)
+        fig.suptitle(("Parity, calibrated set on its training points" if src is pred else
+                      "Parity, 5-fold cross-validation: every point predicted by a fit without it")
+                     + f" (dotted: ±5 % / ±3 %){title}", fontsize=9)
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+        paths.append(out / name)
+    return paths

@@ -1,0 +1,133 @@
+"""Gradient calibration (issue 5): a short calibration on four measured points — the loss falls, the
+implicit gradients through the stationary root match finite differences, an interrupted run
+resumes to the same result, the written TOML loads with its provenance. The full calibration,
+its goals and the 5-fold cross-validation are in the slow lane.
+
+All default tests share one compiled ``value_and_grad`` (4 points, XLA level 0).
+"""
+
+import math
+import tomllib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import cyclerail as cr
+from cyclerail.fitting import calibrate as C
+
+TRAIN = "../shared/data/stationary_points_train.csv"
+IDX = [3, 12, 19, 30]  # cases 5, 16, 25, 41: 500-2300 rpm, 0.85-1.45 A
+
+
+@pytest.fixture(scope="module")
+def setup():
+    base = cr.load_params("xpi_default")
+    cal = C.Calibration(base)
+    data = C.load_data(TRAIN).subset(IDX)
+    return base, cal, data
+
+
+@pytest.fixture(scope="module")
+def short(setup):
+    """A short calibration on the four points (equation-error then output-error steps)."""
+    base, cal, data = setup
+    return C.calibrate(data, base, steps=(8, 8), lr=0.05, progress=False, cal=cal, fast_compile=True)
+
+
+def _loss(cal, data, theta, fixed):
+    vg = C.value_and_grad_fn(cal, None, True)
+    tg, sg = C._arrays(data)
+    (val, aux), g = vg(theta, data.ops, tg, sg, jnp.ones(data.n), jnp.full((data.n,), float(fixed)))
+    return float(val), aux, g
+
+
+def test_parametrisation_round_trip_and_bounds(setup):
+    base, cal, data = setup
+    th = cal.theta0()
+    vals = cal.values(th)
+    for k in C.FIT_PARAMS:
+        lo, hi, _ = C.FIT_PARAMS[k]
+        v0 = min(max(float(base.values[k]), lo + 1e-3 * (hi - lo)), hi - 1e-3 * (hi - lo))
+        assert vals[k] == pytest.approx(v0, rel=1e-9), k
+    # any unconstrained vector maps inside the bounds and to a monotone IMV table
+    wild = jax.tree.map(lambda a: a + 40.0 * jnp.sign(jnp.sin(jnp.arange(jnp.size(a)) + 1.0)).reshape(jnp.shape(a)), th)
+    v = cal.values(wild)
+    for k, (lo, hi, _) in C.FIT_PARAMS.items():
+        assert lo <= v[k] <= hi, k
+    a = np.asarray(v["imv.table_effective_area_mm2"])
+    assert np.all(np.diff(a) <= 0) and np.all(a >= 0)
+    cal.parameter_set(wild)  # validated by the schema (ranges, monotone table)
+
+
+def test_gradients_match_finite_differences(setup, short):
+    """Implicit differentiation through the stationary root finds (optimistix) against central
+    differences of the same loss: equation-error phase at the start, output-error phase (free
+    rail: the gradient of the predicted rail pressure) after the short calibration."""
+    base, cal, data = setup
+    for fixed, th in ((1.0, cal.theta0()), (0.0, short.theta)):
+        val, aux, g = _loss(cal, data, th, fixed)
+        assert np.all(np.asarray(aux["ok"])), aux["ok"]
+        for key, j in (("injector.nozzle_effective_area_mm2", None), ("leakage.clearance_um", None),
+                       ("imv_raw", 6), ("injector.delay_close_ms", None)):
+            h = 1e-5
+            e = jax.tree.map(jnp.zeros_like, th)
+            e[key] = e[key].at[j].set(1.0) if j is not None else jnp.ones_like(e[key])
+            lp, _, _ = _loss(cal, data, jax.tree.map(lambda a, b: a + h * b, th, e), fixed)
+            lm, _, _ = _loss(cal, data, jax.tree.map(lambda a, b: a - h * b, th, e), fixed)
+            fd = (lp - lm) / (2 * h)
+            ad = float(g[key][j]) if j is not None else float(g[key])
+            assert ad == pytest.approx(fd, rel=2e-3, abs=1e-6 * max(1.0, abs(val))), (fixed, key, ad, fd)
+
+
+def test_short_calibration_loss_falls_and_resume(setup, short, tmp_path):
+    base, cal, data = setup
+    kw = dict(steps=(8, 8), lr=0.05, progress=False, cal=cal, fast_compile=True)
+    full = short
+    h = np.array([r[2] for r in full.loss_history])
+    assert h[7] < 0.5 * h[0]  # equation-error phase
+    assert full.final_loss < 0.8 * h[8]  # output-error phase (the goal quantity) keeps falling
+    assert full.final_loss < 0.15 * h[0]
+    # an interrupted run (stopped after 11 steps, checkpoints every 4) resumes to the same result
+    ck = tmp_path / "fit"
+    C.calibrate(data, base, checkpoint=ck, checkpoint_every=4, stop_after=11, **kw)
+    assert (tmp_path / "fit.ckpt.json").exists()
+    res = C.calibrate(data, base, checkpoint=ck, checkpoint_every=4, resume=True, **kw)
+    for k in full.theta:
+        np.testing.assert_allclose(np.asarray(res.theta[k]), np.asarray(full.theta[k]), rtol=1e-10, atol=1e-12)
+    assert res.final_loss == pytest.approx(full.final_loss, rel=1e-10)
+    # the TOML: base set + fitted keys with provenance, loads through the schema
+    path = C.write_toml(res, tmp_path / "fit.toml")
+    doc = tomllib.loads(path.read_text())
+    assert doc["base"] == "xpi_default"
+    src = doc["injector"]["nozzle_effective_area_mm2"]["source"]
+    assert "stationary_points_train.csv" in src and "final loss" in src
+    ps = cr.load_params(str(path))
+    assert ps.values["injector.nozzle_effective_area_mm2"] == pytest.approx(
+        res.parameter_set.values["injector.nozzle_effective_area_mm2"], rel=1e-5)
+    assert ps.values["imv.table_current_A"] == list(C.IMV_GRID_A)
+    assert math.isfinite(res.final_loss)
+
+
+@pytest.mark.slow
+def test_full_calibration_goals_and_cross_validation(tmp_path):
+    """The shipped mean-value calibration procedure (linear HPP leakage (2.42) fitted too) on the
+    31 training points, and the 5-fold CV. Asserts the levels reached on 2026-12-12 with some
+    margin (training: rail max 12.8 %, median 6.2 %); the issue's 5 %/2 %/3 %/7 % goals are NOT
+    met by the mean-value model (see the closing note of issue 5 for the numbers and why)."""
+    data = C.load_data(TRAIN)
+    base = cr.load_params("xpi_default")
+    cal = C.Calibration(base, leakage="linear")
+    res = C.calibrate(data, base, steps=(200, 600), lr=0.04, progress=False, cal=cal)
+    pred = C.predict(res.parameter_set, data, linear_leakage=res.linear_leakage)
+    err = C.errors_table(pred, data)
+    assert err["rail_pressure_bar"]["median_abs_percent"] < 8
+    assert err["rail_pressure_bar"]["max_abs_percent"] < 16
+    assert err["total_flow_g_s"]["median_abs_percent"] < 8
+    cv = C.cross_validate(data, base, k=5, steps=(100, 300), lr=0.04, progress=False, cal=cal)
+    conv = np.array([s == "converged" for s in cv["pred"]["status"]])
+    assert conv.sum() >= 28
+    assert np.all(np.isfinite(cv["pred"]["rail_pressure_bar"][conv]))
+    paths = C.report_plots(data, pred, tmp_path, cv)
+    assert all(p.exists() for p in paths)

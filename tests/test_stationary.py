@@ -1,0 +1,189 @@
+"""Stationary operating points (issue 5): the mean-value root find against a long transient, mass
+balance at the root, batch = single, the CLI on a table with an unseen row; the cycle-model
+stationary solve against a free-rail transient in the slow lane.
+
+Compile time dominates on a 2-core CPU: every default test here shares ONE compiled stationary
+program (batches are padded to 8 points) and one compiled mean-value transient.
+"""
+
+import csv
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import cyclerail as cr
+from cyclerail import meanvalue as mv
+from cyclerail import stationary as st
+from cyclerail.cycle import BAR
+from cyclerail.operating import operating_point, stack
+
+TRAIN = "../shared/data/stationary_points_train.csv"
+
+# four measured points (thesis App. C cases 5, 16, 25, 41) over the speed and IMV range
+POINTS = [dict(speed_rpm=500, imv_current_A=1.25, injection_time_ms=4.976, rail_pressure_bar=1500),
+          dict(speed_rpm=1200, imv_current_A=1.35, injection_time_ms=2.064, rail_pressure_bar=1500),
+          dict(speed_rpm=1900, imv_current_A=1.45, injection_time_ms=0.852, rail_pressure_bar=1500),
+          dict(speed_rpm=2300, imv_current_A=0.85, injection_time_ms=4.308, rail_pressure_bar=1500)]
+
+
+# the shipped mean-value calibration (the CLI default): linear HPP leakage (2.42) from its sidecar
+PARAMS = "xpi_calibrated_linear"
+OPTS = mv.MeanValueOptions(leakage="linear")
+
+
+@pytest.fixture(scope="module")
+def ps():
+    return cr.load_params(PARAMS)
+
+
+@pytest.fixture(scope="module")
+def lin():
+    from cyclerail.fitting.calibrate import read_leakage_sidecar
+    from cyclerail.parameters import _builtin_path
+
+    out = read_leakage_sidecar(_builtin_path(PARAMS))
+    assert out is not None
+    return out
+
+
+@pytest.fixture(scope="module")
+def ops():
+    return stack([operating_point(**p) for p in POINTS])
+
+
+@pytest.fixture(scope="module")
+def res(ps, ops, lin):
+    return st.mean_value_stationary(ps, ops, opts=OPTS, linear_leakage=lin)
+
+
+def test_converged_and_physical(res):
+    assert res.status == ["converged"] * 4, res.status
+    p = np.asarray(res.rail_pressure_bar)
+    assert np.all((p > 800) & (p < 2500)), p
+    f = {k: np.asarray(v) for k, v in res.flows.items()}
+    # flow bookkeeping of the measured data (shared/README): HPP delivery = injected + pilot + static
+    # leakage at the stationary point; inlet = delivery + plunger leakage
+    np.testing.assert_allclose(f["hpp_delivered"], f["injected"] + f["pilot"] + f["static_leakage"] + f["mdv"],
+                               rtol=1e-7, atol=1e-6)
+    np.testing.assert_allclose(f["imv"], f["hpp_inlet"] + f["venturi"], rtol=1e-7, atol=1e-6)  # gallery balance
+    np.testing.assert_allclose(f["lpp"], f["relief"] + f["air_bleed"] + f["imv"], rtol=1e-7, atol=1e-6)  # LP1
+    assert np.all(np.asarray(res.iterations) < st.StationaryOptions().max_steps)
+
+
+def test_mass_balance_at_the_root(ps, ops, res, lin):
+    """The vector field of the transient model vanishes at the stationary state (every volume)."""
+    sched = cr.inputs.constant_schedule(ops, 1.0)
+
+    def rates(y, s):
+        d = mv.vector_field(0.0, y, (ps.params, s, lin, 0.0, OPTS, 1.0))
+        return {k: d[k] for k in ("p_lp1", "p_lp2", "p_line", "p_rail")}
+
+    d = jax.jit(jax.vmap(rates))(res.state, sched)
+    for k, v in d.items():
+        # bar/s; a 1e-6 g/s imbalance in the 8 cm3 gallery is ~3e-4 bar/s
+        assert np.max(np.abs(np.asarray(v))) < 1e-2, (k, np.asarray(v))
+
+
+def test_same_answer_as_a_long_transient(ps, ops, res, lin):
+    """Cross-check: the free-rail mean-value transient from 10 % off settles on the root (0.5 %)."""
+    # (two points, the extremes of speed and IMV current, one unbatched compiled run each: the
+    # vmapped transient costs ~4x the compile time on this CPU)
+    for i in (0, 3):
+        p_stat = float(res.rail_pressure_bar[i])
+        op0 = eqx.tree_at(lambda o: o.rail_pressure, jax.tree.map(lambda a: a[i], ops), jnp.asarray(1.1 * p_stat * BAR))
+        tr = mv.simulate_mean_value(ps, op0, 4.0, fixed_rail=False, n_save=41, options=OPTS, linear_leakage=lin)
+        p_end = float(tr.summary["final_p_rail_bar"])
+        assert p_end == pytest.approx(p_stat, rel=5e-3)
+        # and the transient has stopped moving (the root is its equilibrium, not a passing value)
+        assert float(np.asarray(tr.traces["p_rail"])[-5]) == pytest.approx(p_end, rel=1e-3)
+        assert float(tr.final["injected"]) == pytest.approx(float(res.flows["injected"][i]), rel=1e-2)
+
+
+def test_batch_equals_single(ps, ops, res, lin):
+    """A point solved alone gives the batch's answer (the vmapped Newton loop keeps iterating
+    converged points until all are done: this checks those extra steps change nothing)."""
+    one = st.mean_value_stationary(ps, jax.tree.map(lambda a: a[2], ops), opts=OPTS, linear_leakage=lin)
+    assert one.status == ["converged"]
+    assert np.ndim(one.rail_pressure_Pa) == 0
+    np.testing.assert_allclose(float(one.rail_pressure_Pa), float(res.rail_pressure_Pa[2]), rtol=1e-9)
+    for k in st.OUTPUT_FLOWS:
+        np.testing.assert_allclose(float(one.flows[k]), float(res.flows[k][2]), rtol=1e-8)
+
+
+def test_more_injection_lowers_the_rail_pressure(ps, ops, res, lin):
+    """Physics: same IMV flow, longer energising time -> the rail settles lower (injected ~ sqrt(p)·ET)."""
+    longer = eqx.tree_at(lambda o: o.injection_time, ops, ops.injection_time * 1.1)
+    r2 = st.mean_value_stationary(ps, longer, opts=OPTS, linear_leakage=lin)
+    assert r2.status == ["converged"] * 4
+    assert np.all(np.asarray(r2.rail_pressure_Pa) < np.asarray(res.rail_pressure_Pa))
+    # the injected flow stays ~ the HPP delivery: p drops by roughly (1/1.1)^2 where injection dominates
+    ratio = np.asarray(r2.rail_pressure_Pa / res.rail_pressure_Pa)
+    assert np.all(ratio > 0.7) and np.all(ratio < 0.97), ratio
+
+
+def test_cli_table_with_unseen_row_and_pass_through(tmp_path, ps, res):
+    from cyclerail.cli import main
+
+    src = tmp_path / "points.csv"
+    with open(src, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["case", "injection_time_ms", "imv_current_A", "engine_speed_rpm", "note", "rail_pressure_bar"])
+        w.writerow([5, 4.976, 1.25, 500, "train", 1500])
+        w.writerow([41, 4.308, 0.85, 2300, "train", 1500])
+        w.writerow(["new", 2.5, 1.30, 1600, "never measured", ""])
+    out = tmp_path / "res.csv"
+    rc = main(["stationary", "--points", str(src), "--model", "mean-value", "--out", str(out), "--quiet"])
+    assert rc == 0
+    rows = list(csv.DictReader(open(out)))
+    assert len(rows) == 3
+    assert [r["note"] for r in rows] == ["train", "train", "never measured"]  # pass-through
+    assert rows[2]["case"] == "new"
+    for r in rows:
+        assert r["status"] == "converged"
+        for k in ("predicted_rail_pressure_bar", "predicted_total_injected_flow_g_s", "predicted_pilot_leakage_flow_g_s",
+                  "predicted_total_return_flow_g_s", "predicted_total_flow_g_s"):
+            assert math.isfinite(float(r[k]))
+    # the CLI gives the API's numbers (cases 5 and 41 are points 0 and 3 of the fixture)
+    assert float(rows[0]["predicted_rail_pressure_bar"]) == pytest.approx(float(res.rail_pressure_bar[0]), rel=1e-5)
+    assert float(rows[1]["predicted_rail_pressure_bar"]) == pytest.approx(float(res.rail_pressure_bar[3]), rel=1e-5)
+    # the unseen point lies between its neighbours in IMV current: a plausible pressure
+    assert 500 < float(rows[2]["predicted_rail_pressure_bar"]) < 3000
+
+
+def test_bad_input_is_rejected_with_the_field_named(tmp_path):
+    from cyclerail.cli import main
+
+    src = tmp_path / "bad.csv"
+    src.write_text("engine_speed_rpm,imv_current_A,injection_time_ms\n9000,1.2,1.0\n")
+    rc = main(["stationary", "--points", str(src), "--out", str(tmp_path / "o.csv")])
+    assert rc == 2  # ParameterError -> exit code 2, message names speed_rpm and its range
+
+
+@pytest.mark.slow
+def test_mean_value_stationary_whole_training_table(ps, lin):
+    ops, rows = cr.read_points_csv(TRAIN)
+    r = st.mean_value_stationary(ps, ops, opts=OPTS, linear_leakage=lin)
+    assert sum(s == "converged" for s in r.status) == len(rows), r.status
+
+
+@pytest.mark.slow
+def test_cycle_stationary_against_free_rail_transient():
+    """Cycle model: the fixed-rail secant root find and a free-rail transient (started 5 % off)
+    reach the same rail pressure within 0.5 %."""
+    from cyclerail import simulation as sim
+
+    ps = cr.load_params("xpi_calibrated")  # the cycle model's default: physical leakage
+
+    op = operating_point(speed_rpm=1900, imv_current_A=1.45, injection_time_ms=0.852, rail_pressure_bar=1500)
+    r = st.cycle_stationary(ps, op, revolutions=4, warmup_revolutions=2, max_iter=4, rtol=2e-3)
+    assert r.status == ["converged"], r.status
+    p_c = float(r.rail_pressure_Pa)
+    op2 = operating_point(speed_rpm=1900, imv_current_A=1.45, injection_time_ms=0.852,
+                          rail_pressure_bar=1.05 * p_c / BAR)
+    tr = sim.simulate(ps, op2, revolutions=40, warmup_revolutions=36, save_step_deg=2.0, fixed_rail=False)
+    p_t = float(tr.summary["mean_p_rail_bar"]) * BAR
+    assert p_t == pytest.approx(p_c, rel=5e-3)
