@@ -176,3 +176,101 @@ def load_fluid(name_or_path: str | Path = "iso4113") -> tuple[Fluid, dict[str, s
         fields[field] = jnp.asarray(value, dtype=jnp.float64) * factor + offset
         provenance[key] = source
     return Fluid(**fields), provenance
+
+
+# ---------------------------------------------------------------- paper (2): K(P, T) alternative
+
+class PaperBulkFluid(eqx.Module):
+    """A fluid whose bulk modulus is the paper's form (2) ``K(P,T) = F_t(T) tanh(P/a) + F_p(P)``
+    (:func:`cyclerail.kernels.rail_bulk.paper_bulk_modulus`); every other property (density,
+    viscosity, vapor pressure, isentrope) is the ``base`` fluid's.
+
+    Select it for a model run by replacing the parameter pytree's fluid
+    (:func:`with_paper_bulk_modulus`): the mean-value and cycle models take the line and rail
+    (and LP) bulk modulus from ``params.fluid.bulk_modulus`` — paper (1)'s ``K/V`` — so they use
+    (2) without any change. Note: the density stays the base law, so ``K`` is not exactly
+    ``ρ/(∂ρ/∂p)`` of that density (the paper's model, (1), is written in volume flows and needs
+    only K). Coefficients: SI leaves, differentiable (fit or calibrate them).
+    """
+
+    base: Fluid
+    t0_Pa: jax.Array
+    t1_Pa_per_K: jax.Array
+    T_ref_K: jax.Array
+    a_Pa: jax.Array
+    k0_Pa: jax.Array
+    k1: jax.Array
+
+    def bulk_modulus(self, p, T):
+        """Bulk modulus (Pa) — paper (2)."""
+        from cyclerail.kernels.rail_bulk import paper_bulk_modulus
+
+        return paper_bulk_modulus(p, T, self.t0_Pa, self.t1_Pa_per_K, self.T_ref_K, self.a_Pa, self.k0_Pa, self.k1)
+
+    def density(self, p, T):
+        return self.base.density(p, T)
+
+    def viscosity(self, p, T):
+        return self.base.viscosity(p, T)
+
+    def kinematic_viscosity(self, p, T):
+        return self.base.kinematic_viscosity(p, T)
+
+    def vapor_pressure(self, T):
+        return self.base.vapor_pressure(T)
+
+    def temperature_rise(self, p):
+        return self.base.temperature_rise(p)
+
+    def compressed_density(self, p, T0):
+        return self.base.compressed_density(p, T0)
+
+    def compressed_bulk_modulus(self, p, T0):
+        return self.base.compressed_bulk_modulus(p, T0)
+
+    def vapor_density(self, p, T):
+        return self.base.vapor_density(p, T)
+
+    def coefficients(self) -> dict:
+        return {k: float(getattr(self, k)) for k in ("t0_Pa", "t1_Pa_per_K", "T_ref_K", "a_Pa", "k0_Pa", "k1")}
+
+
+def fit_paper_bulk_modulus(fluid: Fluid, p_bar=(1.0, 3000.0), T_C=(20.0, 120.0), n: int = 25,
+                           T_ref_C: float = 40.0) -> tuple[PaperBulkFluid, dict]:
+    """Fit the coefficients of paper (2) to ``fluid.bulk_modulus`` on an ``n × 6`` grid over
+    ``p_bar`` × ``T_C`` (least squares on the relative error, ``optimistix.LevenbergMarquardt``;
+    ``a`` and the scales positive through logs). Returns the :class:`PaperBulkFluid` and a dict
+    with the max and RMS relative error on the grid."""
+    import optimistix as optx
+
+    p = jnp.linspace(p_bar[0], p_bar[1], n) * 1e5
+    T = jnp.linspace(T_C[0], T_C[1], 6) + 273.15
+    P, TT = jnp.meshgrid(p, T, indexing="ij")
+    K = fluid.bulk_modulus(P, TT)
+    T_ref = T_ref_C + 273.15
+    K0 = fluid.bulk_modulus(jnp.asarray(p_bar[0] * 1e5), jnp.asarray(T_ref))
+    from cyclerail.kernels.rail_bulk import paper_bulk_modulus
+
+    def model(th):
+        return paper_bulk_modulus(P, TT, th[0] * K0, th[1] * K0 / 100.0, T_ref, jnp.exp(th[2]) * 1e7, th[3] * K0, th[4])
+
+    def resid(th, _):
+        return (model(th) - K) / K
+
+    th0 = jnp.asarray([0.3, -0.3, 0.0, 0.8, 10.0])
+    sol = optx.least_squares(resid, optx.LevenbergMarquardt(rtol=1e-10, atol=1e-12), th0, max_steps=400, throw=False)
+    th = sol.value
+    r = resid(th, None)
+    out = PaperBulkFluid(base=fluid, t0_Pa=th[0] * K0, t1_Pa_per_K=th[1] * K0 / 100.0, T_ref_K=jnp.asarray(T_ref),
+                         a_Pa=jnp.exp(th[2]) * 1e7, k0_Pa=th[3] * K0, k1=th[4])
+    return out, {"max_rel_error": float(jnp.max(jnp.abs(r))), "rms_rel_error": float(jnp.sqrt(jnp.mean(r**2))),
+                 "converged": bool(sol.result == optx.RESULTS.successful)}
+
+
+def with_paper_bulk_modulus(params, **fit_kw):
+    """The SI parameter pytree with its fluid replaced by the paper-(2) fit of its own fluid
+    (:func:`fit_paper_bulk_modulus`). Returns ``(params, fit_info)``."""
+    P = getattr(params, "params", params)
+    base = P.fluid.base if isinstance(P.fluid, PaperBulkFluid) else P.fluid
+    fl, info = fit_paper_bulk_modulus(base, **fit_kw)
+    return eqx.tree_at(lambda q: q.fluid, P, fl), info

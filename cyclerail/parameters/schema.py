@@ -100,6 +100,10 @@ SCHEMA: dict[str, tuple] = {
           "effective area of the fully open IMV (= 100 % IMV area, thesis App. D)"),
         F("resistance", "ohm", 0.1, 100.0, "coil resistance, paper (3)"),
         F("inductance", "mH", 0.01, 1000.0, "coil inductance, paper (3)"),
+        F("spool_mass", "g", 0.1, 500.0, "moving mass of the spool m_imv, paper (5) (control.py spool actuator)"),
+        F("spool_spring_rate", "N_per_mm", 0.01, 1000.0, "sum of both spring stiffnesses K_imv, paper (5)"),
+        F("spool_damping", "N_s_per_m", 0.0, 1e4, "viscous damping nu_imv of the spool, paper (5)"),
+        F("force_constant", "N_per_A", 0.01, 500.0, "K_eimv, electromagnetic force per ampere, paper (4)"),
     ),
     "hpp": (
         F("plunger_diameter", "mm", 3.0, 20.0, "plunger diameter"),

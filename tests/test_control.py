@@ -1,0 +1,335 @@
+"""Control-oriented models (issue 7): linearization, identification, closed loop, tuning, CLI.
+
+Compile budget: every test shares one parameter structure (HPV enabled), one stationary-solve
+program, one Jacobian program, one closed-loop program (``N_SAVE`` saved points, scenarios padded
+to the same row bucket; the controller mode is a traced switch) and one forward-mode gradient.
+
+Operating points (800 rpm, the paper's speed):
+- ``OP_HPV``: IMV 1.0 A, 1 ms injections, HPV 1.0 V — the HPV open and discharging (≈393 bar);
+- ``OP_IMV``: IMV 1.55 A, 3 ms, HPV 24 V — the HPV held shut (8 A·35 N/A ≫ rail force),
+  the IMV meters (≈911 bar).
+"""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import cyclerail as cr
+from cyclerail import control as C
+from cyclerail import identification as ident
+from cyclerail import linearize as L
+from cyclerail.kernels.rail_bulk import paper_bulk_modulus
+from cyclerail.parameters import ParameterError
+
+N_SAVE = 3061  # shared by every closed/open-loop run (one compilation) ...
+PAD_ROWS = 1024  # ... with every scenario padded to the same number of rows
+
+
+@pytest.fixture(scope="module")
+def ps():
+    return cr.load_params().replace({"structure.hpv_enabled": True})
+
+
+def _op(i, et, v):
+    return cr.operating_point(speed_rpm=800, imv_current_A=i, injection_time_ms=et, rail_pressure_bar=500,
+                              hpv_voltage_V=v)
+
+
+@pytest.fixture(scope="module")
+def pts(ps):
+    out = {}
+    for name, op in (("hpv", _op(1.0, 1.0, 1.0)), ("imv", _op(1.55, 3.0, 24.0))):
+        st = L.stationary_point(ps.params, op)
+        lin = L.linearize(ps.params, op, stationary=st, inputs=("imv", "hpv"))
+        out[name] = (op, st, lin)
+    return out
+
+
+def _rows(op, st, events, t_end, u_imv=None):
+    """Scenario rows: (time, setpoint bar, imv cmd, hpv cmd) changes given as events."""
+    p0 = float(st.rail_pressure_bar)
+    cur = dict(rail_pressure_setpoint_bar=p0, engine_speed_rpm=800.0,
+               imv_current_A=float(op.imv_current) if u_imv is None else u_imv,
+               injection_time_ms=1e3 * float(op.injection_time), hpv_voltage_V=float(op.hpv_voltage))
+    rows = [dict(time_s=0.0, **cur)]
+    for t, key, val in events:
+        rows.append(dict(time_s=t, **cur))
+        cur[key] = val
+        rows.append(dict(time_s=t + 2e-4, **cur))
+    rows.append(dict(time_s=t_end, **cur))
+    return C.scenario_from_rows(rows)
+
+
+def _run(ps, op, st, scen, ctrl):
+    plant0 = C.plant_state_from_stationary(ps.params, st.state, float(op.imv_current), C.ControlOptions())
+    return C.simulate_closed_loop(ps.params, ctrl, scen, plant0, n_save=N_SAVE, pad_rows=PAD_ROWS)
+
+
+# ------------------------------------------------------------------------------ linearization
+def test_linearization_poles_and_dc_gains(ps, pts):
+    op, st, lin = pts["hpv"]
+    # a stationary point: every state rate ~ 0
+    assert lin.meta["max_rate_at_point"] < 1e-6
+    # the HPV coil of paper (12) is a first-order lag with its own pole at -R/L: 3 ohm / 5 mH = -600 1/s,
+    # decoupled from the hydraulics (nothing feeds back into the coil current)
+    assert np.min(np.abs(lin.poles - (-600.0))) < 1e-6
+    # stable, real poles (a passive hydraulic network behind first-order actuators)
+    assert np.all(lin.poles.real < 0) and np.all(np.abs(lin.poles.imag) < 1e-6 * np.abs(lin.poles.real))
+    # actuator directions: more HPV voltage closes the ball (pressure up); more IMV current closes the IMV
+    _, _, lin_i = pts["imv"]
+    assert lin.dc_gain("hpv") > 0 and lin_i.dc_gain("imv") < 0
+    # the DC gain equals the slope of the stationary pressure (two independent stationary solves)
+    dv = 0.01
+    pp = [float(L.stationary_point(ps.params, _op(1.0, 1.0, 1.0 + s * dv)).rail_pressure_bar)
+          for s in (-1, 1)]
+    fd = (pp[1] - pp[0]) / (2 * dv)
+    assert lin.dc_gain("hpv") == pytest.approx(fd, rel=2e-3)
+    # G(j0) of the frequency response is the DC gain; G rolls off at high frequency (strictly proper, D = 0)
+    g = lin.freqresp([1e-6, 1e6], "hpv")
+    assert g[0].real == pytest.approx(lin.dc_gain("hpv"), rel=1e-6)
+    assert abs(g[1]) < 1e-3 * abs(g[0])
+    assert np.all(lin.D[0] == 0)
+
+
+def test_step_response_matches_small_step_nonlinear(ps, pts):
+    """Linearized step response vs the nonlinear mean-value plant for a small step on each input."""
+    for name, key, du in (("hpv", "hpv_voltage_V", 0.02), ("imv", "imv_current_A", -0.002)):
+        op, st, lin = pts[name]
+        u0 = float(op.hpv_voltage) if name == "hpv" else float(op.imv_current)
+        scen = _rows(op, st, [(0.1, key, u0 + du)], 0.6)
+        res = _run(ps, op, st, scen, C.default_controller("open"))
+        t = res.time_s
+        dy = res.traces["p_rail_bar"] - float(st.rail_pressure_bar)
+        ylin = lin.response(t, res.traces[f"u_{name}"] - u0, name)
+        assert np.max(np.abs(dy[t < 0.1])) < 1e-6  # started exactly at the stationary point
+        final = ylin[-1]
+        assert abs(final) > 1.0  # a visible response (bar)
+        assert dy[-1] == pytest.approx(final, rel=0.01)
+        assert np.max(np.abs(dy - ylin)) < 0.03 * abs(final)
+
+
+def test_spectral_estimate_matches_linearization(ps, pts):
+    """PRBS on the HPV voltage, spectral estimate (17) of the nonlinear MV plant vs its own
+    linearization where the coherence (18) exceeds 0.9."""
+    op, st, lin = pts["hpv"]
+    r = ident.identify_mean_value(ps.params, op, input="hpv", stationary=st, linear=lin, n_save=N_SAVE, pad_rows=PAD_ROWS,
+                                  order=8,
+                                  bit_time_s=4e-3, periods=3, dt_s=1e-3)
+    cmp = r.compare(coherence_min=0.9, w_max=2 * np.pi * 100)  # up to 1/10 of the sampling rate
+    assert cmp["n"] >= 40
+    assert cmp["max_db"] < 1.0, cmp
+    assert cmp["w_range"][0] < 10.0 and cmp["w_range"][1] > 300.0
+    # the H1 phase agrees as well at the rail pole (|phase error| < 10 deg around 1/tau)
+    w = r.estimate["w"]
+    k = np.argmin(np.abs(w - abs(lin.poles[0].real)))
+    ph_lin = np.degrees(np.angle(lin.freqresp(w[k], "hpv")[0]))
+    assert abs(np.degrees(np.angle(r.estimate["G"][k])) - ph_lin) < 10.0
+
+
+# ------------------------------------------------------------------------------ closed loop
+def test_closed_loop_tracks_setpoint_steps_within_1_percent(ps, pts):
+    op, st, lin = pts["imv"]
+    g = L.design_pi(lin, "imv", closed_loop_time_constant_s=0.1)
+    ctrl = C.Controller(C.PID(g["kp_per_bar"], g["ki_per_bar_s"], u_min=0.0, u_max=2.2), C.PID(), mode="imv")
+    p0 = float(st.rail_pressure_bar)
+    scen = _rows(op, st, [(0.2, "rail_pressure_setpoint_bar", 1.1 * p0), (1.5, "rail_pressure_setpoint_bar", 0.95 * p0)],
+                 3.0)
+    res = _run(ps, op, st, scen, ctrl)
+    m = res.metrics
+    assert [round(x["to_bar"]) for x in m] == [round(p0), round(1.1 * p0), round(0.95 * p0)]
+    for x in m[1:]:
+        assert x["within_tolerance"] and x["steady_state_error_percent"] < 1.0
+        assert 0.0 < x["settling_time_s"] < 1.0
+    # lambda tuning on a first-order plant: no overshoot to speak of
+    assert m[1]["overshoot_percent"] < 5.0
+    # the IMV mode with a closed HPV: the HPV command stays at its feedforward value
+    assert np.all(res.traces["u_hpv"] == pytest.approx(24.0))
+
+    # HPV-only mode at the HPV point tracks too
+    op2, st2, lin2 = pts["hpv"]
+    g2 = L.design_pi(lin2, "hpv", closed_loop_time_constant_s=0.05)
+    ctrl2 = C.Controller(C.PID(), C.PID(g2["kp_per_bar"], g2["ki_per_bar_s"], u_min=0.0, u_max=24.0), mode="hpv")
+    p2 = float(st2.rail_pressure_bar)
+    res2 = _run(ps, op2, st2, _rows(op2, st2, [(0.2, "rail_pressure_setpoint_bar", 1.05 * p2)], 1.5), ctrl2)
+    assert res2.metrics[-1]["steady_state_error_percent"] < 1.0
+    assert res2.traces["u_hpv"][-1] > float(op2.hpv_voltage)  # more voltage for more pressure
+
+
+def test_anti_windup(ps, pts):
+    """A setpoint above what the IMV can reach within its limits: without anti-windup the
+    integrator winds up far beyond the actuator range and the return to the old setpoint
+    undershoots long after; with back-calculation it does not."""
+    op, st, lin = pts["imv"]
+    g = L.design_pi(lin, "imv", closed_loop_time_constant_s=0.1)
+    p0 = float(st.rail_pressure_bar)
+    u_lo = 1.50  # the IMV may not open beyond 1.50 A: the stationary pressure there is < 1.4 p0
+    scen = _rows(op, st, [(0.1, "rail_pressure_setpoint_bar", 2.0 * p0), (1.0, "rail_pressure_setpoint_bar", p0)], 3.0)
+    out = {}
+    for kaw in (0.0, 100.0):
+        ctrl = C.Controller(C.PID(g["kp_per_bar"], g["ki_per_bar_s"], kaw_per_s=kaw, u_min=u_lo, u_max=2.2),
+                            C.PID(), mode="imv")
+        out[kaw] = _run(ps, op, st, scen, ctrl)
+    t = out[0.0].time_s
+    sat = (t > 0.5) & (t < 1.0)
+    for r in out.values():  # the limit is respected and holds the pressure below the setpoint
+        assert np.min(r.traces["u_imv"]) > u_lo - 0.01
+        assert np.all(r.traces["p_rail_bar"][sat] < 1.9 * p0)
+    # windup: the unsaturated command runs far beyond the limit without, stays near it with anti-windup
+    assert np.min(out[0.0].traces["u_imv_unsat"][sat]) < u_lo - 0.2
+    assert np.min(out[100.0].traces["u_imv_unsat"][sat]) > u_lo - 0.05
+    # after the setpoint returns (t = 1 s): the wound-up integrator first has to unwind, so the IMV
+    # stays at its open limit and the pressure stays up; with anti-windup the IMV closes at once
+    unwind = (t > 1.05) & (t < 1.15)
+    assert np.all(out[0.0].traces["u_imv"][unwind] < u_lo + 0.01)
+    assert np.min(out[0.0].traces["p_rail_bar"][unwind]) > 1.6 * p0
+    assert np.max(out[100.0].traces["p_rail_bar"][unwind]) < 1.4 * p0
+    m0, m1 = out[0.0].metrics[-1], out[100.0].metrics[-1]
+    assert m1["rms_error_bar"] < 0.5 * m0["rms_error_bar"]
+    assert m1["settling_time_s"] < m0["settling_time_s"]
+    assert m0["within_tolerance"] and m1["within_tolerance"]
+
+
+def test_gain_gradient_matches_finite_differences_and_tuning_descends(ps, pts):
+    op, st, lin = pts["imv"]
+    p0 = float(st.rail_pressure_bar)
+    scen = _rows(op, st, [(0.05, "rail_pressure_setpoint_bar", 1.05 * p0)], 0.4)
+    ctrl = C.Controller(C.PID(1e-5, 2e-4, u_min=0.0, u_max=2.2), C.PID(), mode="imv")
+    plant0 = C.plant_state_from_stationary(ps.params, st.state, float(op.imv_current), C.ControlOptions())
+    tuned, hist = C.tune_pi(ps.params, ctrl, scen, plant0, actuator="imv", steps=3, learning_rate=0.3,
+                              n_save=3, pad_rows=PAD_ROWS)
+    g = np.asarray(hist[0]["grad"])
+    assert np.all(np.isfinite(g))
+    # central differences of the same cost (the closed-loop program already compiled for the other tests)
+    fn = C._compiled(N_SAVE, C.ControlOptions(), False)
+    scen_p = scen.padded(PAD_ROWS)
+    th0 = np.log([1e-5, 2e-4])
+
+    def J(th):
+        c = C._with_gains(ctrl, "imv", jnp.asarray(th))
+        return float(fn(ps.params, c, scen_p, plant0)[0]["cost"][-1])
+
+    h = 1e-3
+    fd = [(J(th0 + h * e) - J(th0 - h * e)) / (2 * h) for e in np.eye(2)]
+    assert hist[0]["cost_bar2_s"] == pytest.approx(J(th0), rel=1e-9)
+    np.testing.assert_allclose(g, fd, rtol=2e-2, atol=1e-3 * np.max(np.abs(fd)))
+    # higher gains track better here: the gradient points up in both, and Adam lowers the cost
+    assert np.all(g < 0)
+    costs = [x["cost_bar2_s"] for x in hist]
+    assert costs[-1] < 0.8 * costs[0]
+    assert float(tuned.imv.kp_per_bar) > 1e-5
+
+
+# ------------------------------------------------------------------------------ inputs, CLI, fluid
+def test_scenario_spec_and_validation(tmp_path):
+    s = C.scenario_from_spec("p0:0:650,step:0.5:900,ramp:1.0:1600:3000,et:1.5:2.0,end:2.0", speed_rpm=800, imv_cmd=1.2,
+                             injection_time_ms=1.0)
+    t, r = np.asarray(s.time), np.asarray(s.setpoint) / 1e5
+    # the ramp runs at the given 3000 bar/s: 700 bar in 0.2333 s
+    i = int(np.argmax(r >= 1600 - 1e-9))
+    assert (r[i] - r[i - 1]) / (t[i] - t[i - 1]) == pytest.approx(3000.0)
+    assert np.asarray(s.injection_time)[-1] == pytest.approx(2e-3)
+    with pytest.raises(ParameterError, match="p0"):
+        C.scenario_from_spec("step:0.5:900,end:2", speed_rpm=800, imv_cmd=1.2)
+    bad = tmp_path / "s.csv"
+    bad.write_text("time_s,rail_pressure_setpoint_bar,engine_speed_rpm,imv_current_A\n0,650,800,1.2\n1,5000,800,1.2\n")
+    with pytest.raises(ParameterError, match=r"s.csv:3: column rail_pressure_setpoint_bar: 5000 .*\[1, 3000\]"):
+        C.read_scenario_csv(bad)
+    with pytest.raises(ParameterError, match="kp_per_bar"):
+        C.PID(kp_per_bar=-1.0).check("controller.imv")
+    with pytest.raises(ParameterError, match="mode"):
+        C.Controller(C.PID(), C.PID(), mode="mimo")
+
+
+def test_hpv_mode_needs_the_hpv():
+    ps0 = cr.load_params()
+    op = _op(1.55, 3.0, 0.0)
+    with pytest.raises(ParameterError, match="structure.hpv_enabled"):
+        L.linearize(ps0.params, op, inputs=("hpv",), stationary=object())
+
+
+def test_cli_linearize_writes_files(ps, pts, tmp_path, capsys):
+    from cyclerail.cli import main
+
+    out = tmp_path / "lin"
+    rc = main(["linearize", "--set", "structure.hpv_enabled=true", "--op",
+               "speed_rpm=800,imv_current_A=1.0,injection_time_ms=1.0,hpv_voltage_V=1.0", "--inputs", "imv,hpv",
+               "--out", str(out)])
+    assert rc == 0
+    d = json.loads((out / "linear_model.json").read_text())
+    n = len(d["state_names"])
+    assert np.shape(d["A"]) == (n, n) and np.shape(d["B"]) == (n, 2) and np.shape(d["C"]) == (2, n)
+    _, _, lin = pts["hpv"]
+    np.testing.assert_allclose(np.asarray(d["A"]), lin.A, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(np.sort(d["poles_real_per_s"]), np.sort(lin.poles.real), rtol=1e-9)
+    z = np.load(out / "linear_model.npz")
+    assert z["B"].shape == (n, 2)
+    for f in ("bode_imv.png", "bode_hpv.png"):
+        assert (out / f).stat().st_size > 10_000
+    assert "poles (1/s)" in capsys.readouterr().out
+
+
+def test_paper_bulk_modulus_kernel_and_fit():
+    # hand value: t0 tanh(P/a) + t1 (T - Tref) tanh(P/a) + k0 + k1 P at P = a (tanh 1 = 0.761594)
+    K = paper_bulk_modulus(2e6, 333.15, 3e8, -5e6, 313.15, 2e6, 1.2e9, 10.0)
+    assert float(K) == pytest.approx((3e8 - 20 * 5e6) * 0.7615941559557649 + 1.2e9 + 2e7, rel=1e-12)
+    # smooth and finite gradient at P = 0
+    g = jax.grad(paper_bulk_modulus)(0.0, 313.15, 3e8, -5e6, 313.15, 2e6, 1.2e9, 10.0)
+    assert float(g) == pytest.approx(3e8 / 2e6 + 10.0)
+    from cyclerail.fluid import PaperBulkFluid, fit_paper_bulk_modulus, with_paper_bulk_modulus
+
+    P = cr.load_params().params
+    fl, info = fit_paper_bulk_modulus(P.fluid)
+    assert info["converged"] and info["max_rel_error"] < 0.03
+    assert fl.coefficients()["k1"] == pytest.approx(10.5, abs=1.5)  # dK/dp of a diesel-like fluid, 10-11
+    P2, _ = with_paper_bulk_modulus(P)
+    assert isinstance(P2.fluid, PaperBulkFluid)
+    assert float(P2.fluid.density(1e8, 313.15)) == float(P.fluid.density(1e8, 313.15))
+
+
+# ------------------------------------------------------------------------------ slow lane
+@pytest.mark.slow
+def test_cycle_model_identification_hpv(ps, pts):
+    """PRBS on the HPV voltage on the cycle model (~18 min wall on the loaded 2-core machine).
+
+    A coarse consistency check between two different models (the cycle model's dynamic HPV ball
+    and crank-resolved pump vs the mean-value linearization with the static ball): coherent
+    frequencies exist below the pumping frequency and the magnitudes agree to the same order.
+    Measured (2026-12-12): 12 coherent frequencies in 12–150 rad/s, median difference 5.0 dB,
+    max 11.7 dB — larger than the mean-value self-check (< 0.2 dB); not explained yet."""
+    op, st, lin = pts["hpv"]
+    r = ident.identify_cycle(ps.params, op, input="hpv", stationary=st, order=6, bit_time_s=8e-3, periods=2,
+                             lead_s=0.3, amplitude=0.05)
+    cmp = r.compare(coherence_min=0.9, w_max=150.0)
+    assert cmp["n"] >= 5, cmp
+    assert cmp["median_db"] < 6.0, cmp
+
+
+@pytest.mark.slow
+def test_voltage_commanded_imv_actuator(ps, pts):
+    """IMV by voltage (paper (3)-(5)): the linearization gains the coil pole -R/L and the spool's
+    complex pair at its natural frequency; the static gain per volt is the current's gain / R."""
+    op, st, lin_i = pts["imv"]
+    opts = C.ControlOptions(imv_actuator="voltage")
+    lin_v = L.linearize(ps.params, op, stationary=st, inputs=("imv", "hpv"), opts=opts)
+    im = ps.params.imv
+    R, Lh, m, k, nu = (float(getattr(im, a)) for a in ("resistance", "inductance", "spool_mass", "spool_spring_rate",
+                                                        "spool_damping"))
+    assert np.min(np.abs(lin_v.poles + R / Lh)) < 1e-6 * R / Lh  # 4 ohm / 15 mH = 266.7 1/s
+    spool = np.roots([m, nu, k])  # m s^2 + nu s + K = 0: -700 +- 714j with the defaults
+    for s in spool:
+        assert np.min(np.abs(lin_v.poles - s)) < 1e-6 * abs(s)
+    assert lin_v.dc_gain("imv") == pytest.approx(lin_i.dc_gain("imv") / R, rel=1e-6)
+    # closed loop on the voltage command tracks a step
+    g = L.design_pi(lin_v, "imv", closed_loop_time_constant_s=0.1)
+    ctrl = C.Controller(C.PID(g["kp_per_bar"], g["ki_per_bar_s"], u_min=0.0, u_max=9.0), C.PID(), mode="imv")
+    p0 = float(st.rail_pressure_bar)
+    scen = _rows(op, st, [(0.2, "rail_pressure_setpoint_bar", 1.1 * p0)], 1.5, u_imv=None)
+    scen = C.Scenario(**{**{f: getattr(scen, f) for f in ("time", "setpoint", "speed", "injection_time",
+                                                          "fuel_temperature", "hpv_cmd")},
+                         "imv_cmd": scen.imv_cmd * R}, imv_command="voltage")
+    plant0 = C.plant_state_from_stationary(ps.params, st.state, float(op.imv_current) * R, opts)
+    res = C.simulate_closed_loop(ps.params, ctrl, scen, plant0, opts=opts, n_save=N_SAVE, pad_rows=PAD_ROWS)
+    assert res.metrics[-1]["steady_state_error_percent"] < 1.0
