@@ -1287,43 +1287,21 @@ def run_mean_value(a, ps, out: Path) -> tuple[MeanValueResult, list[Path], dict]
         print(f"mean-value model, {n} points from {a.points} ({'fixed' if fixed else 'free'} rail, {dur:g} s each) ...",
               flush=True)
         res = simulate_mean_value_batch(ps, ops, dur, fixed_rail=fixed, options=opts, save_dt_s=a.save_dt_s)
+        from cyclerail.simulate_cli import _write_batch_traces, _write_rows
+
         summary_rows = []
         for i in range(n):
             row = dict(rows[i])
             row.update({k: f"{v:.6g}" for k, v in res.point(i).summary_row().items()})
             summary_rows.append(row)
-        path = out / "summary.csv"
-        cols = list(summary_rows[0])
-        with open(path, "w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=cols)
-            w.writeheader()
-            w.writerows(summary_rows)
-        paths.append(path)
-        tpath = out / "traces.csv"
-        with open(tpath, "w", newline="") as fh:
-            w = csv.writer(fh)
-            for i in range(n):
-                cols_i = res.point(i).trace_columns()
-                if i == 0:
-                    w.writerow(["point"] + list(cols_i))
-                data = np.column_stack([np.asarray(c, dtype=float) for c in cols_i.values()])
-                w.writerows([[i + 1] + r for r in data.tolist()])
-        paths.append(tpath)
+        _write_rows(out / "summary.csv", summary_rows)
+        _write_batch_traces(out / "traces.csv", res)
+        paths += [out / "summary.csv", out / "traces.csv"]
     else:
+        from cyclerail.simulate_cli import point_from_args
+
         fixed = not a.free_rail
-        kw = dict(speed_rpm=1500.0, imv_area_percent=50.0, rail_pressure_bar=1500.0)
-        if a.speed_rpm is not None:
-            kw["speed_rpm"] = a.speed_rpm
-        if a.imv_current_A is not None:
-            kw.pop("imv_area_percent")
-            kw["imv_current_A"] = a.imv_current_A
-        elif a.imv_area_percent is not None:
-            kw["imv_area_percent"] = a.imv_area_percent
-        if a.rail_pressure_bar is not None:
-            kw["rail_pressure_bar"] = a.rail_pressure_bar
-        kw["injection_time_ms"] = a.injection_time_ms
-        kw["fuel_temperature_C"] = a.fuel_temperature_C
-        op = operating.operating_point(**kw)
+        op = point_from_args(a)
         dur = a.duration_s or (2.0 if fixed else 20.0)
         print(f"mean-value model, {op.describe()} ({'fixed' if fixed else 'free'} rail, {dur:g} s) ...", flush=True)
         res = simulate_mean_value(ps, op, dur, fixed_rail=fixed, options=opts, save_dt_s=a.save_dt_s)

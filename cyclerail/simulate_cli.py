@@ -48,6 +48,25 @@ def add_simulate_parser(sub) -> None:
     s.set_defaults(func=cmd_simulate)
 
 
+def point_from_args(a):
+    """The operating point of ``cyclerail simulate`` arguments (defaults: :data:`DEFAULT_POINT`)."""
+    from cyclerail import operating
+
+    kw = dict(DEFAULT_POINT)
+    if a.speed_rpm is not None:
+        kw["speed_rpm"] = a.speed_rpm
+    if a.imv_current_A is not None:
+        kw.pop("imv_area_percent")
+        kw["imv_current_A"] = a.imv_current_A
+    elif a.imv_area_percent is not None:
+        kw["imv_area_percent"] = a.imv_area_percent
+    if a.rail_pressure_bar is not None:
+        kw["rail_pressure_bar"] = a.rail_pressure_bar
+    kw["injection_time_ms"] = a.injection_time_ms
+    kw["fuel_temperature_C"] = a.fuel_temperature_C
+    return operating.operating_point(**kw)
+
+
 def _versions() -> dict:
     import diffrax
     import equinox
@@ -137,19 +156,7 @@ def cmd_simulate(a) -> int:
 
             paths.append(plot_batch_summary([res.point(i).summary_row() for i in range(n)], out))
     else:
-        kw = dict(DEFAULT_POINT)
-        if a.speed_rpm is not None:
-            kw["speed_rpm"] = a.speed_rpm
-        if a.imv_current_A is not None:
-            kw.pop("imv_area_percent")
-            kw["imv_current_A"] = a.imv_current_A
-        elif a.imv_area_percent is not None:
-            kw["imv_area_percent"] = a.imv_area_percent
-        if a.rail_pressure_bar is not None:
-            kw["rail_pressure_bar"] = a.rail_pressure_bar
-        kw["injection_time_ms"] = a.injection_time_ms
-        kw["fuel_temperature_C"] = a.fuel_temperature_C
-        op = operating.operating_point(**kw)
+        op = point_from_args(a)
         print(f"simulating {op.describe()} ({'fixed' if fixed else 'free'} rail, {a.revolutions} revolutions) ...",
               flush=True)
         res = simulate(ps, op, revolutions=a.revolutions, warmup_revolutions=a.warmup_revolutions,
