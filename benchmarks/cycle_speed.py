@@ -1,39 +1,47 @@
-"""Cycle-model speed: wall seconds per simulated second, batch throughput, compile times.
+"""Cycle-model speed cases of the suite: one point, the 41-point batch, cold/warm compile.
 
-    python -m benchmarks.cycle_speed [--quick] [--json FILE]
+    python -m benchmarks.cycle_speed [--quick] [--out DIR]     (= python -m benchmarks --cases cycle cycle-batch compile)
 
-Every figure is measured in this one run, side by side, and reported also as a ratio to the
-thesis' Table 3.1 (cycle model > 2000 s/s, mean-value < 2 s/s). Absolute seconds are printed for
-the record but nothing asserts them (the machines are shared and noisy).
-
-Cases
-1. one operating point, 1500 rpm, 50 % IMV area, rail fixed at 1500 bar (thesis Figs 2.5, 3.2-3.5);
-2. the 41-point batch: the 31 training rows of shared/data/stationary_points_train.csv (rail fixed
-   at the measured pressure) plus 10 synthetic rows inside the same envelope, with the points
-   vectorized (``vmap``) or mapped (``lax.map``), on one device and sharded over the host's
-   devices (``XLA_FLAGS=--xla_force_host_platform_device_count``);
-3. compile time of the one-point solve in a fresh process with an empty persistent compilation
-   cache (cold) and again with the cache filled (warm).
+1. one operating point, 1500 rpm, 50 % IMV area, rail fixed at 1500 bar (thesis Figs 2.5,
+   3.2-3.5), 2 revolutions = 0.08 s, the cycle length the thesis timed (Table 3.1), from
+   ``cycle.initial_state``; ``cyclerail.simulate`` as a user calls it (compiled program + host
+   post-processing of the saved traces); wall s per simulated s, steps, µs per step;
+2. the 41-point batch: the 31 training rows of ``shared/data/stationary_points_train.csv`` (rail
+   fixed at the measured pressure) plus the 10 fixed synthetic rows :data:`SYNTHETIC` inside
+   the same envelope, 2 revolutions each; the compiled batch program of
+   ``cyclerail.simulate_batch`` (``simulation._compiled_batch``) with the points mapped
+   (``lax.map``, the CPU default) or vectorized (``vmap``), on one device and sharded over the
+   host's devices (``cyclerail`` asks XLA for one host device per core; ``vmap``, the accelerator
+   mode, only sharded: on CPU it is the slower mode, the table has the ratio), compiled ahead of
+   time (``compile_s`` exact), then timed; the batch is padded to a
+   multiple of the device count by repeating the last point, as ``simulate_batch`` does, and the
+   aggregate figure is wall s / (Σ simulated s of the 41 points) — the padding is paid, not
+   counted; points whose solve fails (e.g. the step limit) are listed in the row (``unsolved``)
+   and their time is counted (it was spent);
+3. (group 7) compile time of the one-point solve in a fresh process with an empty persistent
+   compilation cache (cold) and again with the cache filled (warm): first call minus second call.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
-import time
-from pathlib import Path
 
 import cyclerail  # noqa: F401  (first: asks XLA for one host device per core before jax loads)
 
-THESIS_CYCLE_S_PER_S = 2000.0  # thesis Table 3.1: "> 2000"
-THESIS_MEAN_VALUE_S_PER_S = 2.0  # thesis Table 3.1: "< 2"
+from benchmarks.common import THESIS_CYCLE_S_PER_S, TRAIN_CSV, failed, measure, measure_compiled, row, unavailable
 
-SYNTHETIC = [  # speed rpm, IMV current A, injection ms, rail bar: inside the App. C envelope
+OP = dict(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
+REVOLUTIONS = 2  # 0.08 s at 1500 rpm: the thesis' tested cycle length (Table 3.1)
+SAVE_STEP_DEG = 1.0
+
+# speed rpm, IMV current A, injection time ms, rail bar: fixed rows inside the envelope of the 31
+# training rows (500-2300 rpm, 0.85-1.67 A, 0.108-8.311 ms, 1000-2200 bar); tests check the envelope
+QUICK_ROWS = (36, 37)  # --quick batch: the synthetic rows (1600, 1.4, 1.2, 1500) and (1800, 1.1, 3.5, 1500)
+
+SYNTHETIC = [
     (600, 1.5, 0.8, 1600), (800, 1.3, 3.0, 1500), (1000, 1.2, 2.5, 1400), (1100, 1.6, 0.3, 2000),
     (1400, 1.0, 4.0, 1300), (1600, 1.4, 1.2, 1500), (1800, 1.1, 3.5, 1500), (2000, 0.9, 5.0, 1500),
     (2100, 1.5, 0.6, 1800), (2200, 1.2, 2.0, 1500),
@@ -41,148 +49,156 @@ SYNTHETIC = [  # speed rpm, IMV current A, injection ms, rail bar: inside the Ap
 
 _COMPILE_SNIPPET = r"""
 import time, sys
-t0 = time.perf_counter()
 import jax
 jax.config.update("jax_compilation_cache_dir", sys.argv[1])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 import cyclerail as cr
 ps = cr.load_params()
 op = cr.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
+kw = dict(revolutions=2, warmup_revolutions=0, fixed_rail=True, save_step_deg=1.0)
 t1 = time.perf_counter()
-cr.simulate(ps, op, revolutions=2, warmup_revolutions=0, fixed_rail=True)
+cr.simulate(ps, op, **kw)
 t2 = time.perf_counter()
-cr.simulate(ps, op, revolutions=2, warmup_revolutions=0, fixed_rail=True)
+cr.simulate(ps, op, **kw)
 t3 = time.perf_counter()
-print((t2 - t1) - (t3 - t2))
+print("COMPILE_S", (t2 - t1) - (t3 - t2), t2 - t1, t3 - t2)
 """
 
 
-def machine() -> dict:
-    import diffrax
+def batch_points(n: int | None = None):
+    """The 41-point table: (batched OperatingPoint, list of (rpm, A, ms, bar)); first ``n`` rows."""
     import jax
-
-    cpu = platform.processor() or ""
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "jax": jax.__version__, "diffrax": diffrax.__version__,
-            "devices": jax.local_device_count(), "python": sys.version.split()[0],
-            "date": time.strftime("%Y-%m-%d")}
-
-
-def _timed(fn, repeats: int) -> float:
-    best = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        best.append(time.perf_counter() - t)
-    best.sort()
-    return best[len(best) // 2]
-
-
-def batch_points():
-    import csv
+    import jax.numpy as jnp
 
     import cyclerail as cr
 
-    rows = []
-    data = Path(__file__).resolve().parents[2] / "shared" / "data" / "stationary_points_train.csv"
-    if data.exists():
-        for r in csv.DictReader(open(data)):
-            rows.append((float(r["engine_speed_rpm"]), float(r["imv_current_A"]), float(r["injection_time_ms"]),
-                         float(r["rail_pressure_bar"])))
-    rows += SYNTHETIC
-    pts = [cr.operating_point(speed_rpm=s, imv_current_A=i, injection_time_ms=e, rail_pressure_bar=p)
-           for s, i, e, p in rows]
-    return cr.stack(pts), rows
+    if not TRAIN_CSV.exists():
+        raise FileNotFoundError(f"training table not found at {TRAIN_CSV} (set CYCLERAIL_SHARED_DATA)")
+    ops31, rows31 = cr.read_points_csv(TRAIN_CSV)
+    rows = [(float(r["engine_speed_rpm"]), float(r["imv_current_A"]), float(r["injection_time_ms"]),
+             float(r["rail_pressure_bar"])) for r in rows31]
+    syn = cr.stack([cr.operating_point(speed_rpm=s, imv_current_A=i, injection_time_ms=e, rail_pressure_bar=p)
+                    for s, i, e, p in SYNTHETIC])
+    ops = jax.tree.map(lambda a, b: jnp.concatenate([jnp.asarray(a), jnp.asarray(b)]), ops31, syn)
+    rows = rows + [tuple(map(float, r)) for r in SYNTHETIC]
+    if n is not None:
+        ops = jax.tree.map(lambda a: a[:n], ops)
+        rows = rows[:n]
+    return ops, rows
 
 
-def run(quick: bool = False) -> dict:
+def _pad(ops, multiple: int):
+    import jax
+    import numpy as np
+
+    n = ops.batch_shape[0]
+    m = -(-n // multiple) * multiple
+    idx = np.minimum(np.arange(m), n - 1)
+    return jax.tree.map(lambda a: a[idx], ops), m
+
+
+def simulate_point(ctx, revolutions: int = REVOLUTIONS):
+    import cyclerail as cr
+
+    op = cr.operating_point(**OP)
+    return lambda: cr.simulate(ctx.params, op, revolutions=revolutions, warmup_revolutions=0, fixed_rail=True,
+                               save_step_deg=SAVE_STEP_DEG)
+
+
+def case_single(ctx) -> list[dict]:
+    """Case 1: one point; also stores the result in ``ctx.shared["cycle_result"]`` (scipy check)."""
+    label = "cycle model, 1 point (1500 rpm, 50 % IMV, rail fixed 1500 bar), 2 rev"
+    try:
+        m = measure(simulate_point(ctx), ctx.repeats)
+    except Exception as exc:  # the row says what broke; the suite goes on
+        return [failed("cycle_single", 1, label, exc)]
+    res = m.pop("out")
+    ctx.shared["cycle_result"] = res
+    ctx.shared["cycle_single_wall_s"] = m["wall_s"]
+    sim_s = float(res.time_s[-1])
+    acc, rej = int(res.stats["accepted_steps"]), int(res.stats["rejected_steps"])
+    return [row("cycle_single", 1, label, model="cycle", points=1, simulated_s=sim_s,
+                wall_per_sim_s=m["wall_s"] / sim_s, steps=acc + rej, accepted_steps=acc, rejected_steps=rej,
+                steps_per_sim_s=(acc + rej) / sim_s, us_per_step=1e6 * m["wall_s"] / (acc + rej),
+                delivered_g_s=float(res.means["hpp_delivered"]),
+                vs_thesis=THESIS_CYCLE_S_PER_S / (m["wall_s"] / sim_s), **m)]
+
+
+def case_batch(ctx) -> list[dict]:
+    """Case 2: the 41-point batch (quick: the first 2 points, map, all devices)."""
     import jax
     import numpy as np
 
     import cyclerail as cr
     from cyclerail import simulation as sim
 
-    ps = cr.load_params()
-    revs = 2 if quick else 4
-    rep = 1 if quick else 3
-    out = {"machine": machine(), "quick": quick, "cases": []}
-
-    op = cr.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
-    f = lambda: cr.simulate(ps, op, revolutions=revs, warmup_revolutions=0, fixed_rail=True, save_step_deg=1.0)  # noqa: E731
-    t = time.perf_counter()
-    res = f()
-    first = time.perf_counter() - t
-    wall = _timed(f, rep)
-    sim_s = float(res.time_s[-1])
-    steps = int(res.stats["accepted_steps"]) + int(res.stats["rejected_steps"])
-    out["cases"].append({"case": "cycle model, 1 point (1500 rpm, 50 % IMV, 1500 bar)", "wall_s": wall,
-                         "simulated_s": sim_s, "wall_per_sim_s": wall / sim_s, "steps": steps,
-                         "us_per_step": 1e6 * wall / steps, "first_call_s": first,
-                         "vs_thesis_cycle": THESIS_CYCLE_S_PER_S / (wall / sim_s)})
-
-    ops, rows = batch_points()
-    if quick:
-        ops = jax.tree.map(lambda a: a[:4], ops)
-        rows = rows[:4]
-    n = len(rows)
-    brevs = 2
-    for mode, n_dev in [(m, d) for m in ("map", "vmap") for d in sorted({1, jax.local_device_count()})]:
-        def fb():
-            fn = sim._compiled_batch(brevs, int(brevs * 360 / 2.0) + 1, True, cr.SolverOptions(), n_dev, mode)
-            r = fn(ps.params, ops)
-            jax.block_until_ready(r)
-            return r
-        fb()  # compile
-        wall_b = _timed(fb, 1)
-        r = fb()
-        sim_total = float(np.sum(brevs * 2 * np.pi / np.asarray(ops.speed)))
-        out["cases"].append({"case": f"cycle model, {n}-point batch, {mode}, {n_dev} device(s)", "wall_s": wall_b,
-                             "simulated_s": sim_total, "wall_per_sim_s": wall_b / sim_total,
-                             "steps_max": int(np.max(r[2])), "steps_mean": float(np.mean(r[2]))})
-
-    if not quick:
-        with tempfile.TemporaryDirectory() as cache:
-            times = []
-            for _ in range(2):
-                p = subprocess.run([sys.executable, "-c", _COMPILE_SNIPPET, cache], capture_output=True, text=True)
-                times.append(float(p.stdout.strip().splitlines()[-1]) if p.returncode == 0 else float("nan"))
-        out["cases"].append({"case": "compile, cold (empty persistent cache)", "wall_s": times[0]})
-        out["cases"].append({"case": "compile, warm persistent cache", "wall_s": times[1]})
+    try:
+        ops, rows = batch_points()
+        if ctx.quick:  # two mid-envelope synthetic rows (1600 and 1800 rpm)
+            ops, rows = jax.tree.map(lambda a: a[np.array(QUICK_ROWS)], ops), [rows[i] for i in QUICK_ROWS]
+    except Exception as exc:
+        return [unavailable("cycle_batch", 2, "cycle model, 41-point batch", str(exc))]
+    npts = len(rows)
+    n_all = jax.local_device_count()
+    # vmap (the accelerator mode) only on all devices: on CPU it runs the points in lockstep, slower
+    variants = [("map", n_all)] if ctx.quick else [("map", d) for d in sorted({1, n_all})] + [("vmap", n_all)]
+    n_save = int(round(REVOLUTIONS * 360 / SAVE_STEP_DEG)) + 1
+    sim_per_point = REVOLUTIONS * 2 * np.pi / np.asarray(ops.speed)
+    sim_total = float(np.sum(sim_per_point))
+    out = []
+    for mode, n_dev in variants:
+        cid = f"cycle_batch_{mode}_{n_dev}dev"
+        label = f"cycle model, {npts}-point batch, {mode}, {n_dev} device(s), 2 rev each"
+        ctx.progress(f"  {label}")
+        try:
+            padded, m_pts = _pad(ops, n_dev)
+            fn = sim._compiled_batch(REVOLUTIONS, n_save, True, cr.SolverOptions(), n_dev, mode)
+            with ctx.progress.heartbeat(f"{mode}, {n_dev} device(s)"):
+                m = measure_compiled(fn, (ctx.params.params, padded), ctx.batch_repeats)
+            _, code, nacc, nrej = m.pop("out")
+            code = np.asarray(code)[:npts]
+            steps = (np.asarray(nacc) + np.asarray(nrej))[:npts]
+            bad = [i for i in range(npts) if int(code[i]) != 0]
+            out.append(row(cid, 2, label, model="cycle", points=npts, padded_points=m_pts, devices=n_dev,
+                           batch_mode=mode, simulated_s=sim_total, wall_per_sim_s=m["wall_s"] / sim_total,
+                           steps=int(steps.sum()), steps_max=int(steps.max()), steps_mean=float(steps.mean()),
+                           failed_points=len(bad), vs_thesis=THESIS_CYCLE_S_PER_S / (m["wall_s"] / sim_total),
+                           unsolved=[{"index": i, "point": rows[i], "steps": int(steps[i]),
+                                      "result": sim.result_message(int(code[i]))} for i in bad], **m))
+        except Exception as exc:
+            out.append(failed(cid, 2, label, exc))
     return out
 
 
-def table(result: dict) -> str:
-    m = result["machine"]
-    lines = [f"Machine: {m['cpu']}, {m['cores']} cores, {m['devices']} host device(s), jax {m['jax']}, "
-             f"diffrax {m['diffrax']}, {m['date']}", "",
-             "| case | wall s | simulated s | wall s per simulated s | × faster than thesis cycle model |",
-             "|---|---|---|---|---|"]
-    for c in result["cases"]:
-        wps = c.get("wall_per_sim_s")
-        lines.append(f"| {c['case']} | {c['wall_s']:.3g} | {c.get('simulated_s', float('nan')):.3g} | "
-                     f"{wps if wps is None else f'{wps:.3g}'} | "
-                     f"{'' if wps is None else f'{THESIS_CYCLE_S_PER_S / wps:.0f}'} |")
-    lines.append(f"| thesis Table 3.1, cycle model (Simulink) | | | > {THESIS_CYCLE_S_PER_S:g} | 1 |")
-    lines.append(f"| thesis Table 3.1, mean-value model | | | < {THESIS_MEAN_VALUE_S_PER_S:g} | |")
-    return "\n".join(lines)
+def case_compile(ctx) -> list[dict]:
+    """Case 7: cold and warm (persistent cache) compile of the one-point solve, fresh processes."""
+    out = []
+    env = dict(os.environ)
+    with tempfile.TemporaryDirectory(prefix="cyclerail-jax-cache-") as cache:
+        for cid, label in (("compile_cold", "compile, cycle model 1 point, cold (empty persistent cache)"),
+                           ("compile_warm", "compile, cycle model 1 point, warm persistent cache")):
+            ctx.progress(f"  {label} (fresh process)")
+            with ctx.progress.heartbeat(cid):
+                p = subprocess.run([sys.executable, "-c", _COMPILE_SNIPPET, cache], capture_output=True, text=True,
+                                   env=env, timeout=1800)
+            line = [ln for ln in p.stdout.splitlines() if ln.startswith("COMPILE_S")]
+            if p.returncode != 0 or not line:
+                out.append(row(cid, 7, label, status=f"failed: exit {p.returncode}: {p.stderr.strip()[-300:]}"))
+                continue
+            c, first, second = map(float, line[-1].split()[1:])
+            out.append(row(cid, 7, label, model="cycle", compile_s=c, first_s=first, wall_s=second, repeats=1))
+        try:
+            out[-1]["cache_entries"] = len(os.listdir(cache))
+        except OSError:  # pragma: no cover
+            pass
+    return out
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="a few seconds: small batch, one repeat, no compile cases")
-    ap.add_argument("--json", help="write the results here")
-    a = ap.parse_args(argv)
-    res = run(quick=a.quick)
-    print(table(res))
-    if a.json:
-        Path(a.json).write_text(json.dumps(res, indent=2))
-    return 0
+    from benchmarks.suite import main as suite_main
+
+    return suite_main(["--cases", "cycle", "cycle-batch", "compile", *(argv if argv is not None else sys.argv[1:])])
 
 
 if __name__ == "__main__":

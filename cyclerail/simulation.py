@@ -56,7 +56,7 @@ class SolverOptions:
     pcoeff: float = 0.3
     icoeff: float = 0.3
     dt0: float = 1e-7
-    max_steps_per_revolution: int = 200_000
+    max_steps_per_revolution: int = 600_000  # starved points at 500-700 rpm need > 200 000 (benchmark run)
     solver: str = "fast_tsit5"
     fixed_step: float | None = None  # seconds; constant steps instead of the adaptive controller
     jacobian_every: int = 4  # "ros34pw2" only: re-linearise every this many accepted steps

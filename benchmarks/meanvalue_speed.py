@@ -1,0 +1,137 @@
+"""Case 3: mean-value model speed, side by side with the cycle model (issue 4's speed entry).
+
+* one operating point — the cycle model's (1500 rpm, 50 % IMV, rail fixed at 1500 bar) — held for
+  0.5 s, the cycle length the thesis timed its mean-value model on (Table 3.1), from
+  ``meanvalue.initial_state``; ``cyclerail.meanvalue.simulate_mean_value`` as a user calls it
+  (11 saved times: the figure is the solve, not the trace post-processing);
+* the 41-point batch (:func:`benchmarks.cycle_speed.batch_points`, rail fixed at each row's
+  pressure), 0.5 s each, ``simulate_mean_value_batch`` (one ``vmap``-ed program, one device);
+* full mode also: the differentiable core :func:`cyclerail.meanvalue.solve` ``vmap``-ed over the
+  batch, jit-compiled, on one device and sharded over the host's devices (``jax.shard_map``,
+  composed here: the public batch function does not shard), ``block_until_ready``; and the
+  20-minute drive cycle shipped with the package (free rail, time-varying inputs: the model's
+  purpose, where wall s per simulated s is not dominated by the start-up transient).
+
+Note for reading the figures: a held operating point settles within ≈ 0.1 s and the adaptive
+Rosenbrock steps then grow without bound, so wall s per simulated s of a held point falls
+roughly as 1/duration; 0.5 s is the thesis' choice and is kept for the ratio to Table 3.1.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import cyclerail  # noqa: F401
+
+from benchmarks.common import THESIS_MEAN_VALUE_S_PER_S, block, failed, measure, measure_compiled, row, unavailable
+
+DURATION_S = 0.5  # thesis Table 3.1: the mean-value model was timed on 0.5 s cycles
+N_SAVE = 11
+
+
+def _steps(stats) -> tuple[int, int]:
+    return int(np.sum(stats["accepted_steps"])), int(np.sum(stats["rejected_steps"]))
+
+
+def _mv_row(cid, label, m, sim_s, acc, rej, **kw):
+    return row(cid, 3, label, model="mean-value", simulated_s=sim_s, wall_per_sim_s=m["wall_s"] / sim_s,
+               steps=acc + rej, accepted_steps=acc, rejected_steps=rej,
+               us_per_step=1e6 * m["wall_s"] / max(acc + rej, 1),
+               vs_thesis=THESIS_MEAN_VALUE_S_PER_S / (m["wall_s"] / sim_s), **kw, **m)
+
+
+def case_single(ctx) -> list[dict]:
+    import cyclerail as cr
+    from benchmarks.cycle_speed import OP
+    from cyclerail import meanvalue as mv
+
+    label = f"mean-value model, 1 point (1500 rpm, 50 % IMV, rail fixed 1500 bar), {DURATION_S:g} s"
+    try:
+        op = cr.operating_point(**OP)
+        m = measure(lambda: mv.simulate_mean_value(ctx.params, op, duration_s=DURATION_S, fixed_rail=True,
+                                                   n_save=N_SAVE), ctx.repeats)
+    except Exception as exc:
+        return [failed("mv_single", 3, label, exc)]
+    res = m.pop("out")
+    ctx.shared["mv_single_wall_s"] = m["wall_s"]
+    acc, rej = _steps(res.stats)
+    return [_mv_row("mv_single", label, m, DURATION_S, acc, rej, points=1,
+                    delivered_g_s=float(res.means["hpp_delivered"]))]
+
+
+def case_batch(ctx) -> list[dict]:
+    import jax
+
+    from benchmarks.cycle_speed import _pad, batch_points
+    from cyclerail import meanvalue as mv
+    from cyclerail.inputs import constant_schedule
+
+    n = 4 if ctx.quick else None
+    try:
+        ops, rows = batch_points(n)
+    except Exception as exc:
+        return [unavailable("mv_batch", 3, "mean-value model, 41-point batch", str(exc))]
+    npts = len(rows)
+    sim_total = DURATION_S * npts
+    out = []
+    label = f"mean-value model, {npts}-point batch, simulate_mean_value_batch (vmap, 1 device), {DURATION_S:g} s each"
+    ctx.progress(f"  {label}")
+    try:
+        m = measure(lambda: mv.simulate_mean_value_batch(ctx.params, ops, duration_s=DURATION_S, fixed_rail=True,
+                                                         n_save=N_SAVE), ctx.batch_repeats)
+        res = m.pop("out")
+        acc, rej = _steps(res.stats)
+        out.append(_mv_row("mv_batch", label, m, sim_total, acc, rej, points=npts, devices=1, batch_mode="vmap"))
+    except Exception as exc:
+        out.append(failed("mv_batch", 3, label, exc))
+    if ctx.quick:
+        return out
+
+    # the differentiable core, vmapped, on one device and sharded over all host devices
+    from jax.sharding import Mesh, PartitionSpec as PS
+
+    P = ctx.params.params
+
+    def one(sched):
+        ys, code = mv.solve(P, sched, n_save=2, fixed_rail=True)
+        return ys["cum"]["ocv"][-1], code
+
+    for n_dev in sorted({1, jax.local_device_count()}):
+        cid = f"mv_batch_core_{n_dev}dev"
+        label = (f"mean-value model, {npts}-point batch, core meanvalue.solve (vmap, {n_dev} device(s)), "
+                 f"{DURATION_S:g} s each")
+        ctx.progress(f"  {label}")
+        try:
+            padded, m_pts = _pad(ops, n_dev)
+            sched = constant_schedule(padded, DURATION_S)
+            g = jax.vmap(one)
+            if n_dev > 1:
+                mesh = Mesh(np.array(jax.local_devices()[:n_dev]), ("points",))
+                g = jax.shard_map(g, mesh=mesh, in_specs=(PS("points"),), out_specs=PS("points"), check_vma=False)
+            with ctx.progress.heartbeat(f"core, {n_dev} device(s)"):
+                m = measure_compiled(jax.jit(g), (sched,), ctx.batch_repeats)
+            _, code = m.pop("out")
+            bad = int(np.sum(np.asarray(code)[:npts] != 0))
+            out.append(row(cid, 3, label, model="mean-value", points=npts, padded_points=m_pts, devices=n_dev,
+                           batch_mode="vmap", simulated_s=sim_total, wall_per_sim_s=m["wall_s"] / sim_total,
+                           vs_thesis=THESIS_MEAN_VALUE_S_PER_S / (m["wall_s"] / sim_total), failed_points=bad,
+                           **({"status": f"failed: {bad} point(s) did not solve"} if bad else {}), **m))
+        except Exception as exc:
+            out.append(failed(cid, 3, label, exc))
+    return out
+
+
+def case_drive_cycle(ctx) -> list[dict]:
+    from cyclerail import meanvalue as mv
+    from cyclerail.inputs import DRIVE_CYCLE_20MIN
+
+    label = "mean-value model, 20-minute drive cycle (cyclerail/data/drive_cycle_20min.csv), free rail"
+    try:
+        m = measure(lambda: mv.simulate_mean_value(ctx.params, DRIVE_CYCLE_20MIN, n_save=N_SAVE), ctx.repeats)
+    except Exception as exc:
+        return [failed("mv_drive_cycle", 3, label, exc)]
+    res = m.pop("out")
+    block(res.means)
+    acc, rej = _steps(res.stats)
+    sim_s = float(res.time_s[-1] - res.time_s[0])
+    return [_mv_row("mv_drive_cycle", label, m, sim_s, acc, rej, points=1)]

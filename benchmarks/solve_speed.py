@@ -1,0 +1,131 @@
+"""Cases 5 and 6: stationary solves of the 41 points and one calibration step.
+
+5. ``cyclerail.stationary.mean_value_stationary(params, ops)`` and
+   ``cyclerail.stationary.cycle_stationary(params, ops)`` on the 41-point table
+   (:func:`benchmarks.cycle_speed.batch_points`; the rows' rail pressures are initial guesses,
+   the rail is free): wall s for the table, s per point, converged count. The cycle-model solve
+   runs several batched multi-revolution simulations per point (minutes per point on a 2-core
+   CPU); ``--cycle-stationary-points K`` takes the first K points of :data:`ORDER` instead
+   (the row says how many). Timed once (first call = the figure; it includes compilation).
+6. ``cyclerail.fitting.calibrate``: ``value_and_grad_fn(Calibration(params))`` evaluated at
+   ``Calibration.theta0()`` on the 31 training points (``load_data``), once per phase (phase 1,
+   equation error, ``fixed = 1``; phase 2, output error, ``fixed = 0``: the same compiled
+   program, ``fixed`` is traced): the cost of one optimizer step (the optax update itself is
+   negligible next to it); the row records the loss and whether every gradient leaf is finite.
+
+Where a function is missing or raises ``NotImplementedError`` the row says "not available: ...";
+nothing is estimated.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import cyclerail  # noqa: F401
+
+from benchmarks.common import TRAIN_CSV, failed, measure, row, unavailable
+
+
+def _import(modname: str, attr: str):
+    import importlib
+
+    try:
+        mod = importlib.import_module(modname)
+    except ImportError as exc:
+        return None, f"module {modname} not importable ({exc})"
+    fn = getattr(mod, attr, None)
+    if fn is None:
+        return None, f"{modname}.{attr} does not exist"
+    return fn, None
+
+
+# order in which --cycle-stationary-points takes points: the mid-envelope synthetic rows first
+ORDER = (36, 37, 33, 34, 35, 38, 39, 40, 31, 32) + tuple(range(31))
+
+
+def case_stationary(ctx) -> list[dict]:
+    import jax
+
+    from benchmarks.cycle_speed import batch_points
+
+    try:
+        ops, rows = batch_points(4 if ctx.quick else None)
+    except Exception as exc:
+        return [unavailable("stationary_mv", 5, "stationary solve, 41 points", str(exc))]
+    out = []
+    for cid, model, attr in (("stationary_mv", "mean-value", "mean_value_stationary"),
+                             ("stationary_cycle", "cycle", "cycle_stationary")):
+        pts, sub = ops, rows
+        k = ctx.cycle_stationary_points if model == "cycle" else None
+        if k is not None and k < len(rows):  # first k of the mid-envelope order (costly: minutes per point)
+            order = [i for i in ORDER if i < len(rows)][:k]
+            pts, sub = jax.tree.map(lambda a: a[np.array(order)], ops), [rows[i] for i in order]
+        n = len(sub)
+        label = f"stationary solve, {model} model, {n} points (free rail), cyclerail.stationary.{attr}"
+        ctx.progress(f"  {label}")
+        fn, why = _import("cyclerail.stationary", attr)
+        if fn is None:
+            out.append(unavailable(cid, 5, label, why))
+            continue
+        try:
+            with ctx.progress.heartbeat(attr):
+                m = measure(lambda: fn(ctx.params, pts), ctx.batch_repeats)
+        except NotImplementedError as exc:
+            out.append(unavailable(cid, 5, label, f"cyclerail.stationary.{attr} raises NotImplementedError {exc}".strip()))
+            continue
+        except Exception as exc:
+            out.append(failed(cid, 5, label, exc))
+            continue
+        res = m.pop("out")
+        conv = np.asarray(getattr(res, "converged", np.ones(n, bool)))
+        out.append(row(cid, 5, label, model=model, points=n, wall_per_point_s=m["wall_s"] / n,
+                       converged=int(conv.sum()), point_rows=sub, **m))
+    return out
+
+
+def case_calibration(ctx) -> list[dict]:
+    import jax
+    import jax.numpy as jnp
+
+    out = []
+    label0 = "calibration step (value + gradient), mean-value stationary model, training points"
+    try:
+        from cyclerail.fitting import calibrate as cal_mod
+    except ImportError as exc:
+        return [unavailable("calibration_mv", 6, label0, f"cyclerail.fitting.calibrate not importable ({exc})")]
+    missing = [a for a in ("load_data", "Calibration", "value_and_grad_fn") if not hasattr(cal_mod, a)]
+    if missing:
+        return [unavailable("calibration_mv", 6, label0, f"cyclerail.fitting.calibrate lacks {missing}")]
+    if not TRAIN_CSV.exists():
+        return [unavailable("calibration_mv", 6, label0, f"training table not found at {TRAIN_CSV}")]
+    try:
+        data = cal_mod.load_data(TRAIN_CSV)
+        if ctx.quick:
+            data = data.subset(np.arange(4))
+        cal = cal_mod.Calibration(ctx.params)
+        vg = cal_mod.value_and_grad_fn(cal)
+        theta = cal.theta0()
+        targets = {k: jnp.asarray(v) for k, v in data.targets.items()}
+        sigma = {k: jnp.asarray(v) for k, v in data.sigma.items()}
+        weights = jnp.ones((data.n,))
+    except Exception as exc:
+        return [failed("calibration_mv", 6, label0, exc)]
+    for cid, phase, fixed in (("calibration_mv_phase1", "phase 1 (equation error)", 1.0),
+                              ("calibration_mv_phase2", "phase 2 (output error, free-rail stationary)", 0.0)):
+        label = f"calibration step (value + gradient), mean-value model, {data.n} training points, {phase}"
+        ctx.progress(f"  {label}")
+        try:
+            with ctx.progress.heartbeat(phase):
+                m = measure(lambda: vg(theta, data.ops, targets, sigma, weights, jnp.asarray(fixed)), ctx.repeats)
+            (val, aux), grad = m.pop("out")
+            leaves = jax.tree.leaves(grad)
+            finite = bool(all(np.all(np.isfinite(np.asarray(g))) for g in leaves)) and bool(np.isfinite(val))
+            out.append(row(cid, 6, label, model="mean-value", points=data.n, loss=float(val),
+                           n_failed_points=float(aux.get("n_failed", np.nan)) if isinstance(aux, dict) else None,
+                           n_parameters=int(sum(np.size(g) for g in leaves)), gradient_finite=finite,
+                           **({} if finite else {"status": "failed: non-finite loss or gradient"}), **m))
+        except Exception as exc:
+            out.append(failed(cid, 6, label, exc))
+    out.append(unavailable("calibration_cycle", 6, "calibration step (value + gradient), cycle model",
+                           "fitting/calibrate.py calibrates the mean-value stationary model only"))
+    return out
