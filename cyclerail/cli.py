@@ -5,7 +5,8 @@ Subcommands::
     cyclerail params show [NAME|FILE] [--set key=value ...]   print a parameter set with units and sources
     cyclerail params check FILE                               validate a parameter file
     cyclerail fluid [--out DIR]                               fluid properties over a p,T grid (+ PNG)
-    cyclerail simulate ...                                    crank-angle simulation (see --help)
+    cyclerail simulate ...                                    cycle or mean-value simulation (see --help)
+    cyclerail compare [--out DIR]                             cycle vs mean-value model, thesis App. D points
 """
 
 from __future__ import annotations
@@ -16,7 +17,11 @@ import sys
 from pathlib import Path
 
 from cyclerail import __version__
+from cyclerail.compare import add_compare_parser
 from cyclerail.simulate_cli import add_simulate_parser
+from cyclerail.stationary_cli import add_calibrate_parser, add_stationary_parser
+from cyclerail.bench_cli import add_bench_parser
+from cyclerail.control_cli import add_closed_loop_parser, add_linearize_parser
 
 
 def _parse_sets(items: list[str] | None) -> dict:
@@ -99,6 +104,12 @@ def build_parser() -> argparse.ArgumentParser:
     f.set_defaults(func=cmd_fluid)
 
     add_simulate_parser(sub)
+    add_bench_parser(sub)
+    add_linearize_parser(sub)
+    add_closed_loop_parser(sub)
+    add_compare_parser(sub)
+    add_stationary_parser(sub)
+    add_calibrate_parser(sub)
     return ap
 
 
