@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import csv
 import functools
-import json
 import math
 import time as _time
 from dataclasses import dataclass, field
@@ -41,7 +40,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from cyclerail import cycle
-from cyclerail.cycle import BAR, GRAM
 from cyclerail.inputs import InputSchedule, read_inputs_csv
 from cyclerail.kernels import injector
 from cyclerail.parameters import ParameterError
@@ -49,8 +47,8 @@ from cyclerail.simulation import MEANS, SimulationError, SolverOptions, result_m
 
 __all__ = ["simulate_cycle_inputs", "TransientResult", "crank_angle"]
 
-# Flow channels reported per saved interval (g/s): name -> cumulative-state key (plungers summed)
-FLOWS = {k: v for k, v in MEANS.items()}
+# Flow channels reported per saved interval (g/s): the cycle means' names -> cumulative-state keys
+FLOWS = MEANS
 PRESSURES = ("p_lp1", "p_lp2", "p_line", "p_rail")
 
 
