@@ -77,6 +77,7 @@ from cyclerail.kernels import imv as kimv
 from cyclerail.kernels import smooth
 from cyclerail.operating import OperatingPoint
 from cyclerail.parameters import ParameterError
+from cyclerail.simulation import write_columns_csv
 
 __all__ = [
     "ControlOptions", "PID", "Controller", "Scenario", "ClosedLoopResult", "MODES", "SIGN",
@@ -588,13 +589,7 @@ class ClosedLoopResult:
     meta: dict = dataclasses.field(default_factory=dict)
 
     def to_csv(self, path) -> Path:
-        path = Path(path)
-        cols = {"time_s": self.time_s, **self.traces}
-        with open(path, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(list(cols))
-            w.writerows(np.column_stack([np.asarray(v, dtype=float) for v in cols.values()]).tolist())
-        return path
+        return write_columns_csv(path, {"time_s": self.time_s, **self.traces})
 
 
 def _check_inputs(params, ctrl: Controller, scen: Scenario, opts: ControlOptions):

@@ -26,7 +26,6 @@ controller (``step_ts``), as in the constant-point driver.
 
 from __future__ import annotations
 
-import csv
 import functools
 import math
 import time as _time
@@ -43,7 +42,7 @@ from cyclerail import cycle
 from cyclerail.inputs import InputSchedule, read_inputs_csv
 from cyclerail.kernels import injector
 from cyclerail.parameters import ParameterError
-from cyclerail.simulation import MEANS, SimulationError, SolverOptions, result_message
+from cyclerail.simulation import MEANS, SimulationError, SolverOptions, result_message, write_columns_csv
 
 __all__ = ["simulate_cycle_inputs", "TransientResult", "crank_angle"]
 
@@ -159,12 +158,7 @@ class TransientResult:
 
     def to_csv(self, path) -> Path:
         cols = self.trace_columns()
-        path = Path(path)
-        with open(path, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(list(cols))
-            w.writerows(np.column_stack([np.asarray(c, dtype=float) for c in cols.values()]).tolist())
-        return path
+        return write_columns_csv(path, cols)
 
     def summary_row(self) -> dict:
         row = {f"mean_{k}_g_s": float(v) for k, v in self.means.items()}

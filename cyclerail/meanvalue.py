@@ -70,7 +70,6 @@ right-hand side traced once per step), with a PID controller and the input row t
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import functools
 import json
@@ -91,6 +90,7 @@ from cyclerail.cycle import BAR, GRAM, MM
 from cyclerail.inputs import InputSchedule, constant_schedule, read_inputs_csv
 from cyclerail.kernels import contact, hpv, icv, imv, injector, leakage, mdv, ocv, orifice, smooth
 from cyclerail.operating import OperatingPoint
+from cyclerail.simulation import write_columns_csv
 
 __all__ = [
     "MeanValueOptions", "LinearLeakage", "MeanValueResult", "simulate_mean_value", "simulate_mean_value_batch", "solve",
@@ -882,12 +882,7 @@ class MeanValueResult:
         if self.batched:
             raise ValueError("to_csv writes one point: use res.point(i).to_csv(...)")
         cols = self.trace_columns()
-        path = Path(path)
-        with open(path, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(list(cols))
-            w.writerows(np.column_stack([np.asarray(c, dtype=float) for c in cols.values()]).tolist())
-        return path
+        return write_columns_csv(path, cols)
 
     def to_dataframe(self):
         try:

@@ -115,6 +115,16 @@ MEANS = {
 }
 
 
+def write_columns_csv(path, cols: dict) -> Path:
+    """Write named, equally long columns as CSV (header = the names); shared by every result's ``to_csv``."""
+    path = Path(path)
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(list(cols))
+        w.writerows(np.column_stack([np.asarray(c, dtype=float) for c in cols.values()]).tolist())
+    return path
+
+
 def _save_fn(t, yflat, args):
     params, op, fixed_rail, unravel, c = args
     y = unravel(yflat)
@@ -237,12 +247,7 @@ class CycleResult:
     def to_csv(self, path: str | Path) -> Path:
         """Write the traces of a single point as CSV."""
         cols = self.trace_columns()
-        path = Path(path)
-        with open(path, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(list(cols))
-            w.writerows(np.column_stack([np.asarray(c, dtype=float) for c in cols.values()]).tolist())
-        return path
+        return write_columns_csv(path, cols)
 
     def to_dataframe(self):
         """Traces as a pandas DataFrame (pandas is optional; install it to use this)."""
