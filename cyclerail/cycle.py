@@ -426,7 +426,7 @@ STIFF_SHARED_STATES = ("p_lp2", "p_line", "p_lp1")
 def stiff_jacobian(y):
     """The Jacobian structure the linearly implicit solver (``solver.Ros34PW2``) keeps.
 
-    Measured on the default point (``benchmarks/solver_compare.py --stiff``; eigen-analysis with
+    Measured on the default point (``python -m benchmarks.stiffness --point 1500,50%,0,1500``; eigen-analysis with
     ``jax.jacfwd`` of the flat field along a trajectory): the step size of an explicit method is
     held by (a) each chamber coupled to its open ICV, a real eigenvalue −(1.8–2.8)·10⁶ 1/s during
     intake = ``G β/(ρ V)`` with the ICV conductance ``G = ṁ/(2Δp)`` ≈ 7e-7 kg/(s·Pa) at

@@ -207,16 +207,28 @@ def identify_mean_value(params, op: OperatingPoint, *, input: str = "hpv", ampli
 def identify_cycle(params, op: OperatingPoint, *, input: str = "hpv", amplitude: float | None = None, order: int = 6,
                    bit_time_s: float = 8e-3, periods: int = 2, lead_s: float = 0.3, save_dt_s: float = 1e-3,
                    ramp_s: float = 2e-4, opts: control.ControlOptions = control.ControlOptions(), stationary=None,
-                   window="hann", segments_per_period: int = 1, options=None) -> IdentificationResult:
+                   window: str | None = None, segments_per_period: int = 1, options=None,
+                   baseline: bool = True) -> IdentificationResult:
     """PRBS experiment on the cycle model (:func:`cyclerail.cycle_inputs.simulate_cycle_inputs`),
     compared with the mean-value linearization at the same point.
 
     The run starts at the mean-value stationary rail pressure, holds the inputs for ``lead_s``
     (pump periodic, rail settled), then applies ``periods`` PRBS periods, of which the first is
-    discarded. The rail pressure carries the pumping ripple (2·n_plungers pulses per revolution):
-    there the coherence (18) drops, as the paper's Fig. 11 above 20 rad/s. ``input``: ``"hpv"``
-    (V) or ``"imv"`` (current, A; the cycle model takes currents only). Slow: ~15 wall-s per
-    simulated second.
+    discarded. ``input``: ``"hpv"`` (V) or ``"imv"`` (current, A; the cycle model takes currents
+    only). Slow: ~15 wall-s per simulated second, twice with ``baseline``.
+
+    The rail pressure carries the engine-order ripple of the pump and the injectors (harmonics of
+    the 720° cycle; ~33 bar standard deviation at 800 rpm, against ~5 bar of PRBS response).
+    ``baseline=True`` (default) runs the same schedule a second time without the PRBS and
+    subtracts it: the model is deterministic, so the difference is the response to the PRBS
+    alone (the ripple and any slow drift cancel), estimated with a boxcar window over whole PRBS
+    periods. Measured (2026-12-12, HPV PRBS 0.05 V, order 6, 8 ms bits, 800 rpm, ~393 bar): within
+    0.4 dB (median 0.07 dB) and a few degrees of the mean-value linearization at 12–300 rad/s.
+    Without it (``baseline=False``, the paper's plain experiment, Hann window), the ripple leaks
+    into the PRBS bins near the engine orders (+4 to +21 dB there, median 5 dB over 12–150
+    rad/s), and a single Welch segment has coherence 1 by construction, so the coherence (18)
+    cannot flag those bins: use ``segments_per_period`` > 1 or more ``periods`` for a meaningful
+    coherence.
     """
     from cyclerail import inputs as cin
     from cyclerail.cycle_inputs import simulate_cycle_inputs
@@ -248,7 +260,14 @@ def identify_cycle(params, op: OperatingPoint, *, input: str = "hpv", amplitude:
     t = res.time_s
     u = np.interp(t, tr, vr)
     y = res.pressures["p_rail"] - float(st.rail_pressure_bar)
-    keep = t >= lead_s + period_s - 1e-9
+    if baseline:  # the same run without the PRBS (same rows: same compiled program), subtracted
+        still = dataclasses.replace(sched, imv_current=f(base_i), hpv_voltage=f(base_v))
+        res0 = simulate_cycle_inputs(P, still, save_dt_s=save_dt_s, rail_pressure_bar=float(st.rail_pressure_bar),
+                                     **kw)
+        y = y - (res0.pressures["p_rail"] - float(st.rail_pressure_bar))
+    if window is None:
+        window = "boxcar" if baseline else "hann"
+    keep = (t >= lead_s + period_s - 1e-9) & (t < lead_s + periods * period_s - 1e-9)
     fs = 1.0 / np.median(np.diff(t))
     nper = int(round(period_s * fs)) // segments_per_period
     est = spectral_estimate(u[keep], y[keep], fs, nperseg=nper, window=window,
@@ -256,7 +275,7 @@ def identify_cycle(params, op: OperatingPoint, *, input: str = "hpv", amplitude:
     return IdentificationResult(estimate=est, linear=lin, input=input, output="p_rail_bar", time_s=t, u=u, y=y,
                                 model="cycle", meta={"point": op.describe(), "amplitude": amplitude,
                                                      "bit_time_s": bit_time_s, "order": order, "periods": periods,
-                                                     "lead_s": lead_s, "stats": res.stats})
+                                                     "lead_s": lead_s, "stats": res.stats, "baseline": baseline})
 
 
 def plot_identification(results: list[IdentificationResult], path, title: str = "", w_max: float | None = None) -> Path:

@@ -25,10 +25,14 @@ The pump, time-averaged (this module)
   (as the cycle model's chamber fluid, thesis (2.4)).
 * Geometric flow, thesis (2.31)–(2.32), with the decompression of the dead volume ``V_c``.
 * ICV limit (thesis 2.6.1/2.6.3): the ICV at full lift (``icv.lift_max``) with the flow-number
-  Cd (2.14)–(2.16), a strict one-way valve, choked: the chamber side is at the vapor pressure;
-  scaled by ``n_plungers/2`` (thesis: each plunger has its own ICV and the intake takes about
-  half the pumping cycle). Same kernel (:func:`cyclerail.kernels.icv.mass_flow`) as the cycle
-  model; one-way by feeding it ``p_vapor + positive_part(p_gallery − p_vapor)``.
+  Cd (2.14)–(2.16), a strict one-way valve into a starved chamber; scaled by ``n_plungers/2``
+  (thesis: each plunger has its own ICV and the intake takes about half the pumping cycle).
+  Same kernel (:func:`cyclerail.kernels.icv.mass_flow`) as the cycle model; one-way by feeding
+  it ``p_ch + positive_part(p_gallery − p_ch)``. The chamber pressure ``p_ch``
+  (:func:`intake_chamber_pressure`) is the vapor pressure by default (the thesis's choked ICV);
+  ``MeanValueOptions(icv_chamber="cambox")`` holds it at the cam-box pressure, where a starved
+  floating plunger lifts off the cam rather than let its chamber fall further (as the cycle
+  model shows; closer to it at IMV-limited points).
 * Inlet flow = smooth min(geometric, ICV) (:func:`cyclerail.kernels.smooth.smooth_min`, width
   ``MeanValueOptions.inlet_min_width`` × the geometric flow, so gradients pass the switch).
 * Leakage (:class:`MeanValueOptions` ``leakage``):
@@ -93,9 +97,9 @@ from cyclerail.operating import OperatingPoint
 from cyclerail.simulation import write_columns_csv
 
 __all__ = [
-    "MeanValueOptions", "LinearLeakage", "MeanValueResult", "simulate_mean_value", "simulate_mean_value_batch", "solve",
+    "MeanValueOptions", "LinearLeakage", "linear_leakage_of", "preferred_leakage", "MeanValueResult", "simulate_mean_value", "simulate_mean_value_batch", "solve",
     "Rodas3", "system_flows",
-    "hpp_mean_flows", "mean_plunger_leakage", "geometric_flow", "icv_limit_flow", "ocv_opening_pressure",
+    "hpp_mean_flows", "mean_plunger_leakage", "geometric_flow", "icv_limit_flow", "intake_chamber_pressure", "ocv_opening_pressure",
     "evaluate", "vector_field", "initial_state", "stored_masses", "fit_linear_leakage",
     "add_mean_value_args", "run_mean_value", "plot_mean_value",
 ]
@@ -147,6 +151,9 @@ class MeanValueOptions:
       ``"dynamic"`` (the cycle model's ball states; stiff contact, slower)
     - ``inlet_min_width``: width of the smooth min(geometric, ICV) as a fraction of the geometric
       flow (default 2e-3: the min is low by ≤ 0.14 % at the switch, exact away from it)
+    - ``icv_chamber``: chamber pressure behind a starved pump's ICV: ``"vapor"`` (default, the
+      thesis's choked ICV) or ``"cambox"`` (the floating plungers stop at the cam-box pressure;
+      closer to the cycle model, see :func:`intake_chamber_pressure`)
     - ``quad_points``: Gauss points per piece of the leakage trace (5 pieces; 8 → ~1e-4 relative)
     - ``solver``: ``"kvaerno5"`` (default), ``"kvaerno4"``, ``"kvaerno3"``, or explicit
       ``"tsit5"`` (stability-bound on this stiff system: for comparison only)
@@ -160,6 +167,7 @@ class MeanValueOptions:
     pump_lag_s: float | None = None
     hpv_ball: str = "static"
     inlet_min_width: float = 2e-3
+    icv_chamber: str = "vapor"
     quad_points: int = 8
     solver: str = "rodas3"
     rtol: float = 1e-6
@@ -175,6 +183,8 @@ class MeanValueOptions:
 
         if self.leakage not in ("physical", "linear"):
             raise ParameterError(f"leakage: 'physical' or 'linear', got {self.leakage!r}")
+        if self.icv_chamber not in ("cambox", "vapor"):
+            raise ParameterError(f"icv_chamber: 'cambox' or 'vapor', got {self.icv_chamber!r}")
         if self.hpv_ball not in ("static", "dynamic"):
             raise ParameterError(f"hpv_ball: 'static' or 'dynamic', got {self.hpv_ball!r}")
         if self.quad_points not in _GL:
@@ -333,6 +343,26 @@ class LinearLeakage(eqx.Module):
         return {k: float(getattr(self, k)) for k in ("a1_g_s_per_A", "a2_g_s_per_rpm", "a3_g_s_per_bar", "a4_g_s")}
 
 
+def linear_leakage_of(params, given: LinearLeakage | None = None) -> LinearLeakage:
+    """The (2.42) coefficients a run uses: ``given``; else those of the parameter set
+    (:attr:`cyclerail.parameters.ParameterSet.linear_leakage`, from its calibration's
+    ``NAME.leakage.json``); else the representative :class:`LinearLeakage` defaults."""
+    if given is not None:
+        return given
+    d = getattr(params, "linear_leakage", None)
+    if d:
+        from cyclerail.parameters import LINEAR_LEAKAGE_KEYS
+
+        return LinearLeakage(*[jnp.asarray(float(d[k])) for k in LINEAR_LEAKAGE_KEYS])
+    return LinearLeakage()
+
+
+def preferred_leakage(params) -> str:
+    """The leakage model a parameter set was calibrated with: ``"linear"`` (2.42) when it carries
+    the coefficients (``xpi_calibrated_linear``), else ``"physical"`` (2.33)-(2.41)."""
+    return "linear" if getattr(params, "linear_leakage", None) else "physical"
+
+
 # --------------------------------------------------------------------------------------------
 # the pump, time-averaged
 # --------------------------------------------------------------------------------------------
@@ -369,20 +399,47 @@ def geometric_flow(params, speed, rho_lp, rho_hp):
     return n_rpm * v_d * rho_lp * S.lobes_per_plunger * S.n_plungers / 60.0 * (1.0 - (rho_hp * v_c / rho_lp - v_c) / v_d)
 
 
-def icv_limit_flow(params, p_gallery, p_vapor, rho_lp, mu_lp):
+def intake_chamber_pressure(params, p_vapor, opts: "MeanValueOptions | None" = None):
+    """Chamber pressure behind the ICV of a starved (ICV-limited) pump during intake (Pa).
+
+    ``MeanValueOptions.icv_chamber = "vapor"`` (default): the thesis's mean-value ICV (2.6.3),
+    choked against the vapor pressure. ``"cambox"``: ``max(p_vapor, p_cambox)``. The plungers
+    float (thesis 2.6: "the only force pushing the plungers down is the pressure force"), so a
+    chamber below the cam-box pressure pushes its plunger up off the cam and stops growing
+    instead of cavitating: a starved chamber fills at about the cam-box pressure.
+
+    Measured (2026-12-12, ``xpi_default``, App. D points, rail fixed at 1500 bar): at the
+    IMV-limited cases 2-5 and 9 the cycle model's gallery sits at 1.1-1.6 bar and its plungers
+    lift off the cam during intake. The choked law pulls the mean-value gallery to 0.08 bar, and
+    the mean-value inlet is 8-12 % above the cycle model's. With ``"cambox"`` the gallery is at
+    1.08-1.27 bar and the difference is +0.4 to +4.2 % (case 6, 3000 rpm: +2.1 % becomes -5.0 %;
+    the cycle model's gallery there is 0.37 bar). It is not the default because the shipped
+    calibrations were fitted with the thesis's law, and a refit with ``"cambox"`` (``cyclerail
+    calibrate --leakage linear``) stopped at step 95 of the equation-error phase: from step 94's
+    parameters every backtracked step, down to 1/2048 of the Adam step, ended in a root find
+    with a non-finite linear solve.
+    """
+    if opts is None or opts.icv_chamber == "vapor":
+        return p_vapor
+    return jnp.maximum(p_vapor, params.environment.cambox_pressure)
+
+
+def icv_limit_flow(params, p_gallery, p_vapor, rho_lp, mu_lp, p_chamber=None):
     """ICV-limited HPP inlet flow (kg/s): thesis 2.6.1 and 2.6.3 (mean-value ICV).
 
-    The ICV at full lift with the flow-number Cd (2.14)–(2.16), strictly one-way, choked (chamber at
-    the vapor pressure), times ``n_plungers/2``. The one-way valve is
-    :func:`kernels.icv.mass_flow` evaluated at ``p_vapor + positive_part(p_gallery − p_vapor)``:
-    exactly 0 for ``p_gallery ≤ p_vapor``, C¹, exact above 0.01 bar.
+    The ICV at full lift with the flow-number Cd (2.14)–(2.16), strictly one-way, from the gallery
+    into a chamber at ``p_chamber`` (default the vapor pressure: the thesis's choked ICV; the
+    model passes :func:`intake_chamber_pressure`), times ``n_plungers/2``. The one-way valve is
+    :func:`kernels.icv.mass_flow` evaluated at ``p_chamber + positive_part(p_gallery −
+    p_chamber)``: exactly 0 for ``p_gallery ≤ p_chamber``, C¹, exact above 0.01 bar.
 
-    Args: gallery (after-IMV) pressure and vapor pressure (Pa), inlet density (kg/m³) and
-    viscosity (Pa·s). Returns kg/s, ≥ 0.
+    Args: gallery (after-IMV) pressure, vapor pressure and chamber pressure (Pa), inlet density
+    (kg/m³) and viscosity (Pa·s). Returns kg/s, ≥ 0.
     """
     ic, S = params.icv, params.structure
-    p_up = p_vapor + smooth.positive_part(p_gallery - p_vapor, ICV_ONE_WAY_WIDTH_PA)
-    one = icv.mass_flow(ic.lift_max, p_up, p_vapor, rho_lp, mu_lp, ic.bore_diameter, ic.rod_diameter, ic.cd_max,
+    p_ch = p_vapor if p_chamber is None else p_chamber
+    p_up = p_ch + smooth.positive_part(p_gallery - p_ch, ICV_ONE_WAY_WIDTH_PA)
+    one = icv.mass_flow(ic.lift_max, p_up, p_ch, rho_lp, mu_lp, ic.bore_diameter, ic.rod_diameter, ic.cd_max,
                         ic.lambda_crit)
     return 0.5 * S.n_plungers * one
 
@@ -503,11 +560,12 @@ def hpp_mean_flows(params, op: OperatingPoint, p_lp2, p_line, c: dict, opts: "Me
     p_hp = p_line + p_open
     rho_hp = fl.compressed_density(p_hp, T0)
     m_geo = geometric_flow(P, op.speed, rho_lp, rho_hp)
-    m_lim = icv_limit_flow(P, p_lp2, pv, rho_lp, mu_lp)
+    p_ch = intake_chamber_pressure(P, pv, opts)
+    m_lim = icv_limit_flow(P, p_lp2, pv, rho_lp, mu_lp, p_ch)
     width = opts.inlet_min_width * jnp.maximum(m_geo, 1e-6)
     m_in = smooth.smooth_min(m_geo, m_lim, width)
     share = jax.nn.sigmoid((m_lim - m_geo) / width)  # d m_in / d m_geo
-    p_in = pv + share * (p_lp2 - pv)
+    p_in = p_ch + share * (p_lp2 - p_ch)
     if linear is None:
         linear = opts.leakage == "linear"
     lin = LinearLeakage() if lin is None else lin
@@ -559,7 +617,7 @@ def system_flows(params, op: OperatingPoint, c: dict, p_lp1, p_lp2, p_line, p_ra
     T0 = op.fuel_temperature
     omega = op.speed
     p_tank = env.tank_pressure
-    rho_lp, mu_lp = c["rho_lp"], c["mu_lp"]
+    rho_lp = c["rho_lp"]
     rho_line, beta_line = fl.density(p_line, T0), fl.bulk_modulus(p_line, T0)
     rho_rail, beta_rail = fl.density(p_rail, T0), fl.bulk_modulus(p_rail, T0)
 
@@ -1044,7 +1102,7 @@ def simulate_mean_value(params, inputs, duration_s: float | None = None, *, fixe
     ns = _n_save(sched, n_save, save_dt_s)
     rail0 = None if rail_pressure_bar is None else jnp.asarray(rail_pressure_bar * BAR)
     fn = _compiled(ns, _compile_key(options), False)
-    lin = linear_leakage if linear_leakage is not None else LinearLeakage()
+    lin = linear_leakage_of(params, linear_leakage)
     sw = _switches(sched, bool(fixed_rail), options.leakage == "linear")
     ys, code, nacc, nrej = fn(p, _pad(sched, _bucket_rows(sched.n_rows)), lin,
                               rail0 if rail0 is not None else sched.rail_pressure[0], sw)
@@ -1101,7 +1159,7 @@ def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *
     ns = _n_save(sched, n_save, save_dt_s)
     rail0 = (sched.rail_pressure[:, 0] if rail_pressure_bar is None
              else jnp.broadcast_to(jnp.asarray(rail_pressure_bar, dtype=jnp.float64) * BAR, (nb,)))
-    lin = linear_leakage if linear_leakage is not None else LinearLeakage()
+    lin = linear_leakage_of(params, linear_leakage)
     fn = _compiled(ns, _compile_key(options), True)
     from cyclerail.parameters import ParameterError
 
@@ -1240,8 +1298,10 @@ def add_mean_value_args(parser) -> None:
                    "injection_time_ms[, fuel_temperature_C]); the rail is then free")
     g.add_argument("--duration-s", type=float, default=None,
                    help="run length for a constant point / --points (default 2 s fixed rail, 20 s free rail)")
-    g.add_argument("--leakage", choices=("physical", "linear"), default="physical",
-                   help="HPP leakage: cycle-average of the physical plunger leakage (default) or the linear fit (2.42)")
+    g.add_argument("--leakage", choices=("physical", "linear"), default=None,
+                   help="HPP leakage: cycle-average of the physical plunger leakage or the linear fit (2.42); "
+                        "default: the one the parameter set was calibrated with (linear when it carries "
+                        "(2.42) coefficients, NAME.leakage.json), else physical")
     g.add_argument("--save-dt-s", type=float, default=None, help="spacing of the saved time grid")
     g.add_argument("--pump-lag-ms", type=float, default=None, help="paper (8) first-order pump dynamics, tau in ms")
 
@@ -1258,7 +1318,8 @@ def run_mean_value(a, ps, out: Path) -> tuple[MeanValueResult, list[Path], dict]
 
     from cyclerail import operating
 
-    opts = MeanValueOptions(leakage=a.leakage, pump_lag_s=None if a.pump_lag_ms is None else a.pump_lag_ms * 1e-3,
+    opts = MeanValueOptions(leakage=a.leakage or preferred_leakage(ps),
+                            pump_lag_s=None if a.pump_lag_ms is None else a.pump_lag_ms * 1e-3,
                             **({} if getattr(a, "rtol", None) is None else {"rtol": a.rtol, "atol": a.rtol}))
     out.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []

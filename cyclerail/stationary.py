@@ -247,8 +247,9 @@ def _mv_initial_guess(params, op, opts, lin=None, linear=None) -> dict:
     - LP1 at the relief valve's cracking pressure (it regulates near there at every measured
       point).
     - LP2 from the two regimes of the HPP inlet (thesis 2.6.3): IMV-limited (the ICV limit is
-      choked, ``ṁ ≈ c·sqrt(p_lp2 − p_v)``; with the IMV ``ṁ = a·sqrt(p_lp1 − p_lp2)`` the balance
-      gives ``p_lp2 = (a² p_lp1 + c² p_v)/(a² + c²)``) or geometric-limited (the IMV passes the
+      choked, ``ṁ ≈ c·sqrt(p_lp2 − p_ch)`` with the intake chamber pressure
+      ``p_ch = mv.intake_chamber_pressure``; with the IMV ``ṁ = a·sqrt(p_lp1 − p_lp2)`` the
+      balance gives ``p_lp2 = (a² p_lp1 + c² p_ch)/(a² + c²)``) or geometric-limited (the IMV passes the
       geometric flow (2.31): ``p_lp2 = p_lp1 − (ṁ_geo/a)²``) — the larger of the two.
     - rail: the HPP delivery (inlet − leakage) against the injector outflow at
       ``op.rail_pressure``, scaled by the square-root law of the injectors (thesis (2.43)),
@@ -265,8 +266,9 @@ def _mv_initial_guess(params, op, opts, lin=None, linear=None) -> dict:
     p1 = p_tank + P.relief.preload / P.relief.inlet_area
     a = jnp.maximum(c["a_imv"], 1e-12) * jnp.sqrt(2.0 * rho)
     dpr = 1e5
-    cc = mv.icv_limit_flow(P, pv + dpr, pv, rho, mu) / jnp.sqrt(dpr)
-    p2_choked = (a**2 * p1 + cc**2 * pv) / (a**2 + cc**2)
+    p_ch = mv.intake_chamber_pressure(P, pv, opts)
+    cc = mv.icv_limit_flow(P, p_ch + dpr, pv, rho, mu, p_ch) / jnp.sqrt(dpr)
+    p2_choked = (a**2 * p1 + cc**2 * p_ch) / (a**2 + cc**2)
     p_r0 = op.rail_pressure
     rho_hp = P.fluid.compressed_density(p_r0 + 20 * BAR + mv.ocv_opening_pressure(P), op.fuel_temperature)
     geo = mv.geometric_flow(P, op.speed, rho, rho_hp)
@@ -408,7 +410,7 @@ def mean_value_stationary(params, ops: OperatingPoint, *, opts: mv.MeanValueOpti
     opts0 = mv.MeanValueOptions() if opts is None else opts
     o = _mv_options(mv._compile_key(opts0))
     linear = opts0.leakage == "linear"
-    lin = mv.LinearLeakage() if linear_leakage is None else linear_leakage
+    lin = mv.linear_leakage_of(params, linear_leakage)
     single = not ops.batch_shape
     bops = jax.tree.map(lambda a: jnp.asarray(a)[None], ops) if single else ops
     n = bops.batch_shape[0]
@@ -478,7 +480,6 @@ def cycle_stationary(params, ops: OperatingPoint, *, revolutions: int = 6, warmu
     """
     from cyclerail import simulation as sim
 
-    p = getattr(params, "params", params)
     single = not ops.batch_shape
     bops = jax.tree.map(lambda a: jnp.asarray(a)[None], ops) if single else ops
     n = bops.batch_shape[0]

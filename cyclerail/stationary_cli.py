@@ -62,14 +62,13 @@ def cmd_stationary(a) -> int:
     prog = (lambda d, t: _progress_line(d, t, t0)) if not a.quiet else None
     if a.model == "mean-value":
         from cyclerail import meanvalue as mv
-        from cyclerail.fitting.calibrate import read_leakage_sidecar
 
-        lin = read_leakage_sidecar(_params_path(a.params or DEFAULT_PARAMS[a.model]))
-        opts = mv.MeanValueOptions(leakage="linear" if lin is not None else "physical")
-        if lin is not None:
+        # the leakage the set was calibrated with; (2.42) coefficients from its NAME.leakage.json
+        opts = mv.MeanValueOptions(leakage=mv.preferred_leakage(ps))
+        if ps.linear_leakage is not None:
             print(f"  HPP leakage: thesis (2.42) linear fit from {_params_path(a.params or DEFAULT_PARAMS[a.model]).stem}"
                   ".leakage.json", flush=True)
-        res = st.mean_value_stationary(ps, ops, opts=opts, linear_leakage=lin, progress=prog)
+        res = st.mean_value_stationary(ps, ops, opts=opts, progress=prog)
     else:
         res = st.cycle_stationary(ps, ops, progress=prog)
     wall = time.perf_counter() - t0

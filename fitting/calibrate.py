@@ -370,7 +370,7 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
     t0 = time.perf_counter()
     failed = jnp.asarray(failed0)
     end = total if stop_after is None else min(total, k0 + stop_after)
-    scale, prev = 1.0, None
+    scale, prev, used = 1.0, None, 1.0  # used: the step scale of the last update taken
     k = k0
     while k < end:
         ph = 0 if k < steps[0] else 1
@@ -394,7 +394,7 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
                 raise RuntimeError(f"calibration step {k + 1}: the stationary solve failed at the current "
                                    f"parameters and backtracking did not help ({type(exc).__name__})") from exc
             theta, state, k = prev
-            scale *= 0.5
+            scale = 0.5 * used  # half the step that failed (not of the scale restored after a success)
             if progress:
                 print(f"\n  step {k + 1}: a root find diverged at the updated parameters; step size x{scale:g}")
             history = [h for h in history if h[0] < k]
@@ -403,7 +403,7 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
         prev = (theta, state, k)
         upd, state = opts_[ph].update(g, state, theta)
         theta = optax.apply_updates(theta, jax.tree.map(lambda u: scale * u, upd))
-        scale = min(1.0, 2.0 * scale)
+        used, scale = scale, min(1.0, 2.0 * scale)
         history.append([k, ph + 1, float(val), float(aux["n_failed"])])
         if progress:
             _progress(k + 1, total, float(val), ph + 1, t0, f", {int(aux['n_failed'])} failed" if aux["n_failed"] else "")
@@ -429,8 +429,11 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
 # predictions, errors, cross-validation
 # --------------------------------------------------------------------------------------------
 def predict(ps, data: CalibrationData, opts=None, linear_leakage=None) -> dict:
-    """Free-rail stationary predictions (file units) at the points of ``data``, plus status."""
-    if linear_leakage is not None:
+    """Free-rail stationary predictions (file units) at the points of ``data``, plus status.
+
+    Default leakage: the linear fit (2.42) when ``linear_leakage`` is given or the set carries
+    its coefficients (``ps.linear_leakage``), else the physical one."""
+    if linear_leakage is not None or (opts is None and mv.preferred_leakage(ps) == "linear"):
         opts = mv.MeanValueOptions(leakage="linear")
     res = st.mean_value_stationary(ps, data.ops, opts=opts, linear_leakage=linear_leakage)
     out = {"rail_pressure_bar": np.asarray(res.rail_pressure_Pa) / BAR}
@@ -536,19 +539,19 @@ def write_toml(res: CalibrationResult, path, cal: Calibration | None = None, bas
 def leakage_sidecar(toml_path) -> Path:
     """Path of the (2.42) leakage coefficients written next to a calibrated TOML
     (``NAME.leakage.json``: the coefficients are not hardware parameters of the schema, see
-    :class:`cyclerail.meanvalue.LinearLeakage`)."""
-    p = Path(toml_path)
-    return p.with_name(p.stem + ".leakage.json")
+    :class:`cyclerail.meanvalue.LinearLeakage`); :func:`cyclerail.parameters.load` attaches them
+    to the set as ``ParameterSet.linear_leakage``."""
+    from cyclerail.parameters import leakage_sidecar as _sidecar
+
+    return _sidecar(toml_path)
 
 
 def read_leakage_sidecar(toml_path):
     """:class:`~cyclerail.meanvalue.LinearLeakage` from the sidecar of ``toml_path``, or None."""
-    side = leakage_sidecar(toml_path)
-    if not side.is_file():
-        return None
-    d = json.loads(side.read_text())
-    return mv.LinearLeakage(*[jnp.asarray(float(d[k])) for k in ("a1_g_s_per_A", "a2_g_s_per_rpm", "a3_g_s_per_bar",
-                                                                   "a4_g_s")])
+    from cyclerail.parameters import LINEAR_LEAKAGE_KEYS, read_linear_leakage
+
+    d = read_linear_leakage(toml_path)
+    return None if d is None else mv.LinearLeakage(*[jnp.asarray(d[k]) for k in LINEAR_LEAKAGE_KEYS])
 
 
 def report_plots(data: CalibrationData, pred: dict, out_dir, cv: dict | None = None, title: str = "") -> list[Path]:

@@ -165,27 +165,30 @@ def test_anti_windup(ps, pts):
     op, st, lin = pts["imv"]
     g = L.design_pi(lin, "imv", closed_loop_time_constant_s=0.1)
     p0 = float(st.rail_pressure_bar)
-    u_lo = 1.50  # the IMV may not open beyond 1.50 A: the stationary pressure there is < 1.4 p0
-    scen = _rows(op, st, [(0.1, "rail_pressure_setpoint_bar", 2.0 * p0), (1.0, "rail_pressure_setpoint_bar", p0)], 3.0)
+    u_lo = 1.50  # the IMV may not open beyond 1.50 A: the stationary pressure there is ~1.4 p0
+    # 1.4 s in saturation: the integrator winds up ~0.4 A beyond the limit without anti-windup
+    scen = _rows(op, st, [(0.1, "rail_pressure_setpoint_bar", 2.0 * p0), (1.5, "rail_pressure_setpoint_bar", p0)], 3.5)
     out = {}
     for kaw in (0.0, 100.0):
         ctrl = C.Controller(C.PID(g["kp_per_bar"], g["ki_per_bar_s"], kaw_per_s=kaw, u_min=u_lo, u_max=2.2),
                             C.PID(), mode="imv")
         out[kaw] = _run(ps, op, st, scen, ctrl)
     t = out[0.0].time_s
-    sat = (t > 0.5) & (t < 1.0)
+    sat = (t > 0.5) & (t < 1.5)
     for r in out.values():  # the limit is respected and holds the pressure below the setpoint
         assert np.min(r.traces["u_imv"]) > u_lo - 0.01
         assert np.all(r.traces["p_rail_bar"][sat] < 1.9 * p0)
     # windup: the unsaturated command runs far beyond the limit without, stays near it with anti-windup
     assert np.min(out[0.0].traces["u_imv_unsat"][sat]) < u_lo - 0.2
     assert np.min(out[100.0].traces["u_imv_unsat"][sat]) > u_lo - 0.05
-    # after the setpoint returns (t = 1 s): the wound-up integrator first has to unwind, so the IMV
+    # after the setpoint returns (t = 1.5 s): the wound-up integrator first has to unwind, so the IMV
     # stays at its open limit and the pressure stays up; with anti-windup the IMV closes at once
-    unwind = (t > 1.05) & (t < 1.15)
+    unwind = (t > 1.55) & (t < 1.65)
     assert np.all(out[0.0].traces["u_imv"][unwind] < u_lo + 0.01)
-    assert np.min(out[0.0].traces["p_rail_bar"][unwind]) > 1.6 * p0
-    assert np.max(out[100.0].traces["p_rail_bar"][unwind]) < 1.4 * p0
+    p_sat = float(out[0.0].traces["p_rail_bar"][np.searchsorted(t, 1.5)])  # ~1.4 p0, the open-limit pressure
+    assert p_sat > 1.2 * p0
+    assert np.min(out[0.0].traces["p_rail_bar"][unwind]) > 0.97 * p_sat
+    assert out[100.0].traces["p_rail_bar"][unwind][-1] < 0.85 * p_sat
     m0, m1 = out[0.0].metrics[-1], out[100.0].metrics[-1]
     assert m1["rms_error_bar"] < 0.5 * m0["rms_error_bar"]
     assert m1["settling_time_s"] < m0["settling_time_s"]
@@ -292,19 +295,26 @@ def test_paper_bulk_modulus_kernel_and_fit():
 # ------------------------------------------------------------------------------ slow lane
 @pytest.mark.slow
 def test_cycle_model_identification_hpv(ps, pts):
-    """PRBS on the HPV voltage on the cycle model (~18 min wall on the loaded 2-core machine).
+    """PRBS on the HPV voltage on the cycle model (two runs of 1.3 s simulated: with the PRBS and
+    without, subtracted, see ``identify_cycle``), against the mean-value linearization.
 
-    A coarse consistency check between two different models (the cycle model's dynamic HPV ball
-    and crank-resolved pump vs the mean-value linearization with the static ball): coherent
-    frequencies exist below the pumping frequency and the magnitudes agree to the same order.
-    Measured (2026-12-12): 12 coherent frequencies in 12–150 rad/s, median difference 5.0 dB,
-    max 11.7 dB — larger than the mean-value self-check (< 0.2 dB); not explained yet."""
+    The cycle model's dynamic HPV ball and crank-resolved pump against the mean-value model with
+    the static ball: the same rail dynamics. Measured (2026-12-12, the same experiment analysed
+    offline): within 0.4 dB, median 0.07 dB, at the PRBS frequencies 12-150 rad/s; without the
+    baseline the engine-order ripple put the median at 5.0 dB (max 11.7 dB)."""
     op, st, lin = pts["hpv"]
     r = ident.identify_cycle(ps.params, op, input="hpv", stationary=st, order=6, bit_time_s=8e-3, periods=2,
                              lead_s=0.3, amplitude=0.05)
     cmp = r.compare(coherence_min=0.9, w_max=150.0)
-    assert cmp["n"] >= 5, cmp
-    assert cmp["median_db"] < 6.0, cmp
+    print(cmp)
+    assert cmp["n"] >= 10, cmp
+    assert cmp["median_db"] < 0.5 and cmp["max_db"] < 1.5, cmp
+    # the phase too (the paper's Figs 9-11 show magnitude only)
+    w = r.estimate["w"]
+    m = w <= 150.0
+    ph_lin = lin.bode(w[m], "hpv", "p_rail_bar")[1]
+    d = (r.estimate["phase_deg"][m] - ph_lin + 180.0) % 360.0 - 180.0
+    assert np.max(np.abs(d)) < 10.0, d
 
 
 @pytest.mark.slow

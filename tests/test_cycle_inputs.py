@@ -1,6 +1,7 @@
 """The cycle model over time-varying inputs (cyclerail.cycle_inputs)."""
 
 import math
+import time
 
 import jax.numpy as jnp
 import numpy as np
@@ -75,20 +76,37 @@ def test_bad_inputs_named():
         simulate_cycle_inputs(PS, constant_schedule(op, 0.1), save_dt_s=100.0)
 
 
+# Windows of the shipped 20-minute drive cycle (start s, end s) for the slow lane. Measured cost
+# of the cycle model on drive-like inputs (2026-12-12, 2-core CPU): the first second of the
+# 2-minute window (1334 rpm, IMV 1.33 A -> 1.53 A, throttled) took 673 s wall including the
+# compilation, on a machine shared with the test suite; the whole window needs many hours here.
+DRIVE_WINDOWS = {
+    # 2200 rpm, the load step at 602.6 s (IMV 1.12 -> 0.85 A, ET 2.49 -> 4.55 ms)
+    "5s-load-step": (600.0, 605.0),
+    # the issue's 2-minute cut: a throttled 1334 rpm phase (IMV 1.33-1.62 A), the step to
+    # 2200 rpm, load steps at 2200-2230 rpm, a nearly closed IMV (1.67 A), the drop to 1674 rpm
+    "2min": (546.0, 666.0),
+}
+
+
 @pytest.mark.slow
-def test_two_minute_cut_of_the_drive_cycle():
-    """The issue's slow-lane run: the cycle model over a 2-minute cut of the shipped drive cycle,
-    next to the mean-value model on the same inputs."""
+@pytest.mark.parametrize("window", list(DRIVE_WINDOWS))
+def test_drive_cycle_cut_cycle_model_next_to_mean_value(window):
+    """The issue's slow-lane run: the cycle model over a cut of the shipped drive cycle, next to
+    the mean-value model on the same inputs (progress and wall time are printed per chunk)."""
     from cyclerail.meanvalue import simulate_mean_value
 
-    sched = read_inputs_csv(DRIVE_CYCLE_20MIN).cut(0.0, 120.0)
+    sched = read_inputs_csv(DRIVE_CYCLE_20MIN).cut(*DRIVE_WINDOWS[window])
+    t_start = time.perf_counter()
     res = simulate_cycle_inputs(PS, sched, save_dt_s=0.1, chunk_s=1.0,
-                                progress=lambda d, t: print(f"  {d:.1f}/{t:.0f} s", flush=True))
+                                progress=lambda d, t: print(f"  {d:.1f}/{t:.0f} s simulated, "
+                                                            f"{time.perf_counter() - t_start:.0f} s wall", flush=True))
     mv = simulate_mean_value(PS, sched, save_dt_s=0.1)
     assert np.all(np.isfinite(res.pressures["p_rail"]))
     print("cycle:", res.summary, "\nmean-value:", mv.summary)
+    print("cycle means:", res.means, "\nmean-value means:", mv.means)
     # same inputs, same injector law: the injected mass over the cut agrees with the MV model
-    # to the extent the rail pressures agree (injected ∝ sqrt(Δp)); report, and bound loosely
+    # to the extent the rail pressures agree (injected ∝ sqrt(Δp))
     ratio = res.means["injected"] / mv.means["injected"]
     p_ratio = res.summary["mean_p_rail_bar"] / mv.summary["mean_p_rail_bar"]
     assert abs(ratio - 1.0) < 0.2 and abs(p_ratio - 1.0) < 0.3

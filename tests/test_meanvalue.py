@@ -115,17 +115,37 @@ def test_icv_limit_is_active_and_choked_when_the_imv_restricts(batch):
     assert r.final["hpp_inlet"] < 0.9 * r.final["geometric"]
     # hand calculation of the full-lift, one-way, choked ICV x n_plungers/2 (thesis 2.6.1, 2.6.3)
     T0 = 313.15
+    pv = float(P.fluid.vapor_pressure(T0))
+    assert r.final["hpp_inlet"] == pytest.approx(_icv_hand_g_s(p2, pv, T0), rel=1e-6)
+    assert r.means["imv"] - r.means["venturi"] == pytest.approx(r.means["hpp_inlet"], rel=1e-6)
+
+
+def _icv_hand_g_s(p_gallery, p_chamber, T0):
+    """Full-lift ICV flow by hand (g/s), x n_plungers/2: (2.13)-(2.16) with D_h = 2 lift."""
     fl, ic = P.fluid, P.icv
-    pv = float(fl.vapor_pressure(T0))
     rho, mu = float(fl.density(P.environment.tank_pressure, T0)), float(fl.viscosity(P.environment.tank_pressure, T0))
     lift, db, dr = float(ic.lift_max), float(ic.bore_diameter), float(ic.rod_diameter)
     area = min(math.pi * db * lift, math.pi / 4 * (db**2 - dr**2))  # (2.13)
-    dp = p2 - pv
+    dp = p_gallery - p_chamber
     lam = 2 * lift / mu * math.sqrt(2 * rho * dp)  # (2.15)-(2.16), D_h = 2 lift
     cd = float(ic.cd_max) * math.tanh(2 * lam / float(ic.lambda_crit))  # (2.14)
-    m_hand = 2 / 2 * cd * area * math.sqrt(2 * rho * dp) * 1e3
-    assert r.final["hpp_inlet"] == pytest.approx(m_hand, rel=1e-6)
-    assert r.means["imv"] - r.means["venturi"] == pytest.approx(r.means["hpp_inlet"], rel=1e-6)
+    return 2 / 2 * cd * area * math.sqrt(2 * rho * dp) * 1e3
+
+
+def test_floating_plunger_icv_option_holds_the_gallery_above_the_cambox_pressure():
+    """MeanValueOptions(icv_chamber="cambox"): the starved chamber fills at the cam-box pressure
+    (floating plungers); the gallery sits just above it and the starved inlet is smaller than
+    with the thesis's choked ICV — by hand, the same ICV law from the gallery to the cam box."""
+    op = cr.operating_point(speed_rpm=2000, imv_area_percent=20, rail_pressure_bar=1500)
+    fp = mv.simulate_mean_value(PS, op, 0.5, fixed_rail=True, options=mv.MeanValueOptions(icv_chamber="cambox"))
+    th = mv.simulate_mean_value(PS, op, 0.5, fixed_rail=True)
+    p_cb = float(P.environment.cambox_pressure)
+    p2 = fp.summary["final_p_lp2_bar"] * BAR
+    assert p_cb < p2 < p_cb + 0.5 * BAR
+    assert fp.final["hpp_inlet"] == pytest.approx(_icv_hand_g_s(p2, p_cb, 313.15), rel=1e-6)
+    assert th.final["hpp_inlet"] > 1.03 * fp.final["hpp_inlet"]
+    with pytest.raises(cr.ParameterError, match="icv_chamber"):
+        mv.MeanValueOptions(icv_chamber="tank")
 
 
 def test_linear_leakage_option_and_record(batch):

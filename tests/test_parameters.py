@@ -134,3 +134,35 @@ def test_hpp_can_deliver_the_measured_flows(ps):
         need = max(float(r["total_injected_flow_g_s"]) + float(r["pilot_leakage_flow_g_s"]) for r in rows)
         assert cap_2300 > 1.5 * need
     assert cap_2300 == pytest.approx(105.0, rel=0.05)
+
+
+def test_linear_leakage_coefficients_travel_with_the_set(tmp_path):
+    """A calibration with the linear leakage (2.42) writes NAME.leakage.json next to its TOML; the
+    loaded set carries the coefficients (through replace and to sets based on it), and a
+    mean-value run with leakage="linear" uses them."""
+    import json
+
+    from cyclerail import meanvalue as mv
+
+    side = json.loads((Path(P.__file__).parent / "xpi_calibrated_linear.leakage.json").read_text())
+    cal = P.load("xpi_calibrated_linear")
+    for k in P.LINEAR_LEAKAGE_KEYS:
+        assert cal.linear_leakage[k] == side[k]
+    assert cal.replace({"rail.volume_cm3": 30.0}).linear_leakage == cal.linear_leakage
+    assert P.load("xpi_default").linear_leakage is None
+    assert mv.preferred_leakage(cal) == "linear" and mv.preferred_leakage(P.load("xpi_calibrated")) == "physical"
+    # a user file based on the calibrated set inherits them; its own sidecar wins
+    f = tmp_path / "mine.toml"
+    f.write_text('base = "xpi_calibrated_linear"\n[rail]\nvolume_cm3 = 30\n')
+    assert P.load(f).linear_leakage == cal.linear_leakage
+    (tmp_path / "mine.leakage.json").write_text(json.dumps({**{k: 0.0 for k in P.LINEAR_LEAKAGE_KEYS}, "a4_g_s": 1.5}))
+    assert P.load(f).linear_leakage["a4_g_s"] == 1.5
+    # hand value of (2.42) with the set's coefficients: leak = a1 I + a2 N + a3 p + a4 (g/s)
+    lin = mv.linear_leakage_of(cal)
+    g = float(lin.flow(1.2, 1500.0, 1.6e8)) * 1e3
+    assert g == pytest.approx(side["a1_g_s_per_A"] * 1.2 + side["a2_g_s_per_rpm"] * 1500
+                              + side["a3_g_s_per_bar"] * 1600 + side["a4_g_s"], rel=1e-12)
+    # a broken sidecar is named with the keys it needs
+    (tmp_path / "mine.leakage.json").write_text('{"a1_g_s_per_A": 1.0}')
+    with pytest.raises(P.ParameterError, match="a2_g_s_per_rpm"):
+        P.load(f)

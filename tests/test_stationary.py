@@ -105,8 +105,9 @@ def test_same_answer_as_a_long_transient(ps, ops, res, lin):
 
 def test_batch_equals_single(ps, ops, res, lin):
     """A point solved alone gives the batch's answer (the vmapped Newton loop keeps iterating
-    converged points until all are done: this checks those extra steps change nothing)."""
-    one = st.mean_value_stationary(ps, jax.tree.map(lambda a: a[2], ops), opts=OPTS, linear_leakage=lin)
+    converged points until all are done: this checks those extra steps change nothing). Without
+    ``linear_leakage`` the set's own (2.42) coefficients (its NAME.leakage.json) are used: the same."""
+    one = st.mean_value_stationary(ps, jax.tree.map(lambda a: a[2], ops), opts=OPTS)
     assert one.status == ["converged"]
     assert np.ndim(one.rail_pressure_Pa) == 0
     np.testing.assert_allclose(float(one.rail_pressure_Pa), float(res.rail_pressure_Pa[2]), rtol=1e-9)

@@ -13,7 +13,9 @@ number/list/string or an inline table ``{ value = ..., source = "..." }``. Only 
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
+import json
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -235,6 +237,12 @@ class ParameterSet:
     values: dict  # 'section.key' -> value in file units (as written in TOML)
     sources: dict  # 'section.key' -> provenance string
     params: object = field(repr=False)  # Params pytree (SI)
+    # coefficients of the mean-value model's linear HPP leakage fit, thesis (2.42), in file units
+    # (``a1_g_s_per_A, a2_g_s_per_rpm, a3_g_s_per_bar, a4_g_s`` and their ``source``), read from the
+    # sidecar ``NAME.leakage.json`` a calibration with the linear leakage writes next to its TOML
+    # (:func:`leakage_sidecar`); None for a set without one. Not hardware parameters: the physical
+    # leakage (2.33)-(2.41) needs none (see :class:`cyclerail.meanvalue.LinearLeakage`).
+    linear_leakage: dict | None = field(default=None, repr=False)
 
     @classmethod
     def from_values(cls, name: str, values: dict, sources: dict) -> "ParameterSet":
@@ -264,7 +272,8 @@ class ParameterSet:
             if isinstance(values[k], tuple) and isinstance(v, (list, tuple)):
                 v = list(v)
             values[k], sources[k] = v, source
-        return ParameterSet.from_values(self.name, values, sources)
+        out = ParameterSet.from_values(self.name, values, sources)
+        return dataclasses.replace(out, linear_leakage=self.linear_leakage)
 
     def show(self) -> str:
         """Every value with its unit and provenance, section by section."""
@@ -302,8 +311,38 @@ class ParameterSet:
         return "\n".join(out) + "\n"
 
 
+LINEAR_LEAKAGE_KEYS = ("a1_g_s_per_A", "a2_g_s_per_rpm", "a3_g_s_per_bar", "a4_g_s")
+
+
+def leakage_sidecar(toml_path) -> Path:
+    """Path of the thesis (2.42) leakage coefficients next to a parameter TOML: ``NAME.leakage.json``."""
+    p = Path(toml_path)
+    return p.with_name(p.stem + ".leakage.json")
+
+
+def read_linear_leakage(toml_path) -> dict | None:
+    """The (2.42) coefficients (file units, with ``source``) of the sidecar of ``toml_path``, or None."""
+    side = leakage_sidecar(toml_path)
+    if not side.is_file():
+        return None
+    try:
+        d = json.loads(side.read_text())
+        out = {k: float(d[k]) for k in LINEAR_LEAKAGE_KEYS}
+    except (ValueError, KeyError, TypeError) as e:
+        raise ParameterError(f"{side}: needs the numbers {', '.join(LINEAR_LEAKAGE_KEYS)} ({e})") from None
+    bad = [k for k, v in out.items() if not math.isfinite(v)]
+    if bad:
+        raise ParameterError(f"{side}: {', '.join(bad)} must be finite numbers")
+    out["source"] = str(d.get("source", side.name))
+    return out
+
+
 def load(name_or_path: str | Path = "xpi_default", overrides: dict | None = None) -> ParameterSet:
-    """Load a built-in set by name or a TOML file by path; optional ``{'sec.key': value}`` overrides."""
+    """Load a built-in set by name or a TOML file by path; optional ``{'sec.key': value}`` overrides.
+
+    A sidecar ``NAME.leakage.json`` next to the TOML (written by a calibration with the linear
+    leakage (2.42)) is attached as :attr:`ParameterSet.linear_leakage`; a set without one inherits
+    its ``base`` set's."""
     p = Path(name_or_path)
     if p.suffix == ".toml" or p.exists():
         if not p.is_file():
@@ -321,11 +360,15 @@ def load(name_or_path: str | Path = "xpi_default", overrides: dict | None = None
         if not bp.is_absolute() and (path.parent / bp).suffix == ".toml" and (path.parent / bp).exists():
             base = str(path.parent / bp)
         b = load(base)
+        inherited_leakage = b.linear_leakage
         merged_v, merged_s = dict(b.values), dict(b.sources)
         merged_v.update(values)
         merged_s.update({k: (s or f"{name}") for k, s in sources.items()})
         values, sources = merged_v, merged_s
     else:
+        inherited_leakage = None
         sources = {k: (s or f"{name}") for k, s in sources.items()}
-    ps = ParameterSet.from_values(name, values, sources)
+    own = read_linear_leakage(path)
+    ps = dataclasses.replace(ParameterSet.from_values(name, values, sources),
+                             linear_leakage=own if own is not None else inherited_leakage)
     return ps.replace(overrides) if overrides else ps

@@ -1,0 +1,97 @@
+"""The cycle model in batches, under tighter tolerances, and when the solver fails.
+
+(Split from ``test_cycle.py`` so that the two halves run on different workers of the parallel
+suite; the same module-scoped parameter set.)
+"""
+
+import jax
+import jax.flatten_util
+import numpy as np
+import pytest
+
+import cyclerail as cr
+from cyclerail import cycle, simulation as sim
+
+
+@pytest.fixture(scope="module")
+def ps():
+    return cr.load_params("xpi_default")
+
+
+def test_convergence_under_1000x_tighter_tolerance(ps):
+    op = cr.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
+    kw = dict(revolutions=2, warmup_revolutions=0, save_step_deg=2.0, fixed_rail=True)
+    base = cr.simulate(ps, op, **kw)
+    tight = cr.simulate(ps, op, options=cr.SolverOptions(rtol=1e-9, atol=1e-9), **kw)
+    for k in ("hpp_delivered", "hpp_inlet", "hpp_leakage"):
+        assert base.means[k] == pytest.approx(tight.means[k], rel=1e-3), k
+
+
+BATCH_POINTS = [(800, 30, 0.0), (1000, 60, 1.0), (1200, 90, 0.5), (1400, 20, 2.0),
+                (1600, 50, 0.0), (1800, 70, 1.5), (2000, 40, 0.3), (2200, 100, 3.0)]
+
+
+def _batch_points():
+    return [cr.operating_point(speed_rpm=s, imv_area_percent=a, injection_time_ms=et, rail_pressure_bar=1500)
+            for s, a, et in BATCH_POINTS]
+
+
+def test_vmapped_vector_field_equals_unbatched_to_1e12(ps):
+    """The batched right-hand side is the per-point right-hand side (8 points, two states each)."""
+    P = ps.params
+    ops = cr.stack(_batch_points())
+    flat = jax.flatten_util.ravel_pytree
+
+    def rhs(op, t, scale):
+        c = cycle.precompute(P, op)
+        y = cycle.initial_state(P, op, False)
+        y = jax.tree.map(lambda a: a * scale, y)
+        return flat(cycle.vector_field(t, y, (P, op, False, c)))[0]
+
+    batched_fn = jax.jit(jax.vmap(rhs, in_axes=(0, None, None)))
+    one_fn = jax.jit(rhs)
+    for t, scale in ((1.3e-3, 1.0), (7.7e-3, 1.01)):
+        batched = batched_fn(ops, t, scale)
+        for i, op in enumerate(_batch_points()):
+            np.testing.assert_allclose(np.asarray(batched[i]), np.asarray(one_fn(op, t, scale)),
+                                       rtol=1e-12, atol=1e-12)
+
+
+BATCH_KW = dict(revolutions=4, warmup_revolutions=2, save_step_deg=5.0, fixed_rail=True)
+
+
+@pytest.fixture(scope="module")
+def singles(ps):
+    return [cr.simulate(ps, op, **BATCH_KW) for op in _batch_points()]
+
+
+@pytest.mark.parametrize("mode", ["map", pytest.param("vmap", marks=pytest.mark.slow)])
+def test_batch_agrees_with_separate_runs_and_compiles_once(ps, singles, mode):
+    """8 points in one batched, sharded call = 8 separate runs, to the solver tolerance.
+
+    Not to 1e-10: valve impacts make the trajectory sensitive to rounding — diffrax's own Tsit5
+    moves the cycle-mean delivery by ~1e-7 when y0 moves by one ulp (benchmarks/solver_compare.py)
+    — and vectorized code rounds differently from scalar code, so an adaptive batch and a single
+    run take slightly different steps. At throttled, cavitating points (plunger lift-off, bouncing
+    valves) the motion is irregular from cycle to cycle and the 2-revolution means of two such
+    runs differed by up to 2.5 % (1400 rpm, 20 % IMV: 25.39 vs 26.02 g/s); elsewhere by < 1e-4.
+    The right-hand sides themselves agree to 1e-12 (test above).
+    """
+    pts = _batch_points()
+    batch = cr.simulate_batch(ps, cr.stack(pts), batch_mode=mode, **BATCH_KW)
+    n_save = int(round(4 * 360 / 5.0)) + 1
+    single_fn = sim._compiled(4, n_save, True, cr.SolverOptions())
+    for i, one in enumerate(singles):
+        starved = one.summary["cavitation_share"].max() > 0.05
+        rel = 5e-2 if starved else 2e-3
+        assert one.means["hpp_delivered"] == pytest.approx(batch.means["hpp_delivered"][i], rel=rel), i
+        assert one.means["injected"] == pytest.approx(batch.means["injected"][i], rel=rel, abs=1e-9), i
+    assert sum(s.summary["cavitation_share"].max() <= 0.05 for s in singles) >= 4  # most are regular
+    assert single_fn._cache_size() == 1  # 8 different points through the single-point path: one trace
+
+
+def test_failed_solve_names_the_operating_point(ps):
+    op = cr.operating_point(speed_rpm=1234, imv_area_percent=50, rail_pressure_bar=1500)
+    with pytest.raises(cr.SimulationError, match="1234 rpm"):
+        cr.simulate(ps, op, revolutions=2, warmup_revolutions=0, fixed_rail=True,
+                    options=cr.SolverOptions(max_steps_per_revolution=50))
