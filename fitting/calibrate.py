@@ -461,7 +461,7 @@ def folds(n: int, k: int = 5, seed: int = 0) -> list[np.ndarray]:
 
 
 def cross_validate(data: CalibrationData, base=None, *, k: int = 5, steps=(150, 250), lr=0.05, progress=True,
-                   opts=None, cal=None) -> dict:
+                   opts=None, cal=None, fast_compile: bool = False) -> dict:
     """k-fold cross-validation: fit on (k−1)/k of the points, predict the held-out fold (free-rail
     stationary solve with the fold's parameters). Returns the held-out predictions (file units,
     every point once, with the solver status) and the fold index of each point."""
@@ -478,7 +478,8 @@ def cross_validate(data: CalibrationData, base=None, *, k: int = 5, steps=(150, 
             print(f"  fold {f + 1}/{k}: held out cases {[data.rows[i].get('case', i) for i in test]}")
         # the held-out points are not solved during the fit at all (not merely weighted 0): their
         # root finds may diverge at parameters fitted without them, and must not stop the fit
-        r = calibrate(data.subset(train), base, steps=steps, lr=lr, progress=progress, opts=opts, cal=cal)
+        r = calibrate(data.subset(train), base, steps=steps, lr=lr, progress=progress, opts=opts, cal=cal,
+                      fast_compile=fast_compile)
         p = predict(r.parameter_set, data.subset(test), opts, r.linear_leakage)
         for kk in TARGETS:
             pred[kk][test] = p[kk]
