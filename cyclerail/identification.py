@@ -226,15 +226,18 @@ def identify_cycle(params, op: OperatingPoint, *, input: str = "hpv", amplitude:
     0.4 dB (median 0.07 dB) and a few degrees of the mean-value linearization at 12–300 rad/s.
     Without it (``baseline=False``, the paper's plain experiment, Hann window), the ripple leaks
     into the PRBS bins near the engine orders (+4 to +21 dB there, median 5 dB over 12–150
-    rad/s), and a single Welch segment has coherence 1 by construction, so the coherence (18)
-    cannot flag those bins: use ``segments_per_period`` > 1 or more ``periods`` for a meaningful
-    coherence.
+    rad/s). With ``periods=2`` one period is kept, a single Welch segment, whose coherence (18)
+    is 1 by construction in either mode, so it cannot flag such bins: use more ``periods`` (or
+    ``segments_per_period`` > 1) for a meaningful coherence. ``periods`` must be ≥ 2 (the
+    first period is discarded).
     """
     from cyclerail import inputs as cin
     from cyclerail.cycle_inputs import simulate_cycle_inputs
 
     P = getattr(params, "params", params)
     _check_input(input)
+    if not (isinstance(periods, int) and periods >= 2):
+        raise ParameterError(f"identify_cycle: periods must be an integer >= 2 (the first is discarded), got {periods!r}")
     if input == "hpv":
         control._need_hpv(P, "identification input 'hpv'")
     if opts.imv_actuator != "current":

@@ -415,9 +415,9 @@ def intake_chamber_pressure(params, p_vapor, opts: "MeanValueOptions | None" = N
     1.08-1.27 bar and the difference is +0.4 to +4.2 % (case 6, 3000 rpm: +2.1 % becomes -5.0 %;
     the cycle model's gallery there is 0.37 bar). It is not the default because the shipped
     calibrations were fitted with the thesis's law, and a refit with ``"cambox"`` (``cyclerail
-    calibrate --leakage linear``) stopped at step 95 of the equation-error phase: from step 94's
-    parameters every backtracked step, down to 1/2048 of the Adam step, ended in a root find
-    with a non-finite linear solve.
+    calibrate --leakage linear --icv-chamber cambox``) stopped at step 110 of the equation-error
+    phase: every backtracked step, down to 1/2048 of the Adam step, ended in a root find that
+    failed (non-finite linear solve).
     """
     if opts is None or opts.icv_chamber == "vapor":
         return p_vapor

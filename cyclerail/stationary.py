@@ -214,13 +214,22 @@ def flows_from_evaluation(e: dict) -> dict:
 # the states (bar): chosen so that the dominant flow laws are *linear* in the unknowns, which
 # makes Newton's method converge from far away (measured: 5–12 iterations on the training table
 # against frequent divergence with the pressures themselves as unknowns):
-#   p_lp2  = p_vapor + z_lp2²          choked ICV limit ∝ sqrt(p_lp2 − p_vapor)  → ∝ |z_lp2|,
-#                                       and p_lp2 can never fall below the vapor pressure
+#   p_lp2  = p_ch + z_lp2²             ICV limit ∝ sqrt(p_lp2 − p_ch)            → ∝ |z_lp2|, with
+#                                       p_ch the intake chamber pressure of mv.intake_chamber_pressure
+#                                       (vapor pressure, or the cam-box pressure for
+#                                       icv_chamber="cambox", capped at the tank pressure that the
+#                                       venturi holds the gallery above): the gallery never falls below it
 #   p_rail = z_rail²                    injected and pilot flows ∝ sqrt(p_rail)   → ∝ |z_rail|
 #   p_line = p_rail + z_line·|z_line|   orifice flow ∝ sqrt(p_line − p_rail)     → ∝ z_line
 #   p_lp1  = z_lp1                      (relief valve: already nearly linear)
-def _to_states(z: dict, params, op) -> dict:
-    pv = params.fluid.vapor_pressure(op.fuel_temperature) / BAR
+def _lp2_floor_bar(params, op, opts):
+    pv = params.fluid.vapor_pressure(op.fuel_temperature)
+    return jnp.minimum(mv.intake_chamber_pressure(params, pv, opts),
+                       jnp.maximum(pv, params.environment.tank_pressure)) / BAR
+
+
+def _to_states(z: dict, params, op, opts=None) -> dict:
+    pv = _lp2_floor_bar(params, op, opts)
     p_rail = z["p_rail"] ** 2
     # (line floored at 2 bar: a trial step far below a low rail must not hand the fluid laws a
     # negative pressure — never active at a root, where the line is above the rail)
@@ -231,8 +240,8 @@ def _to_states(z: dict, params, op) -> dict:
     return x
 
 
-def _from_states(x: dict, params, op) -> dict:
-    pv = params.fluid.vapor_pressure(op.fuel_temperature) / BAR
+def _from_states(x: dict, params, op, opts=None) -> dict:
+    pv = _lp2_floor_bar(params, op, opts)
     d = x["p_line"] - x["p_rail"]
     z = dict(p_lp1=x["p_lp1"], p_lp2=jnp.sqrt(jnp.maximum(x["p_lp2"] - pv, 1e-6)),
              p_line=jnp.sign(d) * jnp.sqrt(jnp.abs(d)), p_rail=jnp.sqrt(jnp.maximum(x["p_rail"], 1e-6)))
@@ -272,7 +281,8 @@ def _mv_initial_guess(params, op, opts, lin=None, linear=None) -> dict:
     p_r0 = op.rail_pressure
     rho_hp = P.fluid.compressed_density(p_r0 + 20 * BAR + mv.ocv_opening_pressure(P), op.fuel_temperature)
     geo = mv.geometric_flow(P, op.speed, rho, rho_hp)
-    p2 = jnp.clip(jnp.maximum(p2_choked, p1 - (geo / a) ** 2), pv + 0.01 * BAR, p1 - 0.01 * BAR)
+    p2 = jnp.clip(jnp.maximum(p2_choked, p1 - (geo / a) ** 2), _lp2_floor_bar(P, op, opts) * BAR + 0.01 * BAR,
+                  p1 - 0.01 * BAR)
     x = dict(p_lp1=p1 / BAR, p_lp2=p2 / BAR, p_line=p_r0 / BAR + 10.0, p_rail=p_r0 / BAR)
     if P.structure.hpv_enabled and opts.hpv_ball == "dynamic":
         x["hpv_x"] = jnp.zeros(())
@@ -318,11 +328,11 @@ def mean_value_stationary_core(params, op: OperatingPoint, x0: dict | None = Non
     fixed = jnp.zeros(()) if fixed_rail is None else jnp.asarray(fixed_rail, dtype=jnp.float64)
     if fixed_rail is not None:
         x0 = {**x0, "p_rail": jnp.where(fixed > 0.5, op.rail_pressure / BAR, x0["p_rail"])}
-    z0 = jax.tree.map(jax.lax.stop_gradient, _from_states(x0, params, op))
+    z0 = jax.tree.map(jax.lax.stop_gradient, _from_states(x0, params, op, opts))
 
     def fn(z, a):
         P, o = a
-        r = mean_value_residual(_to_states(z, P, o), P, o, opts, lin, linear)
+        r = mean_value_residual(_to_states(z, P, o, opts), P, o, opts, lin, linear)
         if fixed_rail is not None:  # rail held: its equation pins z_rail to the given pressure
             r["p_rail"] = jnp.where(fixed > 0.5, z["p_rail"] - jnp.sqrt(o.rail_pressure / BAR), r["p_rail"])
         return r
@@ -330,7 +340,7 @@ def mean_value_stationary_core(params, op: OperatingPoint, x0: dict | None = Non
     lo, hi = _bounds(params, op, tuple(z0))
     sol = optx.root_find(fn, optx.Newton(rtol=sopts.rtol, atol=sopts.atol), z0, args=(params, op),
                          options=dict(lower=lo, upper=hi), max_steps=sopts.max_steps, throw=False)
-    x = _to_states(sol.value, params, op)
+    x = _to_states(sol.value, params, op, opts)
     finite = jnp.all(jnp.stack([jnp.isfinite(v) for v in jax.tree.leaves(x)]))
     code = jnp.where((sol.result == optx.RESULTS.successful) & finite, 0, 1)
     y = _full_state(x, params, op, opts)

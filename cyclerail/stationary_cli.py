@@ -66,8 +66,7 @@ def cmd_stationary(a) -> int:
         # the leakage the set was calibrated with; (2.42) coefficients from its NAME.leakage.json
         opts = mv.MeanValueOptions(leakage=mv.preferred_leakage(ps))
         if ps.linear_leakage is not None:
-            print(f"  HPP leakage: thesis (2.42) linear fit from {_params_path(a.params or DEFAULT_PARAMS[a.model]).stem}"
-                  ".leakage.json", flush=True)
+            print(f"  HPP leakage: thesis (2.42) linear fit ({ps.linear_leakage['source']})", flush=True)
         res = st.mean_value_stationary(ps, ops, opts=opts, progress=prog)
     else:
         res = st.cycle_stationary(ps, ops, progress=prog)
@@ -106,7 +105,7 @@ def cmd_calibrate(a) -> int:
         return 2
     base = _load_params(a.base)
     data = C.load_data(a.data)
-    cal = C.Calibration(base, leakage=a.leakage)
+    cal = C.Calibration(base, leakage=a.leakage, icv_chamber=a.icv_chamber)
     out = Path(a.out)
     report = Path(a.report_dir) if a.report_dir else out.parent / (out.stem + "_report")
     print(f"calibrating the {a.model} model on {data.n} points of {a.data} (base {base.name}), "
@@ -119,7 +118,7 @@ def cmd_calibrate(a) -> int:
     print(f"wrote {out}")
     if res.linear_leakage is not None:
         print(f"wrote {C.leakage_sidecar(out)}")
-    pred = C.predict(res.parameter_set, data, linear_leakage=res.linear_leakage)
+    pred = C.predict(res.parameter_set, data, opts=cal.options, linear_leakage=res.linear_leakage)
     err = C.errors_table(pred, data)
     _print_table(data, pred, err, "training points (fitted)")
     cv = None
@@ -188,6 +187,9 @@ def add_calibrate_parser(sub) -> None:
     p.add_argument("--checkpoint", default=None, help="checkpoint path prefix (default: next to --out, "
                    "OUT.ckpt.eqx / OUT.ckpt.json)")
     p.add_argument("--resume", action="store_true", help="resume from the checkpoint (--checkpoint or next to --out)")
+    p.add_argument("--icv-chamber", choices=("vapor", "cambox"), default="vapor",
+                   help="mean-value ICV of a starved pump: choked at the vapor pressure (thesis, default) or "
+                        "filling at the cam-box pressure (floating plungers), MeanValueOptions.icv_chamber")
     p.add_argument("--cv-folds", type=int, default=5, help="k of the k-fold cross-validation (0: none)")
     p.add_argument("--report-dir", default=None, help="folder of the PNG report (default OUT_report/)")
     p.set_defaults(func=cmd_calibrate)

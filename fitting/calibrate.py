@@ -41,6 +41,7 @@ provenance (data file, date, model, final loss).
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import json
 import math
@@ -168,7 +169,7 @@ class Calibration:
     (:meth:`values`).
     """
 
-    def __init__(self, base, fit_keys=tuple(FIT_PARAMS), leakage: str = "physical"):
+    def __init__(self, base, fit_keys=tuple(FIT_PARAMS), leakage: str = "physical", icv_chamber: str = "vapor"):
         cur = list(base.values["imv.table_current_A"])
         area = list(base.values["imv.table_effective_area_mm2"])
         grid = list(IMV_GRID_A)
@@ -179,6 +180,7 @@ class Calibration:
         self.base_set = base.replace({"imv.table_current_A": grid, "imv.table_effective_area_mm2": list(new_area)},
                                      source="calibration grid (fitting/calibrate.py IMV_GRID_A)")
         self.leakage = leakage
+        self.icv_chamber = icv_chamber  # MeanValueOptions.icv_chamber of the fitted model
         self.fit_keys = tuple(k for k in fit_keys if not (leakage == "linear" and k == "leakage.clearance_um"))
         self.a_max_si = a_max * 1e-6
         self.base = self.base_set.params
@@ -210,7 +212,7 @@ class Calibration:
 
     @property
     def options(self):
-        return mv.MeanValueOptions(leakage=self.leakage)
+        return mv.MeanValueOptions(leakage=self.leakage, icv_chamber=self.icv_chamber)
 
     def scalar(self, k, u):
         lo, hi, kind = FIT_PARAMS[k]
@@ -236,8 +238,12 @@ class Calibration:
         return out
 
     def parameter_set(self, theta, source="calibrated"):
+        """The fitted set (concrete ``theta``). It carries the fitted (2.42) coefficients of a
+        linear-leakage fit and none after a physical one (not the base set's)."""
         vals = self.values(theta)
-        return self.base_set.replace(vals, source=source)
+        lin = self.linear_leakage(theta)
+        return dataclasses.replace(self.base_set.replace(vals, source=source),
+                                   linear_leakage=None if lin is None else {**lin.as_dict(), "source": source})
 
 
 # --------------------------------------------------------------------------------------------
@@ -268,7 +274,7 @@ def make_loss(cal: Calibration, opts: mv.MeanValueOptions | None = None):
     output error (phase 2). In phase 2 a point whose free-rail solve failed at the previous step is
     taken with its equation error at the next one (so it keeps pulling the parameters back into
     the range where it has a stationary point)."""
-    o = st._mv_options(opts)
+    o = st._mv_options(opts if opts is not None else cal.options)
 
     def loss(theta, ops, targets, sigma, weights, fixed):
         P = cal.params(theta)
@@ -434,7 +440,7 @@ def predict(ps, data: CalibrationData, opts=None, linear_leakage=None) -> dict:
     Default leakage: the linear fit (2.42) when ``linear_leakage`` is given or the set carries
     its coefficients (``ps.linear_leakage``), else the physical one."""
     if linear_leakage is not None or (opts is None and mv.preferred_leakage(ps) == "linear"):
-        opts = mv.MeanValueOptions(leakage="linear")
+        opts = dataclasses.replace(opts or mv.MeanValueOptions(), leakage="linear")
     res = st.mean_value_stationary(ps, data.ops, opts=opts, linear_leakage=linear_leakage)
     out = {"rail_pressure_bar": np.asarray(res.rail_pressure_Pa) / BAR}
     for k in FLOW_TARGETS:
@@ -480,7 +486,7 @@ def cross_validate(data: CalibrationData, base=None, *, k: int = 5, steps=(150, 
         # root finds may diverge at parameters fitted without them, and must not stop the fit
         r = calibrate(data.subset(train), base, steps=steps, lr=lr, progress=progress, opts=opts, cal=cal,
                       fast_compile=fast_compile)
-        p = predict(r.parameter_set, data.subset(test), opts, r.linear_leakage)
+        p = predict(r.parameter_set, data.subset(test), opts if opts is not None else cal.options, r.linear_leakage)
         for kk in TARGETS:
             pred[kk][test] = p[kk]
         for j, i in enumerate(test):
@@ -529,8 +535,10 @@ def write_toml(res: CalibrationResult, path, cal: Calibration | None = None, bas
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
+    side = leakage_sidecar(path)
+    if res.linear_leakage is None and side.is_file():
+        side.unlink()  # a physical refit over an earlier linear one: the old coefficients would be loaded with it
     if res.linear_leakage is not None:
-        side = leakage_sidecar(path)
         side.write_text(json.dumps({"model": "linear fit, thesis (2.42): leak [g/s] = a1*I [A] + a2*N [rpm] + "
                                              "a3*p_line [bar] + a4", "source": src,
                                     **res.linear_leakage.as_dict()}, indent=2) + "\n")

@@ -131,3 +131,20 @@ def test_full_calibration_goals_and_cross_validation(tmp_path):
     assert np.all(np.isfinite(cv["pred"]["rail_pressure_bar"][conv]))
     paths = C.report_plots(data, pred, tmp_path, cv)
     assert all(p.exists() for p in paths)
+
+
+def test_fitted_set_carries_its_own_leakage_law_not_the_bases():
+    """A fit based on the linear-leakage set: a physical fit's set carries no (2.42) coefficients
+    (so predict() uses the physical law), a linear fit's carries the fitted ones."""
+    from cyclerail import meanvalue as mv
+    from cyclerail.parameters import load
+
+    base = load("xpi_calibrated_linear")
+    phys = C.Calibration(base, leakage="physical")
+    assert phys.parameter_set(phys.theta0()).linear_leakage is None
+    assert mv.preferred_leakage(phys.parameter_set(phys.theta0())) == "physical"
+    lin = C.Calibration(base, leakage="linear")
+    th = lin.theta0()
+    got = lin.parameter_set(th).linear_leakage
+    want = lin.linear_leakage(th).as_dict()
+    assert {k: got[k] for k in want} == want
