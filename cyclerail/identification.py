@@ -298,6 +298,10 @@ def plot_identification(results: list[IdentificationResult], path, title: str = 
     w = np.logspace(np.log10(max(0.5, min(e["w"][0] for e in ests) / 2)),
                     np.log10(max(e["w"][-1] for e in ests)), 300)
     labels = [f"{r.linear.y0['p_rail_bar']:.0f} bar" for r in results]
+    # one curve per linearization (both models' experiments at a point share it)
+    first = {lab: i for i, lab in reversed(list(enumerate(labels)))}
+    keep = sorted(first.values())
+    models, labels = [models[i] for i in keep], [labels[i] for i in keep]
     if w_max is not None:
         w = w[w <= w_max]
     return linearize.plot_bode(models, path, inp=results[0].input, out=results[0].output, w=w, labels=labels,
