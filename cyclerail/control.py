@@ -527,16 +527,6 @@ def _save(t, y, args):
     return out
 
 
-def _dynamic_all_but_cost(ytree) -> tuple:
-    out, pos = [], 0
-    for path, leaf in jax.tree_util.tree_flatten_with_path(ytree)[0]:
-        size = int(np.prod(np.shape(leaf)))
-        if getattr(path[0], "key", None) != "cost":
-            out.extend(range(pos, pos + size))
-        pos += size
-    return tuple(out)
-
-
 def solve_closed_loop(params, ctrl: Controller, scen: Scenario, plant0: dict, *, n_save: int,
                       opts: ControlOptions = ControlOptions(), t1=None):
     """Differentiable core: ``(saved, result_code, n_steps)``; ``saved`` on ``n_save`` uniform
@@ -555,7 +545,7 @@ def solve_closed_loop(params, ctrl: Controller, scen: Scenario, plant0: dict, *,
     ctrl_ = diffrax.ClipStepSizeController(diffrax.PIDController(rtol=opts.rtol, atol=opts.atol, pcoeff=0.3,
                                                                  icoeff=0.4), step_ts=scen.time)
     adjoint = diffrax.ForwardMode() if opts.adjoint == "forward" else diffrax.RecursiveCheckpointAdjoint()
-    sol = diffrax.diffeqsolve(diffrax.ODETerm(f), mv.Rodas3(dynamic=_dynamic_all_but_cost(y0tree)), t0=t0, t1=t1,
+    sol = diffrax.diffeqsolve(diffrax.ODETerm(f), mv.Rodas3(dynamic=mv._dynamic_indices(y0tree, skip="cost")), t0=t0, t1=t1,
                               dt0=opts.dt0, y0=y0, args=args, saveat=diffrax.SaveAt(ts=ts), stepsize_controller=ctrl_,
                               max_steps=opts.max_steps, throw=False, adjoint=adjoint)
     saved = jax.vmap(lambda t, yf: _save(t, unravel(yf), args))(ts, sol.ys)

@@ -342,6 +342,13 @@ class LinearLeakage(eqx.Module):
     def as_dict(self) -> dict:
         return {k: float(getattr(self, k)) for k in ("a1_g_s_per_A", "a2_g_s_per_rpm", "a3_g_s_per_bar", "a4_g_s")}
 
+    @classmethod
+    def from_dict(cls, d: dict) -> "LinearLeakage":
+        """From file-unit coefficients (the keys of :meth:`as_dict`, e.g. a ``NAME.leakage.json``)."""
+        from cyclerail.parameters import LINEAR_LEAKAGE_KEYS
+
+        return cls(*[jnp.asarray(float(d[k])) for k in LINEAR_LEAKAGE_KEYS])
+
 
 def linear_leakage_of(params, given: LinearLeakage | None = None) -> LinearLeakage:
     """The (2.42) coefficients a run uses: ``given``; else those of the parameter set
@@ -350,11 +357,7 @@ def linear_leakage_of(params, given: LinearLeakage | None = None) -> LinearLeaka
     if given is not None:
         return given
     d = getattr(params, "linear_leakage", None)
-    if d:
-        from cyclerail.parameters import LINEAR_LEAKAGE_KEYS
-
-        return LinearLeakage(*[jnp.asarray(float(d[k])) for k in LINEAR_LEAKAGE_KEYS])
-    return LinearLeakage()
+    return LinearLeakage.from_dict(d) if d else LinearLeakage()
 
 
 def preferred_leakage(params) -> str:
@@ -799,12 +802,13 @@ def _save_fn(t, yflat, args):
     return out
 
 
-def _dynamic_indices(ytree) -> tuple:
-    """Positions (in the raveled state) of the states the right-hand side depends on: all but ``cum``."""
+def _dynamic_indices(ytree, skip: str = "cum") -> tuple:
+    """Positions (in the raveled state) of the states the right-hand side depends on: all but the
+    top-level entry ``skip`` (the cumulative flows ``cum``; the closed loop's ``cost``)."""
     out, pos = [], 0
     for path, leaf in jax.tree_util.tree_flatten_with_path(ytree)[0]:
         size = int(np.prod(np.shape(leaf)))
-        if getattr(path[0], "key", None) != "cum":
+        if getattr(path[0], "key", None) != skip:
             out.extend(range(pos, pos + size))
         pos += size
     return tuple(out)

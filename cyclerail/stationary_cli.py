@@ -43,13 +43,6 @@ def _load_params(name):
     return load(name)
 
 
-def _params_path(name) -> Path:
-    from cyclerail.parameters import _builtin_path
-
-    p = Path(name)
-    return p if (p.suffix == ".toml" or p.exists()) else _builtin_path(str(name))
-
-
 def cmd_stationary(a) -> int:
     from cyclerail import stationary as st
     from cyclerail.operating import read_points_csv

@@ -61,6 +61,7 @@ from cyclerail import stationary as st
 from cyclerail.cycle import BAR
 from cyclerail.kernels import imv as imv_kernel
 from cyclerail.operating import read_points_csv
+from cyclerail.parameters import leakage_sidecar  # NAME.leakage.json next to a TOML (re-exported)
 from cyclerail.units import UNITS
 
 __all__ = ["FIT_PARAMS", "IMV_GRID_A", "SIGMA", "Calibration", "CalibrationData", "load_data", "calibrate",
@@ -545,22 +546,12 @@ def write_toml(res: CalibrationResult, path, cal: Calibration | None = None, bas
     return path
 
 
-def leakage_sidecar(toml_path) -> Path:
-    """Path of the (2.42) leakage coefficients written next to a calibrated TOML
-    (``NAME.leakage.json``: the coefficients are not hardware parameters of the schema, see
-    :class:`cyclerail.meanvalue.LinearLeakage`); :func:`cyclerail.parameters.load` attaches them
-    to the set as ``ParameterSet.linear_leakage``."""
-    from cyclerail.parameters import leakage_sidecar as _sidecar
-
-    return _sidecar(toml_path)
-
-
 def read_leakage_sidecar(toml_path):
     """:class:`~cyclerail.meanvalue.LinearLeakage` from the sidecar of ``toml_path``, or None."""
-    from cyclerail.parameters import LINEAR_LEAKAGE_KEYS, read_linear_leakage
+    from cyclerail.parameters import read_linear_leakage
 
     d = read_linear_leakage(toml_path)
-    return None if d is None else mv.LinearLeakage(*[jnp.asarray(d[k]) for k in LINEAR_LEAKAGE_KEYS])
+    return None if d is None else mv.LinearLeakage.from_dict(d)
 
 
 def report_plots(data: CalibrationData, pred: dict, out_dir, cv: dict | None = None, title: str = "") -> list[Path]:
