@@ -19,7 +19,9 @@
    counted; points whose solve fails (e.g. the step limit) are listed in the row (``unsolved``)
    and their time is counted (it was spent);
 3. (group 7) compile time of the one-point solve in a fresh process with an empty persistent
-   compilation cache (cold) and again with the cache filled (warm): first call minus second call.
+   compilation cache (cold) and again with the cache filled (warm): first call minus second call,
+   with the cache set up as ``cyclerail simulate`` does (``simulate_cli._enable_compilation_cache``:
+   equinox's runtime checks in "nan" mode, without which JAX does not store the program).
 """
 
 from __future__ import annotations
@@ -48,12 +50,14 @@ SYNTHETIC = [
 ]
 
 _COMPILE_SNIPPET = r"""
-import time, sys
+import os, time, sys
+os.environ["JAX_COMPILATION_CACHE_DIR"] = sys.argv[1]
 import jax
-jax.config.update("jax_compilation_cache_dir", sys.argv[1])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 import cyclerail as cr
+from cyclerail.simulate_cli import _enable_compilation_cache
+_enable_compilation_cache()  # as `cyclerail simulate` does (see its docstring)
 ps = cr.load_params()
 op = cr.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
 kw = dict(revolutions=2, warmup_revolutions=0, fixed_rail=True, save_step_deg=1.0)

@@ -122,16 +122,26 @@ def case_batch(ctx) -> list[dict]:
 
 
 def case_drive_cycle(ctx) -> list[dict]:
+    """The shipped 20-minute drive cycle, free rail, with each leakage law of the mean-value model:
+    the physical cycle-average (default, a Gauss quadrature in every right-hand side) and the
+    thesis's linear fit (2.42) (the law of the shipped mean-value calibration)."""
     from cyclerail import meanvalue as mv
     from cyclerail.inputs import DRIVE_CYCLE_20MIN
 
-    label = "mean-value model, 20-minute drive cycle (cyclerail/data/drive_cycle_20min.csv), free rail"
-    try:
-        m = measure(lambda: mv.simulate_mean_value(ctx.params, DRIVE_CYCLE_20MIN, n_save=N_SAVE), ctx.repeats)
-    except Exception as exc:
-        return [failed("mv_drive_cycle", 3, label, exc)]
-    res = m.pop("out")
-    block(res.means)
-    acc, rej = _steps(res.stats)
-    sim_s = float(res.time_s[-1] - res.time_s[0])
-    return [_mv_row("mv_drive_cycle", label, m, sim_s, acc, rej, points=1)]
+    out = []
+    for leak, cid in (("physical", "mv_drive_cycle"), ("linear", "mv_drive_cycle_linear")):
+        label = (f"mean-value model, 20-minute drive cycle (cyclerail/data/drive_cycle_20min.csv), free rail, "
+                 f"{leak} leakage")
+        opts = mv.MeanValueOptions(leakage=leak)
+        try:
+            m = measure(lambda: mv.simulate_mean_value(ctx.params, DRIVE_CYCLE_20MIN, n_save=N_SAVE, options=opts),
+                        ctx.repeats)
+        except Exception as exc:
+            out.append(failed(cid, 3, label, exc))
+            continue
+        res = m.pop("out")
+        block(res.means)
+        acc, rej = _steps(res.stats)
+        sim_s = float(res.time_s[-1] - res.time_s[0])
+        out.append(_mv_row(cid, label, m, sim_s, acc, rej, points=1, leakage=leak))
+    return out

@@ -38,6 +38,21 @@ diffrax 0.7.2, ``taskset -c 1 python -m benchmarks.solver_compare --variants``::
 
 Unpinned on the same machine: diffrax.Tsit5 108.9, FastTsit5 30.3 µs/step (3.6×). The "compile s"
 column is the first call minus the best call (compilation plus tracing).
+
+``--driver``: the same point through the production driver (``cyclerail.simulation``, what
+``cr.simulate`` runs: 0.5° grid, every trace, ``step_ts``), per ``SolverOptions`` variant, with
+trace / lower / XLA-compile seconds. 2026-12-12, ``taskset -c 1 python -m benchmarks.solver_compare
+--driver`` while the other core ran tests, after the driver saves states only (traces evaluated
+after the loop)::
+
+    variant                            steps  us/step s per sim s  trace s  lower s   XLA s
+    FastTsit5, stage loop (default)    59244     28.3        20.9     0.91     0.34    8.60
+    FastTsit5, unrolled stages         59315     31.9        23.7     2.16     0.42   11.95
+    diffrax.Tsit5                      59114     85.4        63.1     0.84     0.41    7.49
+
+(before that change, with every trace saved inside the loop: 30.8 / 35.7 / 85.4 µs per step,
+1.95 / 3.26 / 1.79 s to trace). In this driver the stage loop is the faster variant in both
+compile and step, unlike the bare loop above: ``SolverOptions.unroll_stages=False`` is the default.
 """
 
 from __future__ import annotations
@@ -95,7 +110,13 @@ def main(argv=None):
                     help="also FastTsit5(unroll=False) and FastTsit5(isolate_stages=False)")
     ap.add_argument("--rosenbrock", action="store_true",
                     help="also Ros34PW2 with cycle.stiff_jacobian (J every 1 and 4 steps) at rtol=atol=1e-4")
+    ap.add_argument("--driver", action="store_true",
+                    help="instead: the production driver (cyclerail.simulation, as cr.simulate: crank-angle "
+                         "grid of 0.5 deg, every trace saved) with SolverOptions(unroll_stages=False / True) "
+                         "and solver='tsit5'; trace, lower and XLA-compile seconds separately")
     a = ap.parse_args(argv)
+    if a.driver:
+        return driver(a.revolutions, a.repeats)
 
     y0, t1, make = build(a.revolutions)
     y0_ulp = y0 * (1 + 2.0**-52)
@@ -140,6 +161,47 @@ def main(argv=None):
               f"{first:9.1f} {m:14.9f} {abs(m - ref) / abs(ref):9.1e} {int(res)}")
     print(f"speed-up FastTsit5 vs diffrax.Tsit5 (wall per simulated s): "
           f"{best['diffrax.Tsit5'] / best['FastTsit5']:.2f}x")
+
+
+def driver(revolutions: int, repeats: int):
+    """The production driver (``simulation._compiled``, what ``cr.simulate`` calls) per solver setting."""
+    from cyclerail import simulation as sim
+
+    P = parameters.load().params
+    op = operating.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
+    n_save = revolutions * 720 + 1
+    t1 = revolutions * 2 * np.pi / float(op.speed)
+    variants = [("FastTsit5, stage loop (default)", sim.SolverOptions()),
+                ("FastTsit5, unrolled stages", sim.SolverOptions(unroll_stages=True)),
+                ("diffrax.Tsit5", sim.SolverOptions(solver="tsit5"))]
+    rows, fns = [], []
+    for name, opts in variants:
+        f = sim._compiled(revolutions, n_save, True, opts)
+        t = time.perf_counter()
+        traced = f.trace(P, op)
+        t_a = time.perf_counter()
+        lowered = traced.lower()
+        t_b = time.perf_counter()
+        compiled = lowered.compile()
+        t_c = time.perf_counter()
+        fns.append(compiled)
+        rows.append(dict(name=name, trace=t_a - t, lower=t_b - t_a, compile=t_c - t_b, best=np.inf))
+    for _ in range(repeats):  # interleaved, best of
+        for r, fn in zip(rows, fns):
+            t = time.perf_counter()
+            out = jax.block_until_ready(fn(P, op))
+            r["best"] = min(r["best"], time.perf_counter() - t)
+            r["steps"] = int(out[2]) + int(out[3])
+            r["delivered"] = float(jnp.sum(out[0]["cum"]["ocv"][-1]))
+    print(f"production driver, 1500 rpm, fixed rail 1500 bar, {revolutions} rev, {n_save} saved points; "
+          f"best of {repeats}")
+    hdr = f"{'variant':32s} {'steps':>7s} {'us/step':>8s} {'s per sim s':>11s} {'trace s':>8s} {'lower s':>8s} " \
+          f"{'XLA s':>7s} {'delivered g':>13s}"
+    print(hdr)
+    print("-" * len(hdr))
+    for r in rows:
+        print(f"{r['name']:32s} {r['steps']:7d} {r['best'] / r['steps'] * 1e6:8.1f} {r['best'] / t1:11.1f} "
+              f"{r['trace']:8.2f} {r['lower']:8.2f} {r['compile']:7.2f} {r['delivered']:13.9f}")
 
 
 if __name__ == "__main__":

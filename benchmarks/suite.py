@@ -287,14 +287,18 @@ def notes(result) -> list[str]:
             f"function); the steps are spent on the start-up transient, a held point then takes ever longer steps, "
             f"so the figure scales ≈ 1/duration" + (
                 f"; the 20-minute drive cycle runs at {b['mv_drive_cycle']['wall_per_sim_s']:.3g} s/s"
-                if "mv_drive_cycle" in b else "") + ".")
+                if "mv_drive_cycle" in b else "") + (
+                f" ({b['mv_drive_cycle_linear']['wall_per_sim_s']:.3g} s/s with the linear leakage (2.42): the "
+                f"physical law's Gauss quadrature is most of a right-hand side)"
+                if "mv_drive_cycle_linear" in b else "") + ".")
     w = b.get("compile_warm")
     if w and g["compile_warm"]["met"] is False:
         cold = b.get("compile_cold", {}).get("compile_s")
         out.append(f"warm compile {w['compile_s']:.3g} s" + (f" against {cold:.3g} s cold" if cold else "")
-                   + f" ({w.get('cache_entries', '?')} entries in the persistent cache): not profiled here; "
-                   f"either Python tracing and lowering of the model and diffrax's loop (which JAX's cache does not "
-                   f"skip) dominate, or the cache missed.")
+                   + f" ({w.get('cache_entries', '?')} entries in the persistent cache): either Python tracing and "
+                   f"lowering (which JAX's cache does not skip; ~1.3 s on the development machine) dominate, or the "
+                   f"cache missed: JAX stores no program with host callbacks, see "
+                   f"cyclerail.simulate_cli._enable_compilation_cache.")
     load = result["machine"].get("load_average_1_5_15min")
     if load and result["machine"].get("cores") and load[0] > result["machine"]["cores"]:
         out.append(f"The machine was shared during the run (1-min load average {load[0]} on "

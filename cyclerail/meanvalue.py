@@ -154,7 +154,10 @@ class MeanValueOptions:
     - ``icv_chamber``: chamber pressure behind a starved pump's ICV: ``"vapor"`` (default, the
       thesis's choked ICV) or ``"cambox"`` (the floating plungers stop at the cam-box pressure;
       closer to the cycle model, see :func:`intake_chamber_pressure`)
-    - ``quad_points``: Gauss points per piece of the leakage trace (5 pieces; 8 → ~1e-4 relative)
+    - ``quad_points``: Gauss points per piece of the leakage trace (5 pieces). Against 32 points,
+      over 500–3000 rpm, 300–2200 bar, intake 0.03–6 bar, fill 5–100 % (2026-12-12): 8 points
+      (default) median 1e-5, worst 4.5e-3 relative (3000 rpm, 2200 bar, 1.3 g/s), up to 5 % on
+      leakages below 0.01 g/s; 4 points worst 3.7e-2 at 1.3 g/s, but 20 % less time per step
     - ``solver``: ``"kvaerno5"`` (default), ``"kvaerno4"``, ``"kvaerno3"``, or explicit
       ``"tsit5"`` (stability-bound on this stiff system: for comparison only)
     - ``rtol``, ``atol`` (solver units bar, g), ``dt0`` (s), ``max_steps``
@@ -207,7 +210,7 @@ class Rodas3(diffrax.AbstractAdaptiveSolver):
     Why (measured): the mean-value ODE is small (≈ 20 states) and stiff, so the cost is per step,
     not per state; a Rosenbrock step is one Jacobian (forward mode, only over the ``dynamic``
     state indices: the cumulative-flow states do not feed back, their Jacobian columns are exactly
-    0), one LU of ``I/(hγ) − J`` and three right-hand sides — no Newton iterations, nothing to fail
+    0), one LU of the dynamic block of ``I/(hγ) − J`` and three right-hand sides — no Newton iterations, nothing to fail
     to converge, and far less to compile than diffrax's ESDIRK + root-finder stack (see the
     module docstring). Non-autonomous terms are included (``∂f/∂t`` by forward mode), so the
     order holds on input ramps. Dense output: cubic Hermite from ``f(t0, y0)``, ``f(t1, y1)``.
@@ -263,10 +266,17 @@ class Rodas3(diffrax.AbstractAdaptiveSolver):
         a_rows = jnp.array([list(self.a[2]) + [0.0, 0.0], list(self.a[3]) + [0.0], list(self.m)], dtype=dtype)
         c_rows = jnp.array([list(self.c[2]) + [0.0, 0.0], list(self.c[3]) + [0.0], [0.0] * 4], dtype=dtype)
         g_rows = jnp.array([self.gammas[2], self.gammas[3], 0.0], dtype=dtype)
-        eye = jnp.eye(n, dtype=dtype)
+        eye_d = jnp.eye(nd, dtype=dtype)
+        hg = h * self.gamma
+
+        def solve(lu_, piv_, jc_, r):
+            # (I/(hγ) − J) k = r with J = jc_ in the dynamic columns, 0 elsewhere: the nd × nd
+            # block first, then every row from it (k = hγ (r + J k), no n × n factorization)
+            kd = jax.scipy.linalg.lu_solve((lu_, piv_), r[idx])
+            return hg * (r + jc_ @ kd)
 
         def phase(carry, k):
-            fbuf, ks, f_t, lu, piv, f1 = carry
+            fbuf, ks, f_t, lu, piv, jc, f1 = carry
             j = jnp.clip(k - nb, 0, 2)
             is_fd = k < nb
             t_k = jnp.where(is_fd, fd_t[jnp.minimum(k, nb - 1)], t1)
@@ -282,25 +292,25 @@ class Rodas3(diffrax.AbstractAdaptiveSolver):
             def factor(_):
                 f0_ = fbuf[0]
                 ft_ = (fbuf[1] - f0_) / dt_
-                jac = jnp.zeros((n, n), dtype=dtype).at[:, idx].set(((fbuf[2:] - f0_[None, :]) / dy[:, None]).T)
-                lu_, piv_ = jax.scipy.linalg.lu_factor(eye / (h * self.gamma) - jac)
-                k0 = jax.scipy.linalg.lu_solve((lu_, piv_), f0_ + (self.gammas[0] * h) * ft_)
-                k1 = jax.scipy.linalg.lu_solve((lu_, piv_), f0_ + (self.c[1][0] / h) * k0 + (self.gammas[1] * h) * ft_)
-                return jnp.stack([k0, k1, ks[2], ks[3]]), ft_, lu_, piv_
+                jc_ = ((fbuf[2:] - f0_[None, :]) / dy[:, None]).T  # (n, nd): the nonzero columns of J
+                lu_, piv_ = jax.scipy.linalg.lu_factor(eye_d / hg - jc_[idx, :])
+                k0 = solve(lu_, piv_, jc_, f0_ + (self.gammas[0] * h) * ft_)
+                k1 = solve(lu_, piv_, jc_, f0_ + (self.c[1][0] / h) * k0 + (self.gammas[1] * h) * ft_)
+                return jnp.stack([k0, k1, ks[2], ks[3]]), ft_, lu_, piv_, jc_
 
-            ks, f_t, lu, piv = jax.lax.cond(k == nb - 1, factor, lambda _: (ks, f_t, lu, piv), None)
-            k_new = jax.scipy.linalg.lu_solve((lu, piv), f_k + (c_rows[j] @ ks) / h + (g_rows[j] * h) * f_t)
+            ks, f_t, lu, piv, jc = jax.lax.cond(k == nb - 1, factor, lambda _: (ks, f_t, lu, piv, jc), None)
+            k_new = solve(lu, piv, jc, f_k + (c_rows[j] @ ks) / h + (g_rows[j] * h) * f_t)
             write = (~is_fd) & (j < 2)
             ks = jnp.where(((jnp.arange(4) == j + 2) & write)[:, None], k_new[None, :], ks)
             f1 = jnp.where(k == nb + 2, f_k, f1)
-            return (fbuf, ks, f_t, lu, piv, f1), None
+            return (fbuf, ks, f_t, lu, piv, jc, f1), None
 
         z = jnp.zeros((n,), dtype=dtype)
         # (identity LU before the factorization phase: the masked early solves stay finite, so no
         # NaN reaches the gradient through the `where`s)
-        carry0 = (jnp.zeros((nb, n), dtype=dtype), jnp.zeros((4, n), dtype=dtype), z, eye,
-                  jnp.arange(n, dtype=jnp.int32), z)
-        (fbuf, ks, _, _, _, f1), _ = jax.lax.scan(phase, carry0, jnp.arange(nb + 3))
+        carry0 = (jnp.zeros((nb, n), dtype=dtype), jnp.zeros((4, n), dtype=dtype), z, eye_d,
+                  jnp.arange(nd, dtype=jnp.int32), jnp.zeros((n, nd), dtype=dtype), z)
+        (fbuf, ks, _, _, _, _, f1), _ = jax.lax.scan(phase, carry0, jnp.arange(nb + 3))
         f0 = fbuf[0]
         y1 = y0 + jnp.asarray(self.m, dtype=dtype) @ ks
         y_err = jnp.asarray(self.e, dtype=dtype) @ ks
@@ -578,8 +588,9 @@ def hpp_mean_flows(params, op: OperatingPoint, p_lp2, p_line, c: dict, opts: "Me
     linear_fit = lambda: lin.flow(op.imv_current, op.speed * 60.0 / (2.0 * jnp.pi), p_line)  # noqa: E731
     if isinstance(linear, bool):
         m_leak = linear_fit() if linear else physical()
-    else:  # traced switch (one compilation serves both options)
-        m_leak = jnp.where(linear > 0.5, linear_fit(), physical())
+    else:  # traced switch (one compilation serves both options); a branch, so a single run with
+        # the linear fit does not pay for the quadrature (under vmap with a batched switch: both)
+        m_leak = jax.lax.cond(jnp.asarray(linear) > 0.5, linear_fit, physical)
     return dict(p_open=p_open, p_hp=p_hp, rho_hp=rho_hp, m_geometric=m_geo, m_icv_limit=m_lim, m_icv=m_in,
                 geometric_share=share, p_intake=p_in, m_leak=m_leak, m_target=m_in - m_leak)
 

@@ -45,10 +45,14 @@ class SimulationError(RuntimeError):
 class SolverOptions:
     """Static solver settings (changing them recompiles).
 
-    Defaults chosen by measurement (README "Numerics"): the Tsit5 tableau with Python-unrolled
-    stages (:class:`cyclerail.solver.FastTsit5`, 3.6× faster per step than ``diffrax.Tsit5`` on
-    this model, same steps up to rounding; ``solver="tsit5"`` selects diffrax's own), PI
-    controller, rtol 1e-6 on states in solver units (mm, m/s, bar, g), atol 1e-6 of those units.
+    Defaults chosen by measurement (README "Numerics"): the Tsit5 tableau without diffrax's stage
+    buffer (:class:`cyclerail.solver.FastTsit5`, ~3.6× faster per step than ``diffrax.Tsit5`` on
+    this model, same steps up to rounding; ``solver="tsit5"`` selects diffrax's own) with its
+    stages in a loop (``unroll_stages=False``: the right-hand side is traced once instead of 7
+    times; in this driver, measured 2026-12-12 with ``python -m benchmarks.solver_compare
+    --driver``, it compiles in ~25 % less time and its steps are no slower than the unrolled
+    ones), PI controller, rtol 1e-6 on states in solver units (mm, m/s, bar, g), atol 1e-6 of
+    those units.
     """
 
     rtol: float = 1e-6
@@ -60,6 +64,7 @@ class SolverOptions:
     solver: str = "fast_tsit5"
     fixed_step: float | None = None  # seconds; constant steps instead of the adaptive controller
     jacobian_every: int = 4  # "ros34pw2" only: re-linearise every this many accepted steps
+    unroll_stages: bool = False  # "fast_tsit5"/"fast_dopri5": stages unrolled in Python (longer compile)
 
     def make_controller(self, step_ts):
         if self.fixed_step is not None:
@@ -80,6 +85,8 @@ class SolverOptions:
                  "fast_tsit5": fast.FastTsit5, "fast_dopri5": fast.FastDopri5}
         if self.solver not in table:
             raise ValueError(f"SolverOptions.solver: one of {sorted(table) + ['ros34pw2']}, got {self.solver!r}")
+        if self.solver.startswith("fast_"):
+            return table[self.solver](unroll=self.unroll_stages)
         return table[self.solver]()
 
 
@@ -165,13 +172,19 @@ def _solve_one(params, op, *, revolutions: int, n_save: int, fixed_rail: bool, o
     y0_tree = cycle.initial_state(params, op, fixed_rail)
     y0, unravel = jax.flatten_util.ravel_pytree(y0_tree)
     ctrl = opts.make_controller(_edges(params, op, revolutions))
+    args = (params, op, fixed_rail, unravel, cycle.precompute(params, op))
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(_flat_field), opts.make_solver(cycle.stiff_jacobian(y0_tree)), t0=0.0, t1=t1,
         dt0=opts.dt0 if opts.fixed_step is None else opts.fixed_step, y0=y0,
-        args=(params, op, fixed_rail, unravel, cycle.precompute(params, op)), saveat=diffrax.SaveAt(ts=ts, fn=_save_fn),
+        args=args, saveat=diffrax.SaveAt(ts=ts),
         stepsize_controller=ctrl, max_steps=opts.max_steps_per_revolution * revolutions, throw=False,
     )
-    return sol.ys, sol.result._value, sol.stats["num_accepted_steps"], sol.stats["num_rejected_steps"]
+    # The traces from the saved states, in one vmapped evaluation after the integration loop: the
+    # loop then carries one (n_save, n) buffer instead of one per trace and traces the model once
+    # less (measured 2026-12-12, `python -m benchmarks.solver_compare --driver`, 2 revolutions:
+    # 28.3 instead of 30.8 µs per step, 9.9 instead of 12.9 s to trace and compile).
+    ys = jax.vmap(lambda t, y: _save_fn(t, y, args))(ts, sol.ys)
+    return ys, sol.result._value, sol.stats["num_accepted_steps"], sol.stats["num_rejected_steps"]
 
 
 @functools.lru_cache(maxsize=32)

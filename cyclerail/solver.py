@@ -63,6 +63,10 @@ Differences, by design:
   instead of 8.4 s unpinned, loaded machine). ``unroll=False`` runs the stages in a
   ``lax.fori_loop`` whose carry holds each ``k`` as its own ``(n,)`` array (no stage buffer, all
   buffers small) and traces the RHS once: 8.8 s compile (-40 %), 5 % slower steps.
+  In the production driver (``cyclerail.simulation``, every state saved on a 0.5° grid) the
+  stage loop is also the faster stepper (28.3 vs 31.9 µs per step, 2026-12-12,
+  ``python -m benchmarks.solver_compare --driver``), so ``SolverOptions.unroll_stages`` is
+  False by default there; the class default here stays ``unroll=True``.
 * ``isolate_stages=False`` drops the ``lax.cond`` (for measurements).
 * Under ``jax.vmap`` the buffers are ``(batch, n)``, so the 512-byte rule does not apply; per-op
   overhead is then shared by the batch anyway.

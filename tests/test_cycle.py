@@ -67,8 +67,11 @@ def test_ocv_opens_only_above_rail_plus_opening_pressure(ps, ref):
         # just before the lift starts, the chamber has built up to the line pressure plus (most of)
         # the opening pressure; long before (mid-intake) the valve is shut
         assert pc[s] >= pl[s] + 0.5 * p_open
-    shut = pc < pl  # whenever the chamber is below the line, the OCV is (nearly) closed
-    assert np.all(x[shut][5:] < 0.02)
+    # whenever the chamber is below the line, the OCV is (nearly) closed. "Below" by more than
+    # 1 bar: while the open valve passes the flow the two pressures are equal to rounding, and a
+    # saved sample at the closing instant may fall on either side of that
+    shut = pc < pl - 1.0
+    assert np.all(x[shut] < 0.02)
 
 
 def test_periodic_mass_balance_of_the_pump(ref):

@@ -272,7 +272,7 @@ def test_jump_ts_reevaluates_first_stage_also_under_vmap():
     np.testing.assert_allclose(float(_last(new)[0]), exact[1], rtol=0, atol=1e-8)
 
 
-@pytest.mark.parametrize("variant", ["unrolled", pytest.param("stage-loop", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("variant", ["stage-loop", pytest.param("unrolled", marks=pytest.mark.slow)])
 def test_grad_through_recursive_checkpoint_adjoint(variant):
     """d u(T)/d u0 and d z(T)/d a by reverse mode agree with the closed form.
 
