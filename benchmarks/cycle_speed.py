@@ -20,8 +20,8 @@
    and their time is counted (it was spent);
 3. (group 7) compile time of the one-point solve in a fresh process with an empty persistent
    compilation cache (cold) and again with the cache filled (warm): first call minus second call,
-   with the cache set up as ``cyclerail simulate`` does (``simulate_cli._enable_compilation_cache``:
-   equinox's runtime checks in "nan" mode, without which JAX does not store the program).
+   run as ``cyclerail simulate`` runs (``simulate_cli.cacheable_checks``: equinox's runtime checks
+   in "nan" mode while tracing, without which JAX does not store the program).
 """
 
 from __future__ import annotations
@@ -56,16 +56,16 @@ import jax
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 import cyclerail as cr
-from cyclerail.simulate_cli import _enable_compilation_cache
-_enable_compilation_cache()  # as `cyclerail simulate` does (see its docstring)
+from cyclerail.simulate_cli import cacheable_checks
 ps = cr.load_params()
 op = cr.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
 kw = dict(revolutions=2, warmup_revolutions=0, fixed_rail=True, save_step_deg=1.0)
-t1 = time.perf_counter()
-cr.simulate(ps, op, **kw)
-t2 = time.perf_counter()
-cr.simulate(ps, op, **kw)
-t3 = time.perf_counter()
+with cacheable_checks():  # as `cyclerail simulate` runs
+    t1 = time.perf_counter()
+    cr.simulate(ps, op, **kw)
+    t2 = time.perf_counter()
+    cr.simulate(ps, op, **kw)
+    t3 = time.perf_counter()
 print("COMPILE_S", (t2 - t1) - (t3 - t2), t2 - t1, t3 - t2)
 """
 

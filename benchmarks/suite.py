@@ -298,7 +298,7 @@ def notes(result) -> list[str]:
                    + f" ({w.get('cache_entries', '?')} entries in the persistent cache): either Python tracing and "
                    f"lowering (which JAX's cache does not skip; ~1.3 s on the development machine) dominate, or the "
                    f"cache missed: JAX stores no program with host callbacks, see "
-                   f"cyclerail.simulate_cli._enable_compilation_cache.")
+                   f"cyclerail.simulate_cli.cacheable_checks.")
     load = result["machine"].get("load_average_1_5_15min")
     if load and result["machine"].get("cores") and load[0] > result["machine"]["cores"]:
         out.append(f"The machine was shared during the run (1-min load average {load[0]} on "

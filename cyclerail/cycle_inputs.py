@@ -108,6 +108,9 @@ def _edge_times(params, sched: InputSchedule, n_max: int):
 
 
 def _solve_chunk(params, sched, y0, ta, tb, step_ts, *, n_save: int, opts: SolverOptions, max_steps: int):
+    # (saves a few pressures and the cumulative masses inside the loop, no trace evaluation;
+    # the solver is SolverOptions' default, whose stage-loop choice was measured on the
+    # constant-speed driver, not on this one)
     _, unravel = jax.flatten_util.ravel_pytree(cycle.initial_state(params, sched.first(), False))
     ts = ta + jnp.linspace(0.0, 1.0, n_save) * (tb - ta)
     saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=_save), diffrax.SubSaveAt(t1=True)])

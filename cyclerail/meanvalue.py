@@ -273,7 +273,7 @@ class Rodas3(diffrax.AbstractAdaptiveSolver):
             # (I/(hγ) − J) k = r with J = jc_ in the dynamic columns, 0 elsewhere: the nd × nd
             # block first, then every row from it (k = hγ (r + J k), no n × n factorization)
             kd = jax.scipy.linalg.lu_solve((lu_, piv_), r[idx])
-            return hg * (r + jc_ @ kd)
+            return (hg * (r + jc_ @ kd)).at[idx].set(kd)  # (the dynamic rows as solved, no cancellation)
 
         def phase(carry, k):
             fbuf, ks, f_t, lu, piv, jc, f1 = carry

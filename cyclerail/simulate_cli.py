@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -82,26 +83,9 @@ def _versions() -> dict:
 def _enable_compilation_cache() -> None:
     """JAX's persistent compilation cache in ``~/.cache/cyclerail/jax`` (or where
     ``JAX_COMPILATION_CACHE_DIR`` points), so that a second ``cyclerail simulate`` of the same
-    program loads it instead of compiling it again.
-
-    JAX does not store programs that contain host callbacks, and diffrax's input checks at the
-    start of every solve (``dt0`` against the span, ``SaveAt(ts)`` increasing and inside it) are
-    ``equinox.error_if`` calls, i.e. host callbacks, whenever the span is traced (it depends on the
-    speed). In this process they are switched to equinox's ``"nan"`` mode (unless
-    ``EQX_ON_ERROR`` is set): our drivers construct those inputs valid by construction, and
-    every solve already runs with ``throw=False`` and checks its result code, so nothing that
-    was raised before goes unreported. Measured 2026-12-12 (2-core Xeon): the one-point program
-    then loads in ~1 s instead of compiling in ~9 s.
-    """
+    program loads it instead of compiling it again (see :func:`cacheable_checks`)."""
     import jax
 
-    if "EQX_ON_ERROR" not in os.environ:
-        try:
-            import equinox._errors as eqx_errors  # the module-level default that error_if reads
-        except ImportError:  # pragma: no cover - another equinox layout: the cache just misses
-            eqx_errors = None
-        if getattr(eqx_errors, "EQX_ON_ERROR", None) == "raise":
-            eqx_errors.EQX_ON_ERROR = "nan"
     if os.environ.get("JAX_COMPILATION_CACHE_DIR") is not None:
         return  # jax reads it (and JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS) itself
     cache = Path.home() / ".cache" / "cyclerail" / "jax"
@@ -110,12 +94,48 @@ def _enable_compilation_cache() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
+@contextlib.contextmanager
+def cacheable_checks():
+    """While tracing inside this block, equinox's runtime checks run in its ``"nan"`` mode, so the
+    programs have no host callbacks and JAX's persistent cache stores them (it refuses programs
+    with host callbacks). Restored on exit; a no-op when ``EQX_ON_ERROR`` is set.
+
+    The checks concerned are diffrax's at the start of every solve (``dt0`` against the span,
+    ``SaveAt(ts)`` increasing and inside it): host callbacks whenever the span is traced (it
+    depends on the speed). The drivers construct those inputs valid, and every solve runs with
+    ``throw=False`` and checks its result code, so a failure is still reported — as the solve's
+    non-finite result rather than diffrax's message. Measured 2026-12-12 (2-core Xeon,
+    ``python -m benchmarks --cases compile``): the one-point program loads in ~1 s instead of
+    compiling in ~9 s.
+    """
+    eqx_errors = None
+    if "EQX_ON_ERROR" not in os.environ:
+        try:
+            import equinox._errors as eqx_errors  # the module-level default that error_if reads
+        except ImportError:  # pragma: no cover - another equinox layout: the cache just misses
+            eqx_errors = None
+    old = getattr(eqx_errors, "EQX_ON_ERROR", None)
+    if old == "raise":
+        eqx_errors.EQX_ON_ERROR = "nan"
+    try:
+        yield
+    finally:
+        if old == "raise":
+            eqx_errors.EQX_ON_ERROR = old
+
+
 def cmd_simulate(a) -> int:
+    """``cyclerail simulate``: with JAX's persistent compilation cache (see :func:`cacheable_checks`)."""
+    _enable_compilation_cache()
+    with cacheable_checks():
+        return _simulate(a)
+
+
+def _simulate(a) -> int:
     from cyclerail import operating, parameters
     from cyclerail.cli import _parse_sets
     from cyclerail.simulation import SolverOptions, simulate, simulate_batch
 
-    _enable_compilation_cache()
     ps = parameters.load(a.params, overrides=_parse_sets(a.set) or None)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
