@@ -112,7 +112,7 @@ def _solve_chunk(params, sched, y0, ta, tb, step_ts, *, n_save: int, opts: Solve
     # the solver is SolverOptions' default, whose stage-loop choice was measured on the
     # constant-speed driver, not on this one)
     _, unravel = jax.flatten_util.ravel_pytree(cycle.initial_state(params, sched.first(), False))
-    ts = ta + jnp.linspace(0.0, 1.0, n_save) * (tb - ta)
+    ts = (ta + jnp.linspace(0.0, 1.0, n_save) * (tb - ta)).at[-1].set(tb)  # (ta + (tb − ta) may round past tb)
     saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=_save), diffrax.SubSaveAt(t1=True)])
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(_field), opts.make_solver(cycle.stiff_jacobian(unravel(y0))), t0=ta, t1=tb, dt0=opts.dt0, y0=y0,

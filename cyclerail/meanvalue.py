@@ -208,12 +208,12 @@ class Rodas3(diffrax.AbstractAdaptiveSolver):
     embedded error estimate (Sandu et al. 1997, the KPP coefficient set), for small stiff ODEs.
 
     Why (measured): the mean-value ODE is small (≈ 20 states) and stiff, so the cost is per step,
-    not per state; a Rosenbrock step is one Jacobian (forward mode, only over the ``dynamic``
+    not per state; a Rosenbrock step is one Jacobian (forward differences, only over the ``dynamic``
     state indices: the cumulative-flow states do not feed back, their Jacobian columns are exactly
-    0), one LU of the dynamic block of ``I/(hγ) − J`` and three right-hand sides — no Newton iterations, nothing to fail
-    to converge, and far less to compile than diffrax's ESDIRK + root-finder stack (see the
-    module docstring). Non-autonomous terms are included (``∂f/∂t`` by forward mode), so the
-    order holds on input ramps. Dense output: cubic Hermite from ``f(t0, y0)``, ``f(t1, y1)``.
+    0), one LU of the dynamic block of ``I/(hγ) − J`` and three right-hand sides — no Newton
+    iterations, nothing to fail to converge, and far less to compile than diffrax's ESDIRK +
+    root-finder stack (see the module docstring). Non-autonomous terms are included (``∂f/∂t``
+    by a forward difference), so the order holds on input ramps. Dense output: cubic Hermite from ``f(t0, y0)``, ``f(t1, y1)``.
 
     Stage equations (KPP form): ``(I/(hγ) − J) K_i = f(t + α_i h, y + Σ_j a_ij K_j) +
     Σ_j (c_ij/h) K_j + γ_i h f_t``; ``y1 = y + Σ m_i K_i``, error ``= Σ e_i K_i`` (= K_4).
@@ -829,7 +829,7 @@ def _solve_one(params, sched, lin, rail0, sw, *, n_save: int, opts: MeanValueOpt
     """One solve. ``sched`` may be padded with rows after ``sw["t1"]`` (the end of the run);
     ``sw``: dynamic switches ``fixed_rail``, ``linear`` (0/1) and the end time ``t1``."""
     t0, t1 = sched.time[0], sw["t1"]
-    ts = t0 + jnp.linspace(0.0, 1.0, n_save) * (t1 - t0)
+    ts = (t0 + jnp.linspace(0.0, 1.0, n_save) * (t1 - t0)).at[-1].set(t1)  # (t0 + (t1 − t0) may round past t1)
     y0tree = initial_state(params, sched, sw["fixed_rail"], opts, lin, rail0, sw["linear"])
     y0, unravel = jax.flatten_util.ravel_pytree(y0tree)
     ctrl = diffrax.PIDController(rtol=opts.rtol, atol=opts.atol, pcoeff=opts.pcoeff, icoeff=opts.icoeff)
