@@ -1,6 +1,7 @@
 """Operating points (edge validation, CSV tables) and the command line."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -97,15 +98,21 @@ def test_cli_fluid_writes_png(tmp_path, capsys):
 
 
 def test_console_script_runs_simulate(tmp_path):
-    """The installed `cyclerail` command: a short simulation writes CSV, JSON and PNGs."""
+    """The installed `cyclerail` command: a short simulation writes CSV, JSON and PNGs, and JAX's
+    persistent compilation cache stores its cycle-model program (none would be stored if it held a
+    host callback, e.g. an equinox runtime check: simulate_cli.cacheable_checks)."""
     out = tmp_path / "run"
+    cache = tmp_path / "jax-cache"
+    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1")
+    env.pop("EQX_ON_ERROR", None)  # (set, it would keep equinox's checks as they are)
     r = subprocess.run(
         [sys.executable, "-m", "cyclerail", "simulate", "--speed-rpm", "1500", "--imv-area-percent", "50",
          "--rail-pressure-bar", "1500", "--revolutions", "2", "--warmup-revolutions", "0",
          "--save-step-deg", "2", "--out", str(out)],
-        capture_output=True, text=True, timeout=600,
+        capture_output=True, text=True, timeout=600, env=env,
     )
     assert r.returncode == 0, r.stderr
+    assert any(f.name.startswith("jit__solve_one") for f in cache.iterdir()), sorted(f.name for f in cache.iterdir())
     for f in ("traces.csv", "summary.json", "chamber_pressure.png", "icv.png", "ocv_flow.png", "leakage.png",
               "rail_and_flows.png"):
         assert (out / f).exists(), f
