@@ -213,7 +213,8 @@ class Rodas3(diffrax.AbstractAdaptiveSolver):
     0), one LU of the dynamic block of ``I/(hγ) − J`` and three right-hand sides — no Newton
     iterations, nothing to fail to converge, and far less to compile than diffrax's ESDIRK +
     root-finder stack (see the module docstring). Non-autonomous terms are included (``∂f/∂t``
-    by a forward difference), so the order holds on input ramps. Dense output: cubic Hermite from ``f(t0, y0)``, ``f(t1, y1)``.
+    by a forward difference), so the order holds on input ramps. Dense output: cubic Hermite
+    from ``f(t0, y0)``, ``f(t1, y1)``.
 
     Stage equations (KPP form): ``(I/(hγ) − J) K_i = f(t + α_i h, y + Σ_j a_ij K_j) +
     Σ_j (c_ij/h) K_j + γ_i h f_t``; ``y1 = y + Σ m_i K_i``, error ``= Σ e_i K_i`` (= K_4).

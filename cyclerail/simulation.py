@@ -51,8 +51,8 @@ class SolverOptions:
     stages in a loop (``unroll_stages=False``: the right-hand side is traced once instead of 7
     times; in this driver, measured 2026-12-12 with ``python -m benchmarks.solver_compare
     --driver``, it traces and compiles in ~30 % less time and steps ~10 % faster than the
-    unrolled ones), PI controller, rtol 1e-6 on states in solver units (mm, m/s, bar, g), atol 1e-6 of
-    those units.
+    unrolled ones), PI controller, rtol 1e-6 on states in solver units (mm, m/s, bar, g), atol
+    1e-6 of those units.
     """
 
     rtol: float = 1e-6
