@@ -133,17 +133,14 @@ def main(argv=None):
     if a.rosenbrock:
         cases += [("Ros34PW2 1e-4 J/step", make(Ros34PW2(jacobian=make.jacobian), 1e-4), y0),
                   ("Ros34PW2 1e-4 J/4 steps", make(Ros34PW2(jacobian=make.jacobian, jacobian_every=4), 1e-4), y0)]
-    compile_s, out, best = {}, {}, {}
+    compile_s, out = {}, {}
     for name, fn, y in cases:
         t = time.perf_counter()
         r = jax.block_until_ready(fn(y))
         compile_s[name] = time.perf_counter() - t  # includes the first run
         out[name] = r
-    for _ in range(a.repeats):
-        for name, fn, y in cases:
-            t = time.perf_counter()
-            jax.block_until_ready(fn(y))
-            best[name] = min(best.get(name, np.inf), time.perf_counter() - t)
+    best = dict(zip([c[0] for c in cases], _interleaved_best([lambda fn=fn, y=y: fn(y) for _, fn, y in cases],
+                                                             a.repeats)[0]))
 
     ref = float(out["diffrax.Tsit5"][0][-1])
     print(f"cycle model, 1500 rpm, fixed rail 1500 bar, {a.revolutions} rev = {t1 * 1e3:.1f} ms simulated; "
@@ -161,6 +158,19 @@ def main(argv=None):
               f"{first:9.1f} {m:14.9f} {abs(m - ref) / abs(ref):9.1e} {int(res)}")
     print(f"speed-up FastTsit5 vs diffrax.Tsit5 (wall per simulated s): "
           f"{best['diffrax.Tsit5'] / best['FastTsit5']:.2f}x")
+
+
+def _interleaved_best(calls, repeats: int):
+    """Best wall time of each (already compiled) call over ``repeats`` rounds, the calls
+    interleaved within a round (a shared machine's load then hits them alike); and each call's
+    last output."""
+    best, outs = [np.inf] * len(calls), [None] * len(calls)
+    for _ in range(repeats):
+        for i, call in enumerate(calls):
+            t = time.perf_counter()
+            outs[i] = jax.block_until_ready(call())
+            best[i] = min(best[i], time.perf_counter() - t)
+    return best, outs
 
 
 def driver(revolutions: int, repeats: int):
@@ -185,14 +195,12 @@ def driver(revolutions: int, repeats: int):
         compiled = lowered.compile()
         t_c = time.perf_counter()
         fns.append(compiled)
-        rows.append(dict(name=name, trace=t_a - t, lower=t_b - t_a, compile=t_c - t_b, best=np.inf))
-    for _ in range(repeats):  # interleaved, best of
-        for r, fn in zip(rows, fns):
-            t = time.perf_counter()
-            out = jax.block_until_ready(fn(P, op))
-            r["best"] = min(r["best"], time.perf_counter() - t)
-            r["steps"] = int(out[2]) + int(out[3])
-            r["delivered"] = float(jnp.sum(out[0]["cum"]["ocv"][-1]))
+        rows.append(dict(name=name, trace=t_a - t, lower=t_b - t_a, compile=t_c - t_b))
+    best, outs = _interleaved_best([lambda fn=fn: fn(P, op) for fn in fns], repeats)
+    for r, b, out in zip(rows, best, outs):
+        r["best"] = b
+        r["steps"] = int(out[2]) + int(out[3])
+        r["delivered"] = float(jnp.sum(out[0]["cum"]["ocv"][-1]))
     print(f"production driver, 1500 rpm, fixed rail 1500 bar, {revolutions} rev, {n_save} saved points; "
           f"best of {repeats}")
     hdr = f"{'variant':32s} {'steps':>7s} {'us/step':>8s} {'s per sim s':>11s} {'trace s':>8s} {'lower s':>8s} " \

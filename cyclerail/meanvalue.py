@@ -158,8 +158,9 @@ class MeanValueOptions:
       over 500–3000 rpm, 300–2200 bar, intake 0.03–6 bar, fill 5–100 % (2026-12-12): 8 points
       (default) median 1e-5, worst 4.5e-3 relative (3000 rpm, 2200 bar, 1.3 g/s), up to 5 % on
       leakages below 0.01 g/s; 4 points worst 3.7e-2 at 1.3 g/s, but 20 % less time per step
-    - ``solver``: ``"kvaerno5"`` (default), ``"kvaerno4"``, ``"kvaerno3"``, or explicit
-      ``"tsit5"`` (stability-bound on this stiff system: for comparison only)
+    - ``solver``: ``"rodas3"`` (default, :class:`Rodas3`), ``"kvaerno5"``, ``"kvaerno4"``,
+      ``"kvaerno3"``, or explicit ``"tsit5"`` (stability-bound on this stiff system: for
+      comparison only)
     - ``rtol``, ``atol`` (solver units bar, g), ``dt0`` (s), ``max_steps``
     - ``checkpoints``: reverse-mode only — diffrax ``RecursiveCheckpointAdjoint(checkpoints)``;
       None (default) = recursive checkpointing with memory ~log(max_steps); ``= max_steps`` stores
@@ -351,7 +352,9 @@ class LinearLeakage(eqx.Module):
         return g * GRAM
 
     def as_dict(self) -> dict:
-        return {k: float(getattr(self, k)) for k in ("a1_g_s_per_A", "a2_g_s_per_rpm", "a3_g_s_per_bar", "a4_g_s")}
+        from cyclerail.parameters import LINEAR_LEAKAGE_KEYS
+
+        return {k: float(getattr(self, k)) for k in LINEAR_LEAKAGE_KEYS}
 
     @classmethod
     def from_dict(cls, d: dict) -> "LinearLeakage":

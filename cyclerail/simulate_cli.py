@@ -113,7 +113,7 @@ def cacheable_checks():
         try:
             import equinox._errors as eqx_errors  # the module-level default that error_if reads
         except ImportError:  # pragma: no cover - another equinox layout: the cache just misses
-            eqx_errors = None
+            pass
     old = getattr(eqx_errors, "EQX_ON_ERROR", None)
     if old == "raise":
         eqx_errors.EQX_ON_ERROR = "nan"

@@ -537,9 +537,10 @@ def write_toml(res: CalibrationResult, path, cal: Calibration | None = None, bas
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
     side = leakage_sidecar(path)
-    if res.linear_leakage is None and side.is_file():
-        side.unlink()  # a physical refit over an earlier linear one: the old coefficients would be loaded with it
-    if res.linear_leakage is not None:
+    if res.linear_leakage is None:
+        # a physical refit over an earlier linear one: the old coefficients would load with it
+        side.unlink(missing_ok=True)
+    else:
         side.write_text(json.dumps({"model": "linear fit, thesis (2.42): leak [g/s] = a1*I [A] + a2*N [rpm] + "
                                              "a3*p_line [bar] + a4", "source": src,
                                     **res.linear_leakage.as_dict()}, indent=2) + "\n")
