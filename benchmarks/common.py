@@ -31,8 +31,12 @@ THESIS_MEAN_VALUE_S_PER_S = THESIS["mean-value"]["wall_per_sim_s"]
 
 # where the shared test-cell data live (repository layout: ../shared next to the project)
 REPO = Path(__file__).resolve().parents[1]
-SHARED_DATA = Path(os.environ.get("CYCLERAIL_SHARED_DATA", REPO.parent / "shared" / "data"))
-TRAIN_CSV = SHARED_DATA / "stationary_points_train.csv"
+# (the package ships a copy of the training table, cyclerail.operating.TRAINING_POINTS_CSV; set
+# CYCLERAIL_SHARED_DATA to read another folder's)
+if "CYCLERAIL_SHARED_DATA" in os.environ:
+    TRAIN_CSV = Path(os.environ["CYCLERAIL_SHARED_DATA"]) / "stationary_points_train.csv"
+else:
+    from cyclerail.operating import TRAINING_POINTS_CSV as TRAIN_CSV
 
 
 def machine() -> dict:

@@ -23,6 +23,11 @@ import jax.numpy as jnp
 
 from cyclerail.parameters import ParameterError
 
+# a copy of ../shared/data/stationary_points_train.csv (thesis App. C, the 31 measured training
+# points), shipped with the package so that calibration, its tests and the notebooks work in any
+# clone (tests/test_operating_and_cli.py checks it equals the shared file where that is present)
+TRAINING_POINTS_CSV = Path(__file__).parent / "data" / "stationary_points_train.csv"
+
 # name: (file unit, lo, hi, default, description)
 FIELDS: dict[str, tuple] = {
     "speed": ("rpm", 100.0, 4000.0, None, "engine (and pump) speed"),

@@ -17,7 +17,7 @@ import pytest
 import cyclerail as cr
 from cyclerail.fitting import calibrate as C
 
-TRAIN = "../shared/data/stationary_points_train.csv"
+TRAIN = cr.operating.TRAINING_POINTS_CSV
 IDX = [3, 12, 19, 30]  # cases 5, 16, 25, 41: 500-2300 rpm, 0.85-1.45 A
 
 

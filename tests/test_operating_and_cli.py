@@ -42,13 +42,21 @@ def test_bad_operating_point_names_field_and_range(kw, pattern):
         cr.operating_point(**kw)
 
 
-@pytest.mark.skipif(not SHARED.exists(), reason="shared data not present")
-def test_read_shared_tables():
-    ops, rows = operating.read_points_csv(SHARED / "stationary_points_train.csv")
+def test_shipped_training_points_are_the_shared_table():
+    shared = SHARED / operating.TRAINING_POINTS_CSV.name
+    if not shared.exists():
+        pytest.skip("../shared not present")
+    assert operating.TRAINING_POINTS_CSV.read_text() == shared.read_text()
+
+
+def test_read_shipped_tables():
+    from cyclerail.compare import DEFAULT_POINTS
+
+    ops, rows = operating.read_points_csv(operating.TRAINING_POINTS_CSV)
     assert ops.batch_shape == (31,)
     assert float(ops.imv_current[0]) == pytest.approx(1.61)
     assert rows[0]["case"] == "1"
-    ops2, _ = operating.read_points_csv(SHARED / "comparison_points_appendix_d.csv")
+    ops2, _ = operating.read_points_csv(DEFAULT_POINTS)
     assert ops2.batch_shape == (12,)
     assert float(ops2.imv_area_fraction[11]) == pytest.approx(1.0)
     assert float(ops2.imv_by_area[0]) == 1.0

@@ -126,13 +126,13 @@ def test_hpp_can_deliver_the_measured_flows(ps):
     p = ps.params
     vd = float(p.hpp.stroke) * math.pi / 4 * float(p.hpp.plunger_diameter) ** 2
     cap_2300 = 2300 / 60 * vd * 830 * p.structure.n_plungers * p.structure.lobes_per_plunger * 1e3
-    data = Path(__file__).resolve().parents[2] / "shared" / "data" / "stationary_points_train.csv"
-    if data.exists():
-        import csv
+    import csv
 
-        rows = list(csv.DictReader(open(data)))
-        need = max(float(r["total_injected_flow_g_s"]) + float(r["pilot_leakage_flow_g_s"]) for r in rows)
-        assert cap_2300 > 1.5 * need
+    from cyclerail.operating import TRAINING_POINTS_CSV
+
+    rows = list(csv.DictReader(open(TRAINING_POINTS_CSV)))
+    need = max(float(r["total_injected_flow_g_s"]) + float(r["pilot_leakage_flow_g_s"]) for r in rows)
+    assert cap_2300 > 1.5 * need
     assert cap_2300 == pytest.approx(105.0, rel=0.05)
 
 

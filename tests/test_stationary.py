@@ -21,7 +21,7 @@ from cyclerail import stationary as st
 from cyclerail.cycle import BAR
 from cyclerail.operating import operating_point, stack
 
-TRAIN = "../shared/data/stationary_points_train.csv"
+TRAIN = cr.operating.TRAINING_POINTS_CSV
 
 # four measured points (thesis App. C cases 5, 16, 25, 41) over the speed and IMV range
 POINTS = [dict(speed_rpm=500, imv_current_A=1.25, injection_time_ms=4.976, rail_pressure_bar=1500),
