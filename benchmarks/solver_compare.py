@@ -51,7 +51,15 @@ after the loop)::
     diffrax.Tsit5                      59114     85.4        63.1     0.84     0.41    7.49
 
 (before that change, with every trace saved inside the loop: 30.8 / 35.7 / 85.4 µs per step,
-1.95 / 3.26 / 1.79 s to trace). In this driver the stage loop is the faster variant in both
+1.95 / 3.26 / 1.79 s to trace). After the ramp smoothing and hoisting (README "Numerics"),
+same command, 2026-12-12, the other core running a calibration::
+
+    variant                            steps  us/step s per sim s  trace s  lower s   XLA s
+    FastTsit5, stage loop (default)    59260     21.3        15.8     1.85     0.36   10.63
+      same, hoist=False                59170     22.7        16.8     0.99     0.31   11.74
+    FastTsit5, unrolled stages         59260     19.5        14.5     1.92     0.52   16.49
+    diffrax.Tsit5                      59389     68.2        50.6     1.15     0.39   10.00
+ In this driver the stage loop is the faster variant in both
 compile and step, unlike the bare loop above: ``SolverOptions.unroll_stages=False`` is the default.
 """
 
@@ -182,6 +190,7 @@ def driver(revolutions: int, repeats: int):
     n_save = revolutions * 720 + 1
     t1 = revolutions * 2 * np.pi / float(op.speed)
     variants = [("FastTsit5, stage loop (default)", sim.SolverOptions()),
+                ("  same, hoist=False", sim.SolverOptions(hoist=False)),
                 ("FastTsit5, unrolled stages", sim.SolverOptions(unroll_stages=True)),
                 ("diffrax.Tsit5", sim.SolverOptions(solver="tsit5"))]
     rows, fns = [], []

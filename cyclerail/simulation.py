@@ -30,7 +30,7 @@ import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 
-from cyclerail import cycle
+from cyclerail import cycle, hoist
 from cyclerail.cycle import BAR, GRAM, MM
 from cyclerail.kernels import injector
 
@@ -52,7 +52,8 @@ class SolverOptions:
     times; in this driver, measured 2026-12-12 with ``python -m benchmarks.solver_compare
     --driver``, it traces and compiles in ~30 % less time and steps ~10 % faster than the
     unrolled ones), PI controller, rtol 1e-6 on states in solver units (mm, m/s, bar, g), atol
-    1e-6 of those units.
+    1e-6 of those units. ``hoist=True``: the right-hand side's parameter-only part is evaluated
+    once per solve (:mod:`cyclerail.hoist`; 22.7 → 21.3 µs per step, same command, 2026-12-12).
     """
 
     rtol: float = 1e-6
@@ -65,6 +66,7 @@ class SolverOptions:
     fixed_step: float | None = None  # seconds; constant steps instead of the adaptive controller
     jacobian_every: int = 4  # "ros34pw2" only: re-linearise every this many accepted steps
     unroll_stages: bool = False  # "fast_tsit5"/"fast_dopri5": stages unrolled in Python (longer compile)
+    hoist: bool = True  # parameter-only part of the RHS evaluated once per solve (cyclerail.hoist)
 
     def make_controller(self, step_ts):
         if self.fixed_step is not None:
@@ -173,10 +175,15 @@ def _solve_one(params, op, *, revolutions: int, n_save: int, fixed_rail: bool, o
     y0, unravel = jax.flatten_util.ravel_pytree(y0_tree)
     ctrl = opts.make_controller(_edges(params, op, revolutions))
     args = (params, op, fixed_rail, unravel, cycle.precompute(params, op))
+    rhs, fargs = _flat_field, args
+    if opts.hoist:  # the parameter-only part of the RHS once, before the loop (cyclerail.hoist)
+        rhs, fargs = hoist.split_field(
+            lambda t, y, a: _flat_field(t, y, (a[0], a[1], fixed_rail, unravel, a[2])),
+            (args[0], args[1], args[4]), jnp.zeros((), y0.dtype), y0)
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(_flat_field), opts.make_solver(cycle.stiff_jacobian(y0_tree)), t0=0.0, t1=t1,
+        diffrax.ODETerm(rhs), opts.make_solver(cycle.stiff_jacobian(y0_tree)), t0=0.0, t1=t1,
         dt0=opts.dt0 if opts.fixed_step is None else opts.fixed_step, y0=y0,
-        args=args, saveat=diffrax.SaveAt(ts=ts),
+        args=fargs, saveat=diffrax.SaveAt(ts=ts),
         stepsize_controller=ctrl, max_steps=opts.max_steps_per_revolution * revolutions, throw=False,
     )
     # The traces from the saved states, in one vmapped evaluation after the integration loop: the

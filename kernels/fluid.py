@@ -17,24 +17,25 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from cyclerail.kernels.smooth import smooth_max, softplus
+from cyclerail.kernels.smooth import positive_guard
 
 #: Universal gas constant, J/(mol K) (CODATA 2018, exact).
 R_GAS = 8.314462618
 
-#: Smoothing width (Pa) of the positivity guard on the base ``p + a1 T + a2`` of (2.1).
-#: For the shipped coefficients the base is ≳ 6e7 Pa over 0 < p ≤ 4000 bar, 273 ≤ T ≤ 420 K,
-#: i.e. ≫ 37 widths, where the guard is the identity to float64 rounding.
+#: Floor (Pa) of the positivity guard on the base ``p + a1 T + a2`` of (2.1) (the identity above
+#: 2e5 Pa). For the shipped coefficients the base is ≳ 6e7 Pa over 0 < p ≤ 4000 bar,
+#: 273 ≤ T ≤ 420 K.
 KOLADE_BASE_WIDTH_PA = 1.0e5
 
-#: Smoothing width (K) of the positivity guard on T in (2.1) and in the viscosity law. Exact for
-#: T ≳ 40 K; it only prevents NaN for nonsensical (non-positive) temperatures.
+#: Floor (K) of the positivity guard on T in (2.1) and in the viscosity law
+#: (:func:`~cyclerail.kernels.smooth.positive_guard`: the identity for T ≥ 2 K); it only prevents
+#: NaN for nonsensical (non-positive) temperatures.
 TEMPERATURE_GUARD_WIDTH_K = 1.0
 
 
 def _positive_T(T):
-    # softplus(T, 1 K) == T to float64 rounding for T > ~40 K; > 0 always (no NaN in T**a5, sqrt).
-    return softplus(jnp.asarray(T, dtype=float), TEMPERATURE_GUARD_WIDTH_K)
+    # exactly T for T >= 2 K; >= 1 K always (no NaN in T**a5, sqrt)
+    return positive_guard(jnp.asarray(T, dtype=float), TEMPERATURE_GUARD_WIDTH_K)
 
 
 def kolade_density(p, T, a):
@@ -58,18 +59,18 @@ def kolade_density(p, T, a):
         density, kg/m³.
 
     Guard (deviation from the printed formula, only outside the physical range): the base
-    ``x = p + a1·T + a2`` is replaced by ``smooth_max(x, w, w) = w + softplus(x - w, w)`` with
-    ``w = 1e5 Pa``, which is ≥ w > 0, so the power of a non-positive number (NaN/inf value or
-    gradient) can never occur; for the shipped coefficients x > 5e7 Pa over 0 < p ≤ 4000 bar,
-    273 ≤ T ≤ 420 K, where the guard is the identity to float64 rounding. Below p ≈ -a1·T - a2
+    ``x = p + a1·T + a2`` is replaced by ``positive_guard(x, w)`` with ``w = 1e5 Pa``, which is
+    ≥ w > 0, so the power of a non-positive number (NaN/inf value or gradient) can never occur;
+    it is exactly ``x`` for ``x ≥ 2w``, and for the shipped coefficients x > 5e7 Pa over
+    0 < p ≤ 4000 bar, 273 ≤ T ≤ 420 K. Below p ≈ -a1·T - a2
     (≈ -1300 bar, unphysical) the power term freezes and β loses its meaning.
-    ``T`` is guarded the same way (``softplus(T, 1 K)``) for ``T**a5`` and ``√T``.
+    ``T`` is guarded the same way (``positive_guard(T, 1 K)``) for ``T**a5`` and ``√T``.
     """
     a = jnp.asarray(a, dtype=float)
     p = jnp.asarray(p, dtype=float)
     T = _positive_T(T)
     w = KOLADE_BASE_WIDTH_PA
-    base = smooth_max(p + a[1] * T + a[2], w, w)  # = w + softplus(base - w, w) >= w > 0
+    base = positive_guard(p + a[1] * T + a[2], w)  # >= w > 0, exactly the base above 2w
     s = a[3] + 1.0
     return a[0] + base**s / s + p * (a[4] * T ** a[5] + a[6]) + a[7] * jnp.sqrt(T)
 
@@ -118,7 +119,7 @@ def viscosity(p, T, mu_ref, T_ref, vogel_B, vogel_C, alpha_p, p_ref):
         T_ref: reference temperature, K.
         vogel_B: Vogel/Andrade temperature coefficient, K.
         vogel_C: Vogel temperature offset, K (0 → Andrade ``ln μ = A + B/T``); T - C is
-            guarded positive (softplus, 1 K width), exact for T - C ≳ 40 K.
+            guarded positive (``positive_guard``, 1 K floor), exact for T - C ≥ 2 K.
         alpha_p: Barus pressure-viscosity coefficient, 1/Pa.
         p_ref: reference pressure, Pa.
 
@@ -135,7 +136,7 @@ def vapor_pressure(T, c1, c2):
     """Vapor pressure ``p_v = C1 · exp(C2 / T)``, thesis (2.3), Pa.
 
     Args:
-        T: temperature, K (guarded positive, exact for T ≳ 40 K).
+        T: temperature, K (guarded positive, exact for T ≥ 2 K).
         c1: pre-factor C1, Pa.
         c2: exponent coefficient C2, K (negative: C2 = -ΔH_vap/R in the Clausius-Clapeyron
             reading of (2.3)).

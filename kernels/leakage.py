@@ -196,7 +196,7 @@ def clearance_factor(eps):
 
 def _clearance_at(p, dT, r_plunger, clearance_nominal, r_cyl_o, e_cyl, nu_cyl, e_plunger,
                   nu_plunger, alpha_cyl, alpha_plunger, clearance_width):
-    """Local radial clearance δ0 + Δδ(p) + Δδ(T), smoothly kept > 0 (softplus, m)."""
+    """Local radial clearance δ0 + Δδ(p) + Δδ(T), smoothly kept > 0 (``smooth.ramp``, m)."""
     r_cyl_i = r_plunger + clearance_nominal
     raw = (
         clearance_nominal
@@ -204,7 +204,7 @@ def _clearance_at(p, dT, r_plunger, clearance_nominal, r_cyl_o, e_cyl, nu_cyl, e
                                    nu_plunger)
         + thermal_clearance_change(dT, alpha_cyl, r_cyl_i, alpha_plunger, r_plunger)
     )
-    return smooth.softplus(raw, clearance_width)
+    return smooth.ramp(raw, clearance_width)
 
 
 def plunger_leakage_terms(
@@ -297,7 +297,7 @@ def plunger_leakage(
 
     Deviations from the printed equations: smooth min in (2.34) (``length_width``), smooth
     min(1, v²/9) in (2.41) (``v2_width``), the cube in the integrand of (2.40), the clearance kept
-    positive by a softplus of width ``clearance_width`` (negligible unless a cold, large
+    positive by a smooth ramp (``smooth.ramp``) of width ``clearance_width`` (negligible unless a cold, large
     thermal shrink would close the gap), and the pressure choice above. The bore radius used in
     (2.35)/(2.37) is R_plunger + δ0.
 
@@ -320,7 +320,7 @@ def plunger_leakage(
         lame_pressure: ``"compliant"`` | ``"mean"`` | ``"chamber"`` (static), see above.
         eccentric_couette: apply f(ε) to the Couette term too (thesis) (static bool).
         length_width: smoothing width of (2.34), m (default 5e-5 m).
-        clearance_width: softplus width keeping δ > 0, m (default 1e-8 m = 10 nm).
+        clearance_width: ramp width keeping δ > 0, m (default 1e-8 m = 10 nm).
         v2_width: smoothing width of min(1, v²/9) in (2.41), dimensionless (default 0.02).
 
     Returns:

@@ -37,15 +37,15 @@ def _orifice_mass_flow(cd_area, rho, p_up, p_down, dp_width):
 
 
 def _smooth_clamp(x, upper, width):
-    """Smooth clip of ``x`` to [0, upper]: ``softplus(x) − softplus(x − upper)`` (width ``width``).
+    """Smooth clip of ``x`` to [0, upper]: ``ramp(x) − ramp(x − upper)`` (width ``width``, ``smooth.ramp``).
 
-    Evaluated in the mirrored form ``upper − (softplus(upper − x) − softplus(−x))`` for
-    ``x > upper/2`` (identical mathematically, via softplus(y) = y + softplus(−y)) so that the
+    Evaluated in the mirrored form ``upper − (ramp(upper − x) − ramp(−x))`` for
+    ``x > upper/2`` (identical mathematically, via ramp(y) = y + ramp(−y)) so that the
     result never exceeds ``upper`` by rounding and stays monotone next to the stop. Both branches
     are finite everywhere, so the ``where`` is grad-safe.
     """
-    low = smooth.softplus(x, width) - smooth.softplus(x - upper, width)
-    high = upper - (smooth.softplus(upper - x, width) - smooth.softplus(-x, width))
+    low = smooth.ramp(x, width) - smooth.ramp(x - upper, width)
+    high = upper - (smooth.ramp(upper - x, width) - smooth.ramp(-x, width))
     return jnp.where(x > 0.5 * upper, high, low)
 
 
@@ -90,7 +90,7 @@ def relief_valve_lift(p1, p2, a1, a2, preload, spring_rate, lift_max, width):
     """Lift of the massless spring-loaded relief valve, thesis (2.9), smoothly clipped, m.
 
     ``lift = (A1·p1 − A2·p2 − pretension)/k`` (Hooke, massless), clipped to [0, lift_max] by the
-    smooth clamp ``softplus(x) − softplus(x − lift_max)`` of width ``width`` (evaluated without
+    smooth clamp ``ramp(x) − ramp(x − lift_max)`` of width ``width`` (evaluated without
     cancellation near the stop): it is inside [0, lift_max], monotone, C∞,
     ≈ width·exp(x/width) below cracking (closed) and
     lift_max − width·exp(−(x − lift_max)/width) against the stop; the error at the two kinks is

@@ -531,3 +531,29 @@ def test_positive_part_helper():
     np.testing.assert_allclose(np.array(smooth.positive_part(x, 1.0)), [0, 0, 5 / 27, 1, 2], rtol=1e-14)
     g = jax.vmap(jax.grad(smooth.positive_part), in_axes=(0, None))(x, 1.0)
     np.testing.assert_allclose(np.array(g), [0, 0, 1.0, 1, 1], rtol=1e-14)  # 4x/w − 3x²/w² at 1/3 = 1
+
+
+def test_ramp_and_guard_helpers():
+    """smooth.ramp: the hard max beyond one width, C² (value, slope, curvature continuous at ±w),
+    convex and ≥ max(x, 0) by at most 3w/16; ramp(y) = y + ramp(−y) (the mirrored clip forms rely
+    on it). smooth.positive_guard: the identity above 2·floor, ≥ floor everywhere."""
+    w = 0.7
+    x = jnp.linspace(-3.0, 3.0, 6001)
+    r = np.asarray(smooth.ramp(x, w))
+    hard = np.maximum(np.asarray(x), 0.0)
+    out = np.abs(np.asarray(x)) >= w
+    np.testing.assert_array_equal(r[out], hard[out])
+    assert np.all(r >= hard) and np.max(r - hard) == pytest.approx(3 * w / 16, rel=1e-12)
+    assert float(smooth.ramp(0.0, w)) == pytest.approx(3 * w / 16, rel=1e-15)
+    np.testing.assert_allclose(r, np.asarray(x + smooth.ramp(-x, w)), atol=1e-15)
+    d1 = jax.vmap(jax.grad(smooth.ramp), in_axes=(0, None))
+    d2 = jax.vmap(jax.grad(jax.grad(smooth.ramp)), in_axes=(0, None))
+    for edge in (-w, w):
+        e = jnp.array([edge * (1 - 1e-9), edge * (1 + 1e-9)])
+        np.testing.assert_allclose(np.asarray(d1(e, w)), np.asarray(d1(e, w))[::-1], atol=1e-8)
+        assert np.all(np.abs(np.asarray(d2(e, w))) < 1e-7)
+    assert np.all(np.asarray(d2(x, w)) >= 0.0) and np.all(np.diff(r) >= 0.0)
+    g = np.asarray(smooth.positive_guard(x, 0.5))
+    np.testing.assert_array_equal(g[np.asarray(x) >= 1.0], np.asarray(x)[np.asarray(x) >= 1.0])
+    assert np.all(g >= 0.5) and np.all(np.isfinite(np.asarray(jax.vmap(jax.grad(smooth.positive_guard),
+                                                                      in_axes=(0, None))(x, 0.5))))

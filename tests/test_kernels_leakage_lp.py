@@ -83,8 +83,10 @@ def test_leakage_length_limits_and_kink():
     assert float(f(2e-3)) == pytest.approx(L_MIN + 2e-3, rel=1e-12)
     assert float(f(13e-3)) == pytest.approx(L_MAX, rel=1e-12)
     kink = L_MAX - L_MIN
-    # smooth min under-estimates the hard min by width·ln2 at the kink, never over-estimates
-    assert float(f(kink)) == pytest.approx(L_MAX - 5e-5 * math.log(2.0), rel=1e-12)
+    # smooth min (kernels.smooth.ramp) under-estimates the hard min by 3·width/16 at the kink,
+    # never over-estimates, and is the hard min beyond one width from it
+    assert float(f(kink)) == pytest.approx(L_MAX - 3.0 * 5e-5 / 16.0, rel=1e-12)
+    assert float(f(kink + 5e-5)) == L_MAX and float(f(kink - 5e-5)) == pytest.approx(L_MIN + kink - 5e-5, rel=1e-15)
     g = jax.grad(f)(kink)
     assert np.isfinite(g) and float(g) == pytest.approx(0.5, rel=1e-9)
     assert float(jax.grad(f)(2e-3)) == pytest.approx(1.0, abs=1e-12)
@@ -349,8 +351,8 @@ def test_relief_valve_lift_hand_value_closed_and_stop():
     assert float(RV_FLOW(p2, p2)) == 0.0
     # stop: Δp = crack + 10 bar → hard lift 5.66 mm, clipped to 2 mm
     assert float(RV_LIFT(p2 + P_CRACK + 1e6, p2)) == pytest.approx(LMAX_RV, rel=1e-12)
-    # kink errors are width·ln2
-    assert float(RV_LIFT(p2 + P_CRACK, p2)) == pytest.approx(W_RV * math.log(2), rel=1e-6)
+    # kink error of kernels.smooth.ramp: 3·width/16
+    assert float(RV_LIFT(p2 + P_CRACK, p2)) == pytest.approx(3.0 * W_RV / 16.0, rel=1e-6)
 
 
 @pytest.mark.parametrize("extra", [0.0, LMAX_RV * K_RV / A_RV])   # cracking point, stop
