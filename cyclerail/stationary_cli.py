@@ -98,15 +98,19 @@ def cmd_calibrate(a) -> int:
         return 2
     base = _load_params(a.base)
     data = C.load_data(a.data)
-    cal = C.Calibration(base, leakage=a.leakage, icv_chamber=a.icv_chamber)
+    smooth = C.IMV_SMOOTHNESS_DEFAULT if a.imv_smoothness is None else a.imv_smoothness
+    cal = C.Calibration(base, leakage=a.leakage, icv_chamber=a.icv_chamber, imv_smoothness=smooth,
+                        scalar_prior=a.scalar_prior)
     out = Path(a.out)
     report = Path(a.report_dir) if a.report_dir else out.parent / (out.stem + "_report")
     print(f"calibrating the {a.model} model on {data.n} points of {a.data} (base {base.name}), "
-          f"steps {a.steps[0]} equation-error + {a.steps[1]} output-error", flush=True)
+          f"steps {a.steps[0]} equation-error + {a.steps[1]} output-error, IMV smoothness prior weight "
+          f"{cal.imv_smoothness:g}, scalar prior weight {cal.scalar_prior:g}", flush=True)
     ck = Path(a.checkpoint) if a.checkpoint else out.parent / out.stem
     res = C.calibrate(data, base, steps=tuple(a.steps), lr=a.lr, checkpoint=ck, checkpoint_every=a.checkpoint_every,
                       resume=a.resume, cal=cal)
-    print(f"final loss {res.final_loss:.5g} ({res.wall_s:.1f} s)")
+    print(f"final loss {res.final_loss:.5g}" + (f" (data {res.final_loss - res.final_penalty:.5g} + priors "
+          f"{res.final_penalty:.4g})" if res.final_penalty else "") + f" ({res.wall_s:.1f} s)")
     C.write_toml(res, out)
     print(f"wrote {out}")
     if res.linear_leakage is not None:
@@ -183,6 +187,12 @@ def add_calibrate_parser(sub) -> None:
     p.add_argument("--icv-chamber", choices=("vapor", "cambox"), default="vapor",
                    help="mean-value ICV of a starved pump: choked at the vapor pressure (thesis, default) or "
                         "filling at the cam-box pressure (floating plungers), MeanValueOptions.icv_chamber")
+    p.add_argument("--imv-smoothness", type=float, default=None, metavar="W",
+                   help="weight of the IMV-curve smoothness prior (second differences of ln area over current, "
+                        "fitting/calibrate.py; 0: off; default fitting.calibrate.IMV_SMOOTHNESS_DEFAULT)")
+    p.add_argument("--scalar-prior", type=float, default=0.0, metavar="W",
+                   help="weight of the prior pulling the fitted scalars toward the base set (factor 2 / quarter "
+                        "of the bounds, 1 sigma; default 0: off)")
     p.add_argument("--cv-folds", type=int, default=5, help="k of the k-fold cross-validation (0: none)")
     p.add_argument("--report-dir", default=None, help="folder of the PNG report (default OUT_report/)")
     p.set_defaults(func=cmd_calibrate)

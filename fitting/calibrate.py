@@ -22,7 +22,9 @@ Bounds by reparametrisation: a scalar ``θ = lo + (hi − lo)·sigmoid(u)`` (``"
 ``θ = exp(log lo + (log hi − log lo)·sigmoid(u))`` (``"log"``), the optimizer works on ``u``.
 
 Loss: the mean over points of the squared, uncertainty-scaled errors of the rail pressure and of
-the four measured flows (:data:`SIGMA`, stated measurement uncertainties). Two phases:
+the four measured flows (:data:`SIGMA`, stated measurement uncertainties), plus the priors below
+(divided by the same number of points, so the sum is a negative log posterior per point). Two
+phases:
 
 1. *equation error* (rail held at the measured pressure, the mean-value stationary solve of LP1,
    LP2 and line only): the rail's net inflow ``r`` (g/s) is turned into the pressure error it
@@ -33,14 +35,46 @@ the four measured flows (:data:`SIGMA`, stated measurement uncertainties). Two p
    pressure against the measured one — what the goals are stated in. Gradients by implicit
    differentiation of the root (optimistix).
 
-Optimizer: optax Adam (learning rate ``lr``, cosine decay per phase). Checkpoints (``.ckpt.eqx``
-+ ``.ckpt.json`` next to the output) every ``checkpoint_every`` steps; ``resume=True`` restarts
-from the last one. The written TOML has ``base = "xpi_default"`` and every fitted key with its
+Priors (regularisers, no per-point factor):
+
+- *IMV smoothness* (:func:`imv_smoothness_penalty`, weight ``imv_smoothness``, default
+  :data:`IMV_SMOOTHNESS_DEFAULT`): the IMV table has one free node per measured current, and a
+  node supported by 2–3 points can swing when they are few (cross-validation). A spool valve's
+  port closes smoothly with the coil force, so ``ln A(I)`` has a slowly varying slope: the prior
+  treats the slope ``s = d ln A/dI`` as a random walk in current (the cubic-smoothing-spline
+  prior), so the slope change ``Δs_k`` at node ``k`` between the two adjacent intervals has the
+  variance ``q·m_k``, ``m_k`` = half the sum of the two intervals (node spacing normalisation:
+  0.06 A intervals are not allowed the same slope change as 0.25 A ones), and
+  ``q = σ_s²/ΔI`` with :data:`IMV_SLOPE_SIGMA` = 2 /A the 1σ change of the slope across the
+  measured current range ``ΔI`` = 0.85–1.67 A (the unregularised fit's slopes run from −1.9 to
+  −3.2 /A over it, the base set's first guess from −1.9 to −7 /A).
+  ``R = Σ Δs_k²/(q·m_k)`` (= ∫(d²ln A/dI²)² dI / q discretised); it is zero for a table linear
+  in current in ``ln A``. Only nodes with measured currents on both sides count (0.95–1.61 A):
+  outside the data the table keeps its base shape (the fully open end at 0 A and the closure
+  towards 2.2 A are real features, not a smooth continuation). ``imv_smoothness`` multiplies
+  ``R``: 1 is the prior as stated against the stated measurement uncertainties; the fit's χ²
+  per point (~60 for 5 targets) shows the model error is ~3.5× those uncertainties, so weights
+  of 10–100 put the prior on the footing of the residuals' actual spread (a tempered
+  likelihood). Measured (linear leakage, 200 + 600 steps, 5-fold CV, 2026-12-12): weight 0
+  (off) training rail max/median 12.8 %/6.2 %, CV 29/31 solved, median 9.8 %, max 33.7 %;
+  weight 30: training 14.4 %/6.3 %, CV 31/31 solved, median 9.4 %, max 27.4 % (case 22; the
+  CV max is set by the speed dependence the model lacks, not by the IMV curve).
+- *scalars toward the base* (weight ``scalar_prior``, default 0, :func:`scalar_prior_penalty`):
+  ``ln θ`` of a ``"log"`` parameter ~ N(ln θ_base, ln 2²) (the base values are representative
+  estimates, within a factor 2), a ``"lin"`` one ~ N(θ_base, (¼ of its bound range)²); not the
+  (2.42) leakage coefficients.
+
+Optimizer: optax Adam (learning rate ``lr``, cosine decay per phase). A step after which a root
+find diverges is retaken at half the size; when even 1/1000 of it fails in the output-error
+phase the fit stops at the last parameters with a solvable loss (``stopped_early`` of the
+result, a warning on stderr). Checkpoints (``.ckpt.eqx`` + ``.ckpt.json`` next to the output)
+every ``checkpoint_every`` steps; ``resume=True`` restarts from the last one. The written TOML has ``base = "xpi_default"`` and every fitted key with its
 provenance (data file, date, model, final loss).
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import datetime
 import json
@@ -64,11 +98,42 @@ from cyclerail.operating import read_points_csv
 from cyclerail.parameters import leakage_sidecar  # NAME.leakage.json next to a TOML (re-exported)
 from cyclerail.units import UNITS
 
-__all__ = ["FIT_PARAMS", "IMV_GRID_A", "SIGMA", "Calibration", "CalibrationData", "load_data", "calibrate",
+__all__ = ["FIT_PARAMS", "IMV_GRID_A", "SIGMA", "IMV_SMOOTHNESS_DEFAULT", "IMV_SLOPE_SIGMA", "imv_smoothness_penalty",
+           "scalar_prior_penalty", "Calibration", "CalibrationData", "load_data", "calibrate",
            "cross_validate", "predict", "errors_table", "write_toml", "report_plots"]
 
 # currents of the fitted IMV table (A): every measured current is a node
 IMV_GRID_A = (0.0, 0.6, 0.85, 0.95, 1.05, 1.15, 1.25, 1.35, 1.45, 1.55, 1.61, 1.67, 1.8, 2.2)
+
+# IMV smoothness prior (module docstring): 1 sigma change of d ln A/dI (1/A) across the measured currents
+IMV_SLOPE_SIGMA = 2.0
+IMV_SMOOTHNESS_DEFAULT = 0.0  # weight of the prior (0: off); see the module docstring
+# nodes whose curvature is penalised: a measured current on both sides (0.95 ... 1.61 A)
+_MEASURED_A = (0.85, 1.67)
+
+
+def imv_smoothness_penalty(imv_raw, grid=IMV_GRID_A, sigma=IMV_SLOPE_SIGMA, measured=_MEASURED_A):
+    """The IMV smoothness prior ``R = Σ_k Δs_k²/(q·m_k)`` (module docstring) of the increments
+    ``imv_raw`` of :func:`cyclerail.kernels.imv.monotone_table_from_increments` on ``grid`` (A):
+    ``s_j = (ln a_{j+1} − ln a_j)/h_j`` the slope of ln area on interval ``j``, ``Δs_k = s_k −
+    s_{k−1}``, ``m_k = (h_{k−1} + h_k)/2``, ``q = sigma²/(measured[1] − measured[0])``, summed over
+    the interior nodes with both neighbours inside ``measured`` (``Δs²`` in 1/A², ``q·m`` in
+    1/A³·A: dimensionless)."""
+    g = np.asarray(grid, dtype=float)
+    h = np.diff(g)
+    lo, hi = measured
+    tol = 1e-9
+    nodes = [k for k in range(1, len(g) - 1) if g[k - 1] >= lo - tol and g[k + 1] <= hi + tol]
+    if not nodes:
+        return jnp.zeros(())
+    q = sigma ** 2 / (hi - lo)
+    dy = -jnp.logaddexp(jnp.asarray(imv_raw), 0.0)  # ln a_{j+1} - ln a_j = -softplus(raw_j)
+    s = dy / jnp.asarray(h)
+    k = np.asarray(nodes)
+    ds = s[k] - s[k - 1]
+    m = 0.5 * (h[k - 1] + h[k])
+    return jnp.sum(ds ** 2 / (q * jnp.asarray(m)))
+
 
 # fitted scalar parameters: key -> (lower, upper, "lin"|"log") in file units (inside the schema ranges,
 # narrowed to the physically plausible band of shared/README.md where it gives one)
@@ -170,7 +235,8 @@ class Calibration:
     (:meth:`values`).
     """
 
-    def __init__(self, base, fit_keys=tuple(FIT_PARAMS), leakage: str = "physical", icv_chamber: str = "vapor"):
+    def __init__(self, base, fit_keys=tuple(FIT_PARAMS), leakage: str = "physical", icv_chamber: str = "vapor",
+                 imv_smoothness: float = IMV_SMOOTHNESS_DEFAULT, scalar_prior: float = 0.0):
         cur = list(base.values["imv.table_current_A"])
         area = list(base.values["imv.table_effective_area_mm2"])
         grid = list(IMV_GRID_A)
@@ -185,6 +251,30 @@ class Calibration:
         self.fit_keys = tuple(k for k in fit_keys if not (leakage == "linear" and k == "leakage.clearance_um"))
         self.a_max_si = a_max * 1e-6
         self.base = self.base_set.params
+        # prior weights (module docstring); 0 leaves the term out of the compiled loss
+        self.imv_smoothness = float(imv_smoothness)
+        self.scalar_prior = float(scalar_prior)
+        if self.imv_smoothness < 0 or self.scalar_prior < 0:
+            raise ValueError(f"imv_smoothness and scalar_prior: prior weights >= 0, got "
+                             f"{self.imv_smoothness!r} and {self.scalar_prior!r}")
+
+    def with_priors(self, imv_smoothness=None, scalar_prior=None) -> "Calibration":
+        """A copy with other prior weights (``None``: keep)."""
+        c = copy.copy(self)
+        if imv_smoothness is not None:
+            c.imv_smoothness = float(imv_smoothness)
+        if scalar_prior is not None:
+            c.scalar_prior = float(scalar_prior)
+        return c
+
+    def penalty(self, theta):
+        """The weighted priors (module docstring), to be divided by the number of points."""
+        out = jnp.zeros(())
+        if self.imv_smoothness > 0:
+            out = out + self.imv_smoothness * imv_smoothness_penalty(theta["imv_raw"])
+        if self.scalar_prior > 0:
+            out = out + self.scalar_prior * scalar_prior_penalty(self, theta)
+        return out
 
     # ---- parametrisation
     def theta0(self) -> dict:
@@ -247,6 +337,22 @@ class Calibration:
                                    linear_leakage=None if lin is None else {**lin.as_dict(), "source": source})
 
 
+def scalar_prior_penalty(cal: Calibration, theta):
+    """``Σ ((z − z_base)/σ)²`` over the fitted scalars: ``z = ln θ``, ``σ = ln 2`` (``"log"``
+    parameters); ``z = θ``, ``σ`` = ¼ of the bound range (``"lin"``). ``z_base``: the start
+    value (the base set's, moved inside the bounds)."""
+    out = jnp.zeros(())
+    for k in cal.fit_keys:
+        lo, hi, kind = FIT_PARAMS[k]
+        v0 = min(max(float(cal.base_set.values[k]), lo + 1e-3 * (hi - lo)), hi - 1e-3 * (hi - lo))  # as theta0
+        v = cal.scalar(k, theta[k])
+        if kind == "log":
+            out = out + ((jnp.log(v) - jnp.log(v0)) / math.log(2.0)) ** 2
+        else:
+            out = out + ((v - v0) / (0.25 * (hi - lo))) ** 2
+    return out
+
+
 # --------------------------------------------------------------------------------------------
 # loss
 # --------------------------------------------------------------------------------------------
@@ -270,7 +376,9 @@ def _point_errors(P, op, tgt, sig, fixed, opts, lin=None):
 
 def make_loss(cal: Calibration, opts: mv.MeanValueOptions | None = None):
     """``loss(theta, ops, targets, sigma, weights, fixed) -> (loss, aux)``: the weighted mean over
-    points of the sum of squared scaled errors; points whose solve failed get weight 0 (counted in
+    points of the sum of squared scaled errors, plus the priors of ``cal``
+    (:meth:`Calibration.penalty` divided by the number of points, in ``aux["penalty"]``; left out
+    when their weights are 0); points whose solve failed get weight 0 (counted in
     ``aux["n_failed"]``). ``fixed`` (traced 0/1, scalar or per point): equation error (phase 1) or
     output error (phase 2). In phase 2 a point whose free-rail solve failed at the previous step is
     taken with its equation error at the next one (so it keeps pulling the parameters back into
@@ -284,8 +392,14 @@ def make_loss(cal: Calibration, opts: mv.MeanValueOptions | None = None):
         err, ok, pred, steps = jax.vmap(lambda op, t, s, f: _point_errors(P, op, t, s, f, o, lin))(ops, targets, sigma, fx)
         per = sum(jnp.where(ok, v, 0.0) ** 2 for v in err.values())
         w = weights * ok
-        val = jnp.sum(w * per) / jnp.maximum(jnp.sum(weights), 1.0)
-        return val, dict(per_point=per, ok=ok, pred=pred, n_failed=jnp.sum(weights * (1 - ok)), steps=steps)
+        npts = jnp.maximum(jnp.sum(weights), 1.0)
+        val = jnp.sum(w * per) / npts
+        aux = dict(per_point=per, ok=ok, pred=pred, n_failed=jnp.sum(weights * (1 - ok)), steps=steps)
+        if cal.imv_smoothness > 0 or cal.scalar_prior > 0:  # static: weight 0 compiles the old loss
+            pen = cal.penalty(theta) / npts
+            aux["penalty"] = pen
+            val = val + pen
+        return val, aux
 
     return loss
 
@@ -298,7 +412,7 @@ def value_and_grad_fn(cal: Calibration, opts=None, fast_compile: bool = False):
     setup and batch size; data, weights and the phase are traced arguments). ``fast_compile``:
     XLA optimization level 0 (:data:`cyclerail.stationary.FAST_COMPILE`): ~40 % less compile
     time, ~2–3× slower steps — for short runs (tests)."""
-    key = (id(cal), opts, fast_compile)
+    key = (id(cal), opts, fast_compile, cal.imv_smoothness, cal.scalar_prior)
     if key not in _VG_CACHE:
         _VG_CACHE[key] = jax.jit(jax.value_and_grad(make_loss(cal, opts), has_aux=True),
                                  compiler_options=st.FAST_COMPILE if fast_compile else None)
@@ -325,6 +439,10 @@ class CalibrationResult:
     model: str = "mean-value"
     linear_leakage: object = None  # mv.LinearLeakage when the (2.42) leakage was fitted
     leakage: str = "physical"
+    final_penalty: float = 0.0  # the priors' part of final_loss (the data part: final_loss - final_penalty)
+    imv_smoothness: float = 0.0
+    scalar_prior: float = 0.0
+    stopped_early: int | None = None  # steps taken when the fit stopped at the edge of solvability
 
 
 def _progress(step, total, loss, phase, t0, extra=""):
@@ -338,18 +456,22 @@ def _progress(step, total, loss, phase, t0, extra=""):
 def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, weights=None,
               checkpoint: str | Path | None = None, checkpoint_every: int = 25, resume: bool = False,
               progress: bool = True, opts=None, cal: Calibration | None = None, fast_compile: bool = False,
-              stop_after: int | None = None) -> CalibrationResult:
+              stop_after: int | None = None, imv_smoothness: float | None = None,
+              scalar_prior: float | None = None) -> CalibrationResult:
     """Fit :data:`FIT_PARAMS` and the IMV curve to ``data`` (mean-value stationary model).
 
     ``steps = (phase-1 steps, phase-2 steps)`` (see module docstring); ``weights``: per-point
     0/1 (cross-validation folds); ``checkpoint``: path prefix for checkpoints, ``resume``:
     restart from it; ``stop_after``: stop after this many steps of this call (an interrupted
-    run, for tests of ``resume``).
+    run, for tests of ``resume``); ``imv_smoothness``, ``scalar_prior``: prior weights (module
+    docstring; ``None``: those of ``cal``, default :data:`IMV_SMOOTHNESS_DEFAULT` and 0).
     """
     from cyclerail.parameters import load
 
     base = load("xpi_default") if base is None else base
     cal = Calibration(base) if cal is None else cal
+    if imv_smoothness is not None or scalar_prior is not None:
+        cal = cal.with_priors(imv_smoothness, scalar_prior)
     vg = value_and_grad_fn(cal, opts, fast_compile)
     tg, sg = _arrays(data)
     w = jnp.ones((data.n,)) if weights is None else jnp.asarray(weights, dtype=jnp.float64)
@@ -378,6 +500,7 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
     failed = jnp.asarray(failed0)
     end = total if stop_after is None else min(total, k0 + stop_after)
     scale, prev, used = 1.0, None, 1.0  # used: the step scale of the last update taken
+    stopped_early = None
     k = k0
     while k < end:
         ph = 0 if k < steps[0] else 1
@@ -397,6 +520,15 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
         except Exception as exc:  # noqa: BLE001
             # the last update led to parameters where a root find diverged: go back to the
             # previous parameters and take the step again at half the size (backtracking)
+            if prev is not None and scale < 1e-3 and ph == 1:
+                # output-error phase: even a tiny step fails (the parameters sit at the edge of the
+                # region where every point's solve works): stop at the last evaluated parameters
+                theta, state, k = prev
+                history = [h for h in history if h[0] <= k]
+                stopped_early = k + 1
+                print(f"\n  warning: step {k + 2}: the stationary solve fails at every step size; stopping the fit "
+                      f"after step {k + 1} of {total} (the last parameters with a solvable loss)", file=sys.stderr)
+                break
             if prev is None or scale < 1e-3:
                 raise RuntimeError(f"calibration step {k + 1}: the stationary solve failed at the current "
                                    f"parameters and backtracking did not help ({type(exc).__name__})") from exc
@@ -423,13 +555,17 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
     try:
         (val, aux), _ = jax.block_until_ready(vg(theta, data.ops, tg, sg, w, jnp.zeros((data.n,))))
         final = float(val)
+        final_pen = float(aux.get("penalty", 0.0))
     except Exception:  # noqa: BLE001 (see above): report the last step's loss
         final = float(history[-1][2]) if history else float("nan")
+        final_pen = float(cal.penalty(theta)) / max(float(jnp.sum(w)), 1.0)
     if progress:
         print()
     ps = cal.parameter_set(theta, source="calibrated")
     return CalibrationResult(theta, ps, history, final, tuple(steps), time.perf_counter() - t0, int(np.sum(np.asarray(w))),
-                             data.path, linear_leakage=cal.linear_leakage(theta), leakage=cal.leakage)
+                             data.path, linear_leakage=cal.linear_leakage(theta), leakage=cal.leakage,
+                             final_penalty=final_pen, imv_smoothness=cal.imv_smoothness, scalar_prior=cal.scalar_prior,
+                             stopped_early=stopped_early)
 
 
 # --------------------------------------------------------------------------------------------
@@ -468,14 +604,18 @@ def folds(n: int, k: int = 5, seed: int = 0) -> list[np.ndarray]:
 
 
 def cross_validate(data: CalibrationData, base=None, *, k: int = 5, steps=(150, 250), lr=0.05, progress=True,
-                   opts=None, cal=None, fast_compile: bool = False) -> dict:
+                   opts=None, cal=None, fast_compile: bool = False, imv_smoothness: float | None = None,
+                   scalar_prior: float | None = None) -> dict:
     """k-fold cross-validation: fit on (k−1)/k of the points, predict the held-out fold (free-rail
-    stationary solve with the fold's parameters). Returns the held-out predictions (file units,
-    every point once, with the solver status) and the fold index of each point."""
+    stationary solve with the fold's parameters; priors as in :func:`calibrate`). Returns the
+    held-out predictions (file units, every point once, with the solver status) and the fold
+    index of each point."""
     from cyclerail.parameters import load
 
     base = load("xpi_default") if base is None else base
     cal = Calibration(base) if cal is None else cal
+    if imv_smoothness is not None or scalar_prior is not None:
+        cal = cal.with_priors(imv_smoothness, scalar_prior)
     pred = {kk: np.full(data.n, np.nan) for kk in TARGETS}
     status = [""] * data.n
     fold_of = np.zeros(data.n, dtype=int)
@@ -513,7 +653,9 @@ def write_toml(res: CalibrationResult, path, cal: Calibration | None = None, bas
                 if res.linear_leakage is not None else "physical (2.33)-(2.41)"),
              f"# fitted to {res.data_path}",
              f"# date {when}; optimizer optax Adam, steps (equation-error, output-error) = {res.phase_steps}",
-             f"# final loss (mean over points of the squared uncertainty-scaled errors) = {res.final_loss:.6g}",
+             f"# final loss (mean over points of the squared uncertainty-scaled errors) = {res.final_loss:.6g}"
+             + (f" (incl. priors {res.final_penalty:.4g}: IMV smoothness weight {res.imv_smoothness:g}, "
+                f"scalar prior weight {res.scalar_prior:g})" if res.imv_smoothness or res.scalar_prior else ""),
              "# uncertainties (1 sigma, abs + rel): " + ", ".join(f"{k} {a:g}+{100 * r:g}%" for k, (a, r) in SIGMA.items())]
     if extra_comment:
         lines += [f"# {ln}" for ln in extra_comment.splitlines()]

@@ -148,3 +148,59 @@ def test_fitted_set_carries_its_own_leakage_law_not_the_bases():
     got = lin.parameter_set(th).linear_leakage
     want = lin.linear_leakage(th).as_dict()
     assert {k: got[k] for k in want} == want
+
+
+def _linear_log_raw(slope_per_A):
+    """IMV increments giving ``ln a`` linear in current (slope < 0, 1/A) on :data:`C.IMV_GRID_A`."""
+    step = -slope_per_A * np.diff(np.asarray(C.IMV_GRID_A))  # softplus(raw) = ln a_k - ln a_{k+1}
+    return jnp.asarray(np.log(np.expm1(step)))
+
+
+def test_imv_smoothness_prior_zero_for_linear_log_area_positive_for_kink():
+    raw = _linear_log_raw(-2.5)
+    from cyclerail.kernels import imv
+
+    table = np.asarray(imv.monotone_table_from_increments(1.0, raw))
+    assert np.allclose(np.diff(np.log(table)) / np.diff(C.IMV_GRID_A), -2.5)
+    assert float(C.imv_smoothness_penalty(raw)) == pytest.approx(0.0, abs=1e-18)
+    # a kink inside the measured range (slope -2.5 -> -3.5 /A at 1.35 A): R = Δs²/(q·m)
+    g = np.asarray(C.IMV_GRID_A)
+    slope = np.where(g[:-1] < 1.35 - 1e-9, -2.5, -3.5)
+    kinked = jnp.asarray(np.log(np.expm1(-slope * np.diff(g))))
+    q = C.IMV_SLOPE_SIGMA ** 2 / (1.67 - 0.85)
+    assert float(C.imv_smoothness_penalty(kinked)) == pytest.approx(1.0 / (q * 0.1), rel=1e-9)
+    # a kink outside the measured currents (the closure beyond 1.67 A) is not penalised
+    outside = jnp.asarray(np.log(np.expm1(-np.where(g[:-1] < 1.67 - 1e-9, -2.5, -9.0) * np.diff(g))))
+    assert float(C.imv_smoothness_penalty(outside)) == pytest.approx(0.0, abs=1e-18)
+    # the node spacing normalises: the same slope change over the 0.06 A intervals costs more
+    k2 = np.where(g[:-1] < 1.61 - 1e-9, -2.5, -3.5)
+    assert float(C.imv_smoothness_penalty(jnp.asarray(np.log(np.expm1(-k2 * np.diff(g)))))) == \
+        pytest.approx(1.0 / (q * 0.06), rel=1e-9)
+
+
+def test_prior_weights_add_to_the_data_loss_and_weight_zero_is_the_old_loss(setup):
+    """Weight 0 (the old loss: mean of the per-point squared scaled errors, no extra term) and a
+    positive weight: the loss grows by exactly weight·R/n."""
+    base, cal, data = setup
+    tg, sg = C._arrays(data)
+    th = cal.theta0()
+    th["imv_raw"] = th["imv_raw"].at[7].add(1.0)  # a kink at 1.35/1.45 A
+    args = (data.ops, tg, sg, jnp.ones(data.n), jnp.ones(data.n))
+    import cyclerail.stationary as st
+
+    c0 = cal.with_priors(imv_smoothness=0.0, scalar_prior=0.0)
+    v0, a0 = jax.jit(C.make_loss(c0), compiler_options=st.FAST_COMPILE)(th, *args)
+    assert "penalty" not in a0 and np.all(np.asarray(a0["ok"]))
+    assert float(v0) == pytest.approx(float(np.mean(np.asarray(a0["per_point"]))), rel=1e-12)
+    w = 7.0
+    cw = cal.with_priors(imv_smoothness=w)
+    vw, aw = jax.jit(C.make_loss(cw), compiler_options=st.FAST_COMPILE)(th, *args)
+    r = float(C.imv_smoothness_penalty(th["imv_raw"]))
+    assert r > 0
+    assert float(aw["penalty"]) == pytest.approx(w * r / data.n, rel=1e-10)
+    assert float(vw) == pytest.approx(float(v0) + w * r / data.n, rel=1e-10)
+    # the scalar prior is zero at the base values and positive away from them
+    assert float(C.scalar_prior_penalty(cal, cal.theta0())) == pytest.approx(0.0, abs=1e-18)
+    th2 = dict(cal.theta0())
+    th2["injector.nozzle_effective_area_mm2"] = th2["injector.nozzle_effective_area_mm2"] + 0.5
+    assert float(C.scalar_prior_penalty(cal, th2)) > 0
