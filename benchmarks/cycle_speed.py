@@ -10,9 +10,11 @@
    fixed at the measured pressure) plus the 10 fixed synthetic rows :data:`SYNTHETIC` inside
    the same envelope, 2 revolutions each; the compiled batch program of
    ``cyclerail.simulate_batch`` (``simulation._compiled_batch``) with the points mapped
-   (``lax.map``, the CPU default) or vectorized (``vmap``), on one device and sharded over the
-   host's devices (``cyclerail`` asks XLA for one host device per core; ``vmap``, the accelerator
-   mode, only sharded: on CPU it is the slower mode, the table has the ratio), compiled ahead of
+   (``lax.map``, the CPU default) or vectorized (``vmap``), on one device and spread over the
+   host's devices (``cyclerail`` asks XLA for one host device per core; "map": the points dealt
+   round-robin to one single-device program per device, each run from its own thread,
+   ``simulation._ThreadPerDevice``; "vmap", the accelerator mode, ``shard_map``, only on all
+   devices: on CPU it is the slower mode, the table has the ratio), compiled ahead of
    time (``compile_s`` exact), then timed; the batch is padded to a
    multiple of the device count by repeating the last point, as ``simulate_batch`` does, and the
    aggregate figure is wall s / (Σ simulated s of the 41 points) — the padding is paid, not

@@ -8,7 +8,8 @@
 
 ``simulate_batch`` takes a batched :class:`~cyclerail.operating.OperatingPoint` (``operating.stack``
 or ``operating.read_points_csv``) and runs all points in one ``vmap``-ed, jit-compiled call (one
-compilation for any number of points; sharded over the host's devices when there are several).
+compilation for any number of points; spread over the host's devices when there are several:
+one thread per device on CPU, ``simulation._ThreadPerDevice``).
 
 Numerics (measured, see ``benchmarks/`` and the README): explicit Tsit5 with a PI step-size
 controller; the injector command edges are passed to the controller as ``step_ts`` so the steps
@@ -427,9 +428,63 @@ def default_batch_mode() -> str:
     return "map" if jax.default_backend() == "cpu" else "vmap"
 
 
+class _ThreadPerDevice:
+    """A batch function run as one single-device program per host device, each from its own
+    thread: the batch is dealt into ``n_dev`` equal parts (the caller pads it to a multiple).
+
+    Why not ``shard_map``: XLA:CPU does not run the partitions of one sharded program fully in
+    parallel here. 4 points × 2 revolutions, ``lax.map`` (2026-12-12, 2 cores): one device
+    4.57 s, ``shard_map`` over two 3.45 s, this 2.42 s (1.89×). JAX releases the GIL while a
+    program runs, and each device's program runs in its calling thread. The cost is one XLA
+    compilation per device (~10 s more for the second, once per process and setting).
+    """
+
+    def __init__(self, g, n_dev: int):
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.fn = jax.jit(g)
+        self.devices = jax.local_devices()[:n_dev]
+        self.pool = ThreadPoolExecutor(max_workers=n_dev, thread_name_prefix="cyclerail-device")
+
+    def _parts(self, params, ops) -> list:
+        # points dealt round-robin (i, i + n_dev, ...): a table sorted by speed would otherwise
+        # put all the slow, starved low-speed points on one device
+        n_dev = len(self.devices)
+        return [jax.device_put((params, jax.tree.map(lambda a: a[i::n_dev], ops)), d)
+                for i, d in enumerate(self.devices)]
+
+    def _run(self, fns, params, ops):
+        parts = self._parts(params, ops)
+        futs = [self.pool.submit(lambda f=f, a=a: jax.block_until_ready(f(*a))) for f, a in zip(fns, parts)]
+        outs = [f.result() for f in futs]
+
+        def merge(*xs):  # undo the round-robin deal
+            xs = [np.asarray(x) for x in xs]
+            return np.stack(xs, axis=1).reshape((-1,) + xs[0].shape[1:])
+
+        return jax.tree.map(merge, *outs)
+
+    def __call__(self, params, ops):
+        return self._run([self.fn] * len(self.devices), params, ops)
+
+    def lower(self, params, ops):
+        """Ahead-of-time, as ``jax.jit(...).lower(...).compile()``: one executable per device."""
+        lowered = [self.fn.lower(*a) for a in self._parts(params, ops)]
+        owner = self
+
+        class _Lowered:
+            def compile(self):
+                exes = [low.compile() for low in lowered]
+                return lambda p, o: owner._run(exes, p, o)
+
+        return _Lowered()
+
+
 @functools.lru_cache(maxsize=32)
 def _compiled_batch(revolutions: int, n_save: int, fixed_rail: bool, opts: SolverOptions, n_dev: int,
                     mode: str = "vmap"):
+    """The batch program: ``vmap`` sharded over the devices (``shard_map``), or ``lax.map`` run
+    per device from one thread each (:class:`_ThreadPerDevice`)."""
     f = functools.partial(_solve_one, revolutions=revolutions, n_save=n_save, fixed_rail=fixed_rail, opts=opts)
     if mode == "vmap":
         g = jax.vmap(f, in_axes=(None, 0))
@@ -438,7 +493,9 @@ def _compiled_batch(revolutions: int, n_save: int, fixed_rail: bool, opts: Solve
             return jax.lax.map(lambda op: f(params, op), ops)
     else:
         raise ValueError(f"batch mode must be 'vmap' or 'map', got {mode!r}")
-    return _sharded(g, n_dev) if n_dev > 1 else jax.jit(g)
+    if n_dev == 1:
+        return jax.jit(g)
+    return _ThreadPerDevice(g, n_dev) if mode == "map" else _sharded(g, n_dev)
 
 
 def simulate_batch(params, ops, revolutions: int = 6, warmup_revolutions: int = 2, save_step_deg: float = 0.5,
@@ -450,7 +507,8 @@ def simulate_batch(params, ops, revolutions: int = 6, warmup_revolutions: int = 
     chunks when a ``progress(done, total)`` callback is given); every chunk has the same padded
     size, so one compilation serves the whole table. With several host devices (e.g.
     ``XLA_FLAGS=--xla_force_host_platform_device_count=2``, which the ``cyclerail`` command sets)
-    each chunk is sharded over them — the devices give the cores.
+    each chunk is split over them — the devices give the cores ("map": one thread per device,
+    1.89× on 2 cores; "vmap": ``shard_map``).
 
     ``batch_mode``: ``"vmap"`` vectorizes the points (what pays on a GPU); ``"map"`` runs them one
     after another inside the compiled program (``lax.map``), which on CPU is faster here (each
