@@ -110,11 +110,22 @@ def case_calibration(ctx) -> list[dict]:
         weights = jnp.ones((data.n,))
     except Exception as exc:
         return [failed("calibration_mv", 6, label0, exc)]
+    # Phase 2 is posed where phase 1 has brought the parameters (a free-rail stationary point
+    # exists at the measured points): at the shipped mean-value calibration. At the uncalibrated
+    # default most points have none (rail > 5000 bar) and the implicit gradient's linear solve
+    # refuses the diverged roots, which calibrate() handles by taking the equation error instead.
+    phase2_set = "xpi_calibrated_linear"
     for cid, phase, fixed in (("calibration_mv_phase1", "phase 1 (equation error)", 1.0),
-                              ("calibration_mv_phase2", "phase 2 (output error, free-rail stationary)", 0.0)):
+                              ("calibration_mv_phase2", f"phase 2 (output error, free-rail stationary, at {phase2_set}, "
+                                                        "linear leakage)", 0.0)):
         label = f"calibration step (value + gradient), mean-value model, {data.n} training points, {phase}"
         ctx.progress(f"  {label}")
         try:
+            if fixed == 0.0:
+                from cyclerail.parameters import load as load_set
+
+                cal = cal_mod.Calibration(load_set(phase2_set), leakage="linear")
+                vg, theta = cal_mod.value_and_grad_fn(cal), cal.theta0()
             with ctx.progress.heartbeat(phase):
                 m = measure(lambda: vg(theta, data.ops, targets, sigma, weights, jnp.asarray(fixed)), ctx.repeats)
             (val, aux), grad = m.pop("out")

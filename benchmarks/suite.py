@@ -269,9 +269,10 @@ def notes(result) -> list[str]:
                if single else "") + ".")
     r1 = b.get("cycle_batch_map_1dev")
     if bb and r1 and bb["id"] != r1["id"] and bb.get("devices", 1) > 1:
-        out.append(f"sharding: map on 1 device {r1['wall_s']:.3g} s, on {bb['devices']} devices {bb['wall_s']:.3g} s "
-                   f"(× {r1['wall_s'] / bb['wall_s']:.2f}); the batch is split in contiguous halves, so one device "
-                   f"can get most of the slow points, and on a shared machine the second device needs a free core.")
+        out.append(f"devices: map on 1 device {r1['wall_s']:.3g} s, on {bb['devices']} devices {bb['wall_s']:.3g} s "
+                   f"(× {r1['wall_s'] / bb['wall_s']:.2f}); the points are dealt round-robin to one single-device "
+                   f"program per device, each run from its own thread (simulation._ThreadPerDevice); on a shared "
+                   f"machine the second device needs a free core.")
     for r in result["rows"]:
         if r.get("status") == "ok" and r.get("unsolved"):
             u = "; ".join(f"#{x['index']} {tuple(x['point'])} after {x['steps']} steps ({x['result'].split(':')[0]})"

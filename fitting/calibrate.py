@@ -251,6 +251,7 @@ class Calibration:
         self.fit_keys = tuple(k for k in fit_keys if not (leakage == "linear" and k == "leakage.clearance_um"))
         self.a_max_si = a_max * 1e-6
         self.base = self.base_set.params
+        self._lin0 = getattr(base, "linear_leakage", None)
         # prior weights (module docstring); 0 leaves the term out of the compiled loss
         self.imv_smoothness = float(imv_smoothness)
         self.scalar_prior = float(scalar_prior)
@@ -289,7 +290,8 @@ class Calibration:
         step = np.clip(-np.log(area[1:] / area[:-1]), 1e-3, 30.0)  # softplus(raw) = step
         th["imv_raw"] = jnp.asarray(np.log(np.expm1(step)).astype(np.float64))
         if self.leakage == "linear":
-            d = mv.LinearLeakage().as_dict()
+            # start from the base set's own (2.42) coefficients when it carries them (a fitted set)
+            d = self._lin0 if self._lin0 is not None else mv.LinearLeakage().as_dict()
             th["lin"] = jnp.asarray(np.array([d["a1_g_s_per_A"], 1e3 * d["a2_g_s_per_rpm"], 1e3 * d["a3_g_s_per_bar"],
                                               d["a4_g_s"]], dtype=np.float64))
         return th

@@ -204,3 +204,16 @@ def test_prior_weights_add_to_the_data_loss_and_weight_zero_is_the_old_loss(setu
     th2 = dict(cal.theta0())
     th2["injector.nozzle_effective_area_mm2"] = th2["injector.nozzle_effective_area_mm2"] + 0.5
     assert float(C.scalar_prior_penalty(cal, th2)) > 0
+
+
+def test_linear_fit_starts_from_the_sets_own_coefficients():
+    """A calibration based on a fitted set starts from that set's (2.42) coefficients (its
+    sidecar), not the representative ones; the uncalibrated default still starts from those."""
+    ps = cr.load_params("xpi_calibrated_linear")
+    lin = C.Calibration(ps, leakage="linear").linear_leakage(C.Calibration(ps, leakage="linear").theta0())
+    for k, v in lin.as_dict().items():
+        assert v == pytest.approx(ps.linear_leakage[k], rel=1e-12), k
+    d0 = C.Calibration(cr.load_params("xpi_default"), leakage="linear")
+    ref = cr.meanvalue.LinearLeakage().as_dict()
+    for k, v in d0.linear_leakage(d0.theta0()).as_dict().items():
+        assert v == pytest.approx(ref[k], rel=1e-12), k
