@@ -41,7 +41,7 @@ def ramp(x, width):
     w = width
     xc = jnp.clip(x, -w, w)
     inner = 0.5 * xc + 3.0 * w / 16.0 + xc * xc * (3.0 / (8.0 * w) - xc * xc / (16.0 * w * w * w))
-    return jnp.where(x >= w, x, jnp.where(x <= -w, 0.0 * x, inner))
+    return jnp.where(x >= w, x, jnp.where(x <= -w, jnp.zeros_like(inner), inner))
 
 
 def smooth_max(a, b, width):
