@@ -51,8 +51,9 @@ class SolverOptions:
     this model, same steps up to rounding; ``solver="tsit5"`` selects diffrax's own) with its
     stages in a loop (``unroll_stages=False``: the right-hand side is traced once instead of 7
     times; in this driver, measured 2026-12-12 with ``python -m benchmarks.solver_compare
-    --driver``, it traces and compiles in ~30 % less time and steps ~10 % faster than the
-    unrolled ones), PI controller, rtol 1e-6 on states in solver units (mm, m/s, bar, g), atol
+    --driver``, it traced and compiled in ~30 % less time and stepped ~10 % faster than the
+    unrolled ones; after the cheaper right-hand side of session 5 the unrolled stages step 8 %
+    faster, 19.5 against 21.3 µs, but compile 6 s longer, so the loop stays), PI controller, rtol 1e-6 on states in solver units (mm, m/s, bar, g), atol
     1e-6 of those units. ``hoist=True``: the right-hand side's parameter-only part is evaluated
     once per solve (:mod:`cyclerail.hoist`; 22.7 → 21.3 µs per step, same command, 2026-12-12).
     """
