@@ -22,7 +22,7 @@ part is an ordinary traced function of ``args``).
 
 It uses ``jax._src.interpreters.partial_eval`` (not public API). If that import or the split
 fails on another jax version, :func:`split_field` returns ``f`` and ``args`` unchanged (same
-results, ~12 % slower steps) and records why in :data:`LAST_FALLBACK`.
+results, 6–9 % slower steps) and records why in :data:`LAST_FALLBACK`.
 """
 
 from __future__ import annotations
@@ -78,11 +78,10 @@ def split_field(f, args, t, y, cap: int = CHUNK):
             return f(t_, y_, jax.tree.unflatten(treedef, a))
 
         closed = jax.make_jaxpr(flat)(leaves, t, y)
-        n_out = len(closed.out_avals)
         known, unknown, out_unknown, res_avals = pe.partial_eval_jaxpr_nounits(
             closed, [False] * len(leaves) + [True, True], instantiate=True)
-        if not all(out_unknown) or len(closed.out_avals) != 1:
-            raise ValueError(f"unexpected split: {n_out} outputs, unknown {out_unknown}")
+        if out_unknown != [True]:
+            raise ValueError(f"unexpected split: outputs unknown {out_unknown} (want one, unknown)")
         res = jcore.eval_jaxpr(known.jaxpr, known.consts, *leaves)
         res = res[len(res) - len(res_avals):] if res_avals else []
     except Exception as exc:  # noqa: BLE001 - any failure: the plain field (same results)

@@ -53,8 +53,8 @@ class SolverOptions:
     times; in this driver, measured 2026-12-12 with ``python -m benchmarks.solver_compare
     --driver``, it traced and compiled in ~30 % less time and stepped ~10 % faster than the
     unrolled ones; after the cheaper right-hand side of session 5 the unrolled stages step 8 %
-    faster, 19.5 against 21.3 µs, but compile 6 s longer, so the loop stays), PI controller, rtol 1e-6 on states in solver units (mm, m/s, bar, g), atol
-    1e-6 of those units. ``hoist=True``: the right-hand side's parameter-only part is evaluated
+    faster, 19.5 against 21.3 µs, but compile 6 s longer, so the loop stays), PI controller,
+    rtol 1e-6 on states in solver units (mm, m/s, bar, g), atol 1e-6 of those units. ``hoist=True``: the right-hand side's parameter-only part is evaluated
     once per solve (:mod:`cyclerail.hoist`; 22.7 → 21.3 µs per step, same command, 2026-12-12).
     """
 
@@ -176,12 +176,12 @@ def _solve_one(params, op, *, revolutions: int, n_save: int, fixed_rail: bool, o
     y0_tree = cycle.initial_state(params, op, fixed_rail)
     y0, unravel = jax.flatten_util.ravel_pytree(y0_tree)
     ctrl = opts.make_controller(_edges(params, op, revolutions))
-    args = (params, op, fixed_rail, unravel, cycle.precompute(params, op))
+    c = cycle.precompute(params, op)
+    args = (params, op, fixed_rail, unravel, c)
     rhs, fargs = _flat_field, args
     if opts.hoist:  # the parameter-only part of the RHS once, before the loop (cyclerail.hoist)
-        rhs, fargs = hoist.split_field(
-            lambda t, y, a: _flat_field(t, y, (a[0], a[1], fixed_rail, unravel, a[2])),
-            (args[0], args[1], args[4]), jnp.zeros((), y0.dtype), y0)
+        rhs, fargs = hoist.split_field(lambda t, y, a: _flat_field(t, y, (a[0], a[1], fixed_rail, unravel, a[2])),
+                                       (params, op, c), jnp.zeros((), y0.dtype), y0)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(rhs), opts.make_solver(cycle.stiff_jacobian(y0_tree)), t0=0.0, t1=t1,
         dt0=opts.dt0 if opts.fixed_step is None else opts.fixed_step, y0=y0,

@@ -94,6 +94,7 @@ from cyclerail import meanvalue as mv
 from cyclerail import stationary as st
 from cyclerail.cycle import BAR
 from cyclerail.kernels import imv as imv_kernel
+from cyclerail.kernels import smooth
 from cyclerail.operating import read_points_csv
 from cyclerail.parameters import leakage_sidecar  # NAME.leakage.json next to a TOML (re-exported)
 from cyclerail.units import UNITS
@@ -127,7 +128,7 @@ def imv_smoothness_penalty(imv_raw, grid=IMV_GRID_A, sigma=IMV_SLOPE_SIGMA, meas
     if not nodes:
         return jnp.zeros(())
     q = sigma ** 2 / (hi - lo)
-    dy = -jnp.logaddexp(jnp.asarray(imv_raw), 0.0)  # ln a_{j+1} - ln a_j = -softplus(raw_j)
+    dy = -smooth.softplus(jnp.asarray(imv_raw), 1.0)  # ln a_{j+1} - ln a_j, as imv.monotone_table_from_increments
     s = dy / jnp.asarray(h)
     k = np.asarray(nodes)
     ds = s[k] - s[k - 1]
@@ -278,12 +279,17 @@ class Calibration:
         return out
 
     # ---- parametrisation
+    def start_value(self, k: str) -> float:
+        """The base set's value of ``k`` (file units), moved just inside its bounds: where
+        :meth:`theta0` starts and the scalar prior is centred."""
+        lo, hi, _ = FIT_PARAMS[k]
+        return min(max(float(self.base_set.values[k]), lo + 1e-3 * (hi - lo)), hi - 1e-3 * (hi - lo))
+
     def theta0(self) -> dict:
         th = {}
         for k in self.fit_keys:
             lo, hi, kind = FIT_PARAMS[k]
-            v = float(self.base_set.values[k])
-            v = min(max(v, lo + 1e-3 * (hi - lo)), hi - 1e-3 * (hi - lo))
+            v = self.start_value(k)
             s = (math.log(v / lo) / math.log(hi / lo)) if kind == "log" else (v - lo) / (hi - lo)
             th[k] = jnp.asarray(np.float64(math.log(s / (1 - s))))
         area = np.asarray(self.base_set.values["imv.table_effective_area_mm2"], dtype=float)
@@ -346,7 +352,7 @@ def scalar_prior_penalty(cal: Calibration, theta):
     out = jnp.zeros(())
     for k in cal.fit_keys:
         lo, hi, kind = FIT_PARAMS[k]
-        v0 = min(max(float(cal.base_set.values[k]), lo + 1e-3 * (hi - lo)), hi - 1e-3 * (hi - lo))  # as theta0
+        v0 = cal.start_value(k)
         v = cal.scalar(k, theta[k])
         if kind == "log":
             out = out + ((jnp.log(v) - jnp.log(v0)) / math.log(2.0)) ** 2

@@ -34,9 +34,10 @@ def ramp(x, width):
     ``ramp(x) ≥ max(x, 0)``, by at most ``3·width/16`` (at 0); ``ramp(y) = y + ramp(−y)``.
     The kernels' smoothing of hard max/min/clip (:func:`smooth_max`, :func:`smooth_min`, the
     relief-valve and clearance clamps): unlike :func:`softplus` it needs no ``exp``/``log1p``.
-    The cycle model's right-hand side costs ~30 % less with it (softplus 3.1 µs, an algebraic
-    form 2.2 µs; plain loop, 2-core CPU, 2026-12-12), and it is the hard function away from
-    the kink, so the physics only changes within ``width`` of a switch.
+    The cycle model's right-hand side costs ~30 % less with it (3.13 µs with softplus,
+    2.15–2.41 µs with this; plain loop of ``cycle.vector_field``, 2-core CPU, 2026-12-12), and
+    it is the hard function away from the kink, so the physics only changes within ``width`` of
+    a switch.
     """
     w = width
     xc = jnp.clip(x, -w, w)
