@@ -66,10 +66,16 @@ def machine() -> dict:
         except Exception:  # pragma: no cover
             vers[mod] = None
     return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
-            "backend": jax.default_backend(), "devices": jax.local_device_count(),
+            "backend": jax.default_backend(), "devices": jax.local_device_count(), "workers": _workers(),
             "python": sys.version.split()[0], "jax": jax.__version__, "jaxlib": jaxlib.__version__,
             "diffrax": diffrax.__version__, "scipy": scipy.__version__, **vers,
             "date": time.strftime("%Y-%m-%d %H:%M:%S %z"), "load_average_1_5_15min": load}
+
+
+def _workers() -> int:
+    from cyclerail.simulation import default_workers
+
+    return default_workers()
 
 
 def block(x):

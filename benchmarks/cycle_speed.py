@@ -10,16 +10,15 @@
    fixed at the measured pressure) plus the 10 fixed synthetic rows :data:`SYNTHETIC` inside
    the same envelope, 2 revolutions each; the compiled batch program of
    ``cyclerail.simulate_batch`` (``simulation._compiled_batch``) with the points mapped
-   (``lax.map``, the CPU default) or vectorized (``vmap``), on one device and spread over the
-   host's devices (``cyclerail`` asks XLA for one host device per core; "map": the points dealt
-   round-robin to one single-device program per device, each run from its own thread,
-   ``simulation._ThreadPerDevice``; "vmap", the accelerator mode, ``shard_map``, only on all
-   devices: on CPU it is the slower mode, the table has the ratio), compiled ahead of
-   time (``compile_s`` exact), then timed; the batch is padded to a
-   multiple of the device count by repeating the last point, as ``simulate_batch`` does, and the
-   aggregate figure is wall s / (Σ simulated s of the 41 points) — the padding is paid, not
-   counted; points whose solve fails (e.g. the step limit) are listed in the row (``unsolved``)
-   and their time is counted (it was spent);
+   (``lax.map``, the CPU default) or vectorized (``vmap``), by one thread and by one thread per
+   core (``simulation.default_workers``; the points dealt round-robin into one part per thread,
+   all on the one host device, ``simulation._Threaded``; "vmap", the accelerator mode, only with
+   all threads: on CPU it is the slower mode, the table has the ratio), compiled ahead of time
+   (``compile_s`` exact), then timed; the batch is padded to a multiple of the thread count by
+   repeating the last point, as ``simulate_batch`` does, and the aggregate figure is wall s /
+   (Σ simulated s of the 41 points) — the padding is paid, not counted; points whose solve fails
+   (e.g. the step limit) are listed in the row (``unsolved``) and their time is counted (it was
+   spent);
 3. (group 7) compile time of the one-point solve in a fresh process with an empty persistent
    compilation cache (cold) and again with the cache filled (warm): first call minus second call,
    run as ``cyclerail simulate`` runs (``simulate_cli.cacheable_checks``: equinox's runtime checks
@@ -33,7 +32,7 @@ import subprocess
 import sys
 import tempfile
 
-import cyclerail  # noqa: F401  (first: asks XLA for one host device per core before jax loads)
+import cyclerail  # noqa: F401  (first: float64, and CYCLERAIL_HOST_DEVICES if set, before jax loads)
 
 from benchmarks.common import THESIS_CYCLE_S_PER_S, TRAIN_CSV, failed, measure, measure_compiled, row, unavailable
 
@@ -132,7 +131,7 @@ def case_single(ctx) -> list[dict]:
 
 
 def case_batch(ctx) -> list[dict]:
-    """Case 2: the 41-point batch (quick: the first 2 points, map, all devices)."""
+    """Case 2: the 41-point batch (quick: 2 points, map, one thread per core)."""
     import jax
     import numpy as np
 
@@ -146,27 +145,28 @@ def case_batch(ctx) -> list[dict]:
     except Exception as exc:
         return [unavailable("cycle_batch", 2, "cycle model, 41-point batch", str(exc))]
     npts = len(rows)
-    n_all = jax.local_device_count()
-    # vmap (the accelerator mode) only on all devices: on CPU it runs the points in lockstep, slower
-    variants = [("map", n_all)] if ctx.quick else [("map", d) for d in sorted({1, n_all})] + [("vmap", n_all)]
+    w_all = sim.default_workers()
+    n_dev = jax.local_device_count()
+    # vmap (the accelerator mode) only with all threads: on CPU it runs the points in lockstep, slower
+    variants = [("map", w_all)] if ctx.quick else [("map", w) for w in sorted({1, w_all})] + [("vmap", w_all)]
     n_save = int(round(REVOLUTIONS * 360 / SAVE_STEP_DEG)) + 1
     sim_per_point = REVOLUTIONS * 2 * np.pi / np.asarray(ops.speed)
     sim_total = float(np.sum(sim_per_point))
     out = []
-    for mode, n_dev in variants:
-        cid = f"cycle_batch_{mode}_{n_dev}dev"
-        label = f"cycle model, {npts}-point batch, {mode}, {n_dev} device(s), 2 rev each"
+    for mode, w in variants:
+        cid = f"cycle_batch_{mode}_{w}w"
+        label = f"cycle model, {npts}-point batch, {mode}, {w} thread(s), 2 rev each"
         ctx.progress(f"  {label}")
         try:
-            padded, m_pts = _pad(ops, n_dev)
-            fn = sim._compiled_batch(REVOLUTIONS, n_save, True, cr.SolverOptions(), n_dev, mode)
-            with ctx.progress.heartbeat(f"{mode}, {n_dev} device(s)"):
+            padded, m_pts = _pad(ops, max(w, n_dev))
+            fn = sim._compiled_batch(REVOLUTIONS, n_save, True, cr.SolverOptions(), n_dev, mode, w)
+            with ctx.progress.heartbeat(f"{mode}, {w} thread(s)"):
                 m = measure_compiled(fn, (ctx.params.params, padded), ctx.batch_repeats)
             _, code, nacc, nrej = m.pop("out")
             code = np.asarray(code)[:npts]
             steps = (np.asarray(nacc) + np.asarray(nrej))[:npts]
             bad = [i for i in range(npts) if int(code[i]) != 0]
-            out.append(row(cid, 2, label, model="cycle", points=npts, padded_points=m_pts, devices=n_dev,
+            out.append(row(cid, 2, label, model="cycle", points=npts, padded_points=m_pts, workers=w, devices=n_dev,
                            batch_mode=mode, simulated_s=sim_total, wall_per_sim_s=m["wall_s"] / sim_total,
                            steps=int(steps.sum()), steps_max=int(steps.max()), steps_mean=float(steps.mean()),
                            failed_points=len(bad), vs_thesis=THESIS_CYCLE_S_PER_S / (m["wall_s"] / sim_total),

@@ -7,8 +7,9 @@
 * the 41-point batch (:func:`benchmarks.cycle_speed.batch_points`, rail fixed at each row's
   pressure), 0.5 s each, ``simulate_mean_value_batch`` (one ``vmap``-ed program, one device);
 * full mode also: the differentiable core :func:`cyclerail.meanvalue.solve` ``vmap``-ed over the
-  batch, jit-compiled, on one device and sharded over the host's devices (``jax.shard_map``,
-  composed here: the public batch function does not shard), ``block_until_ready``; and the
+  batch, jit-compiled, by one thread and by one thread per core (the batch dealt into one part per
+  thread, ``simulation._Threaded``, composed here: the public batch function runs one ``vmap``),
+  ``block_until_ready``; and the
   20-minute drive cycle shipped with the package (free rail, time-varying inputs: the model's
   purpose, where wall s per simulated s is not dominated by the start-up transient).
 
@@ -81,14 +82,14 @@ def case_batch(ctx) -> list[dict]:
                                                          n_save=N_SAVE), ctx.batch_repeats)
         res = m.pop("out")
         acc, rej = _steps(res.stats)
-        out.append(_mv_row("mv_batch", label, m, sim_total, acc, rej, points=npts, devices=1, batch_mode="vmap"))
+        out.append(_mv_row("mv_batch", label, m, sim_total, acc, rej, points=npts, workers=1, batch_mode="vmap"))
     except Exception as exc:
         out.append(failed("mv_batch", 3, label, exc))
     if ctx.quick:
         return out
 
-    # the differentiable core, vmapped, on one device and sharded over all host devices
-    from jax.sharding import Mesh, PartitionSpec as PS
+    # the differentiable core, vmapped, by one thread and by one thread per core (one device)
+    from cyclerail import simulation as sim
 
     P = ctx.params.params
 
@@ -96,23 +97,23 @@ def case_batch(ctx) -> list[dict]:
         ys, code = mv.solve(P, sched, n_save=2, fixed_rail=True)
         return ys["cum"]["ocv"][-1], code
 
-    for n_dev in sorted({1, jax.local_device_count()}):
-        cid = f"mv_batch_core_{n_dev}dev"
-        label = (f"mean-value model, {npts}-point batch, core meanvalue.solve (vmap, {n_dev} device(s)), "
+    w_all = sim.default_workers()
+    for w in sorted({1, w_all}):
+        cid = f"mv_batch_core_{w}w"
+        label = (f"mean-value model, {npts}-point batch, core meanvalue.solve (vmap, {w} thread(s)), "
                  f"{DURATION_S:g} s each")
         ctx.progress(f"  {label}")
         try:
-            padded, m_pts = _pad(ops, n_dev)
+            padded, m_pts = _pad(ops, w)
             sched = constant_schedule(padded, DURATION_S)
             g = jax.vmap(one)
-            if n_dev > 1:
-                mesh = Mesh(np.array(jax.local_devices()[:n_dev]), ("points",))
-                g = jax.shard_map(g, mesh=mesh, in_specs=(PS("points"),), out_specs=PS("points"), check_vma=False)
-            with ctx.progress.heartbeat(f"core, {n_dev} device(s)"):
-                m = measure_compiled(jax.jit(g), (sched,), ctx.batch_repeats)
+            fn = jax.jit(g) if w == 1 else sim._Threaded(lambda _p, s: g(s), w)
+            args = (sched,) if w == 1 else (P, sched)
+            with ctx.progress.heartbeat(f"core, {w} thread(s)"):
+                m = measure_compiled(fn, args, ctx.batch_repeats)
             _, code = m.pop("out")
             bad = int(np.sum(np.asarray(code)[:npts] != 0))
-            out.append(row(cid, 3, label, model="mean-value", points=npts, padded_points=m_pts, devices=n_dev,
+            out.append(row(cid, 3, label, model="mean-value", points=npts, padded_points=m_pts, workers=w,
                            batch_mode="vmap", simulated_s=sim_total, wall_per_sim_s=m["wall_s"] / sim_total,
                            vs_thesis=THESIS_MEAN_VALUE_S_PER_S / (m["wall_s"] / sim_total), failed_points=bad,
                            **({"status": f"failed: {bad} point(s) did not solve"} if bad else {}), **m))

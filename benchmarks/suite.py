@@ -11,9 +11,9 @@ with ``--quick``):
 name                case  what
 ==================  ====  =========================================================================
 ``cycle``           1     cycle model, one point, wall s per simulated s (benchmarks/cycle_speed.py)
-``cycle-batch``     2     cycle model, 41-point batch, map/vmap × 1/all devices (cycle_speed.py)
+``cycle-batch``     2     cycle model, 41-point batch, map/vmap × 1/all threads (cycle_speed.py)
 ``mean-value``      3     mean-value model, one point (meanvalue_speed.py)
-``mean-value-batch`` 3    mean-value model, 41 points; full: core solve 1/all devices
+``mean-value-batch`` 3    mean-value model, 41 points; full: core solve 1/all threads
 ``drive-cycle``     3     mean-value model, the shipped 20-minute drive cycle (full only)
 ``scipy``           4     the same cycle equations by scipy solve_ivp LSODA/BDF (scipy_baseline.py)
 ``stationary``      5     stationary solves of the 41 points (solve_speed.py)
@@ -23,7 +23,7 @@ name                case  what
 
 ``--quick`` (the default test suite runs it, ``tests/test_benchmarks.py``): one repeat, the
 ``QUICK`` cases (cycle model one point, mean-value one point, scipy over the first 45° of crank
-angle); named with ``--cases``, the others run small: a 2-point cycle batch (map, all devices),
+angle); named with ``--cases``, the others run small: a 2-point cycle batch (map, all threads),
 a 4-point mean-value batch, stationary solves of 4 points, a calibration step on 4 training
 points, the compile case unchanged (two fresh processes).
 
@@ -129,10 +129,10 @@ def run(quick: bool = False, cases=None, repeats: int | None = None, progress: b
 
 def derive(result: dict) -> dict:
     """(Re)compute ratios, goal verdicts and notes from the rows (also for ``--report FILE``)."""
-    n = result["machine"]["devices"]
-    for r in result["rows"]:  # batches: core-seconds per step (wall × devices / steps of all points)
+    n = _workers_of(result["machine"])
+    for r in result["rows"]:  # batches: core-seconds per step (wall × threads / steps of all points)
         if r.get("status") == "ok" and r.get("batch_mode") and r.get("steps") and "us_per_step" not in r:
-            r["us_per_step"] = 1e6 * r["wall_s"] * r.get("devices", 1) / r["steps"]
+            r["us_per_step"] = 1e6 * r["wall_s"] * _workers_of(r) / r["steps"]
             r["us_per_step_is_per_core"] = True
     result["ratios"] = ratios(result["rows"], n)
     result["goals"] = goals(result["rows"], n)
@@ -152,29 +152,35 @@ def _short(r: dict) -> str:
     return ", ".join(parts)
 
 
-def _n_devices(n_dev=None) -> int:
-    if n_dev is not None:
-        return int(n_dev)
-    import jax
-
-    return jax.local_device_count()
+def _workers_of(r: dict) -> int:
+    """Threads of a batch row or of the machine record (results before 2026-12-12 session 6
+    spread batches over host devices and recorded ``devices`` only)."""
+    return int(r.get("workers", r.get("devices", 1)))
 
 
-def _by_id(rows, n_dev=None) -> dict:
-    """Rows with status ok by id, plus ``*_best``: the fastest batch variant on all host devices."""
-    n_all = _n_devices(n_dev)
+def _n_workers(n=None) -> int:
+    if n is not None:
+        return int(n)
+    from cyclerail.simulation import default_workers
+
+    return default_workers()
+
+
+def _by_id(rows, n=None) -> dict:
+    """Rows with status ok by id, plus ``*_best``: the fastest batch variant with all threads."""
+    n_all = _n_workers(n)
     out = {r["id"]: r for r in rows if r.get("status") == "ok"}
     for prefix, best in (("cycle_batch_", "cycle_batch_best"), ("mv_batch", "mv_batch_best")):
-        cand = [r for k, r in out.items() if k.startswith(prefix) and r.get("devices", 1) == n_all
+        cand = [r for k, r in out.items() if k.startswith(prefix) and _workers_of(r) == n_all
                 and r.get("wall_per_sim_s") is not None]
         if cand:
             out[best] = min(cand, key=lambda r: r["wall_per_sim_s"])
     return out
 
 
-def ratios(rows, n_dev=None) -> list[dict]:
+def ratios(rows, n_workers=None) -> list[dict]:
     """Ratios ``a / b`` between figures of this run (and the thesis' fixed Table 3.1 values)."""
-    n = _n_devices(n_dev)
+    n = _n_workers(n_workers)
     b = _by_id(rows, n)
     b["thesis_cycle"] = {"wall_per_sim_s": THESIS["cycle"]["wall_per_sim_s"]}
     b["thesis_mv"] = {"wall_per_sim_s": THESIS["mean-value"]["wall_per_sim_s"]}
@@ -186,20 +192,20 @@ def ratios(rows, n_dev=None) -> list[dict]:
         ("cycle model / mean-value model, 1 point (s/s)", ("cycle_single", s), ("mv_single", s)),
         ("scipy LSODA / cyclerail cycle model (s/s)", ("scipy_lsoda", s), ("cycle_single", s)),
         ("scipy BDF / cyclerail cycle model (s/s)", ("scipy_bdf", s), ("cycle_single", s)),
-        ("cycle model 1 point / best batch, all devices (s per op-point-s)", ("cycle_single", s),
+        ("cycle model 1 point / best batch, all threads (s per op-point-s)", ("cycle_single", s),
          ("cycle_batch_best", s)),
         ("mean-value model 1 point / best batch (s per op-point-s)", ("mv_single", s), ("mv_batch_best", s)),
         ("cycle model compile: cold / warm cache", ("compile_cold", "compile_s"), ("compile_warm", "compile_s")),
     ]
     if n > 1:
         spec += [
-            (f"cycle batch map: 1 device / {n} devices (wall)", ("cycle_batch_map_1dev", "wall_s"),
-             (f"cycle_batch_map_{n}dev", "wall_s")),
-            (f"mean-value batch core: 1 device / {n} devices (wall)", ("mv_batch_core_1dev", "wall_s"),
-             (f"mv_batch_core_{n}dev", "wall_s")),
+            (f"cycle batch map: 1 thread / {n} threads (wall)", ("cycle_batch_map_1w", "wall_s"),
+             (f"cycle_batch_map_{n}w", "wall_s")),
+            (f"mean-value batch core: 1 thread / {n} threads (wall)", ("mv_batch_core_1w", "wall_s"),
+             (f"mv_batch_core_{n}w", "wall_s")),
         ]
-    spec.append((f"cycle batch, {n} device(s): vmap / map (wall)", (f"cycle_batch_vmap_{n}dev", "wall_s"),
-                 (f"cycle_batch_map_{n}dev", "wall_s")))
+    spec.append((f"cycle batch, {n} thread(s): vmap / map (wall)", (f"cycle_batch_vmap_{n}w", "wall_s"),
+                 (f"cycle_batch_map_{n}w", "wall_s")))
     out = []
     for name, (ia, fa), (ib, fb) in spec:
         va, vb = b.get(ia, {}).get(fa), b.get(ib, {}).get(fb)
@@ -212,8 +218,8 @@ def ratios(rows, n_dev=None) -> list[dict]:
     return out
 
 
-def goals(rows, n_dev=None) -> list[dict]:
-    b = _by_id(rows, n_dev)
+def goals(rows, n_workers=None) -> list[dict]:
+    b = _by_id(rows, n_workers)
     out = []
     for key, text, rid, fld, op, lim in GOALS:
         r = b.get(rid)
@@ -235,7 +241,7 @@ def goals(rows, n_dev=None) -> list[dict]:
 
 def notes(result) -> list[str]:
     """What limits each missed goal, from the figures of this run (steps × cost per step)."""
-    b = _by_id(result["rows"], result["machine"]["devices"])
+    b = _by_id(result["rows"], _workers_of(result["machine"]))
     out = []
     g = {x["goal"]: x for x in result["goals"]}
     c = b.get("cycle_single")
@@ -261,18 +267,18 @@ def notes(result) -> list[str]:
     if bb and g["cycle_batch"]["met"] is False:
         single = c["wall_per_sim_s"] if c else None
         out.append(
-            f"cycle batch: best {bb['wall_per_sim_s']:.3g} s per op-point-s ({bb['batch_mode']}, {bb['devices']} "
-            f"devices, {bb['points']} points, {bb['steps_mean']:.3g} steps per point on average)"
+            f"cycle batch: best {bb['wall_per_sim_s']:.3g} s per op-point-s ({bb['batch_mode']}, {_workers_of(bb)} "
+            f"threads, {bb['points']} points, {bb['steps_mean']:.3g} steps per point on average)"
             + (f"; it needs {bb['steps'] / bb['simulated_s']:.3g} steps per simulated s against "
                f"{c['steps_per_sim_s']:.3g} for the 1500-rpm point alone ({single:.3g} s/s): low-speed points "
                f"with a nearly closed IMV (cavitating chambers) take far more steps, up to the step limit"
                if single else "") + ".")
-    r1 = b.get("cycle_batch_map_1dev")
-    if bb and r1 and bb["id"] != r1["id"] and bb.get("devices", 1) > 1:
-        out.append(f"devices: map on 1 device {r1['wall_s']:.3g} s, on {bb['devices']} devices {bb['wall_s']:.3g} s "
-                   f"(× {r1['wall_s'] / bb['wall_s']:.2f}); the points are dealt round-robin to one single-device "
-                   f"program per device, each run from its own thread (simulation._ThreadPerDevice); on a shared "
-                   f"machine the second device needs a free core.")
+    r1 = b.get("cycle_batch_map_1w")
+    if bb and r1 and bb["id"] != r1["id"] and _workers_of(bb) > 1:
+        out.append(f"threads: map by 1 thread {r1['wall_s']:.3g} s, by {_workers_of(bb)} threads {bb['wall_s']:.3g} s "
+                   f"(× {r1['wall_s'] / bb['wall_s']:.2f}); the points are dealt round-robin into one part per "
+                   f"thread, each part run by the same single-device program from its own thread "
+                   f"(simulation._Threaded); on a shared machine each thread needs a free core.")
     for r in result["rows"]:
         if r.get("status") == "ok" and r.get("unsolved"):
             u = "; ".join(f"#{x['index']} {tuple(x['point'])} after {x['steps']} steps ({x['result'].split(':')[0]})"
@@ -340,6 +346,7 @@ def table(result: dict) -> str:
     m = result["machine"]
     lines = [f"cyclerail benchmarks{' (quick)' if result['quick'] else ''}, {m['date']}", "",
              f"Machine: {m['cpu']}, {m['cores']} cores, {m['devices']} host device(s) ({m['backend']}), "
+             f"batches by {_workers_of(m)} thread(s), "
              f"Python {m['python']}, jax {m['jax']} (jaxlib {m['jaxlib']}), diffrax {m['diffrax']}, "
              f"scipy {m['scipy']}, equinox {m['equinox']}, optimistix {m['optimistix']}; "
              f"load average {m['load_average_1_5_15min']} at start, {m.get('load_average_at_end')} at end. "

@@ -1,16 +1,18 @@
 """cyclerail: crank-angle-resolved, differentiable simulator of a diesel common-rail system.
 
-Importing cyclerail switches JAX to float64 (pressures of 1e8 Pa in cm³ volumes need it). If JAX
-has not been imported yet, it also asks XLA for one host device per CPU core, so that batches of
-operating points can be sharded over the cores (set ``CYCLERAIL_HOST_DEVICES=1`` to opt out, or
-set ``XLA_FLAGS`` yourself).
+Importing cyclerail switches JAX to float64 (pressures of 1e8 Pa in cm³ volumes need it). Batches
+of operating points use the cores by threads on one host device (``simulation._Threaded``,
+``CYCLERAIL_WORKERS`` sets the number). ``CYCLERAIL_HOST_DEVICES=N`` (read only if JAX has not
+been imported yet) asks XLA for N host devices instead; a batch is then spread over them. It is
+not the default: graph-mode programs such as the mean-value model run up to 2× slower in a
+process with several host devices (measured, see ``simulation._Threaded``).
 """
 
 import os
 import sys
 
 if "jax" not in sys.modules and "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-    _n = os.environ.get("CYCLERAIL_HOST_DEVICES") or str(max(1, min(os.cpu_count() or 1, 8)))
+    _n = os.environ.get("CYCLERAIL_HOST_DEVICES", "1")
     if _n != "1":
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={_n}").strip()
 

@@ -154,10 +154,20 @@ class MeanValueOptions:
     - ``icv_chamber``: chamber pressure behind a starved pump's ICV: ``"vapor"`` (default, the
       thesis's choked ICV) or ``"cambox"`` (the floating plungers stop at the cam-box pressure;
       closer to the cycle model, see :func:`intake_chamber_pressure`)
-    - ``quad_points``: Gauss points per piece of the leakage trace (5 pieces). Against 32 points,
-      over 500–3000 rpm, 300–2200 bar, intake 0.03–6 bar, fill 5–100 % (2026-12-12): 8 points
-      (default) median 1e-5, worst 4.5e-3 relative (3000 rpm, 2200 bar, 1.3 g/s), up to 5 % on
-      leakages below 0.01 g/s; 4 points worst 3.7e-2 at 1.3 g/s, but 20 % less time per step
+    - ``quad_points``, ``ramp_quad_points``: Gauss points per flat piece (3 pieces) and per ramp
+      (2 pieces) of the leakage trace (:func:`mean_plunger_leakage`). The flat pieces carry the
+      quadrature error, because the sealing-length kink (2.34) falls inside them; the ramps do not
+      need 8 points. Measured against 32 points per piece (2026-12-12, 3000 states: 500–3000 rpm,
+      300–2200 bar, intake 0.03–6 bar, fill 5–100 %, leakages above 0.01 g/s), as relative
+      error, median / worst:
+
+      | points (flat, ramp) | error | leakage cost per evaluation |
+      |---|---|---|
+      | 8, 8 | 1.1e-4 / 8.3e-3 | 4.3 µs |
+      | **8, 4 (default)** | 1.8e-4 / 8.3e-3 | 3.5 µs |
+      | 4, 4 | 6.4e-4 / 4.8e-2 | 2.6 µs |
+
+      Before the flat pieces' fluid properties were evaluated once per pressure, 8/8 cost 5.1 µs.
     - ``solver``: ``"rodas3"`` (default, :class:`Rodas3`), ``"kvaerno5"``, ``"kvaerno4"``,
       ``"kvaerno3"``, or explicit ``"tsit5"`` (stability-bound on this stiff system: for
       comparison only)
@@ -173,6 +183,7 @@ class MeanValueOptions:
     inlet_min_width: float = 2e-3
     icv_chamber: str = "vapor"
     quad_points: int = 8
+    ramp_quad_points: int = 4
     solver: str = "rodas3"
     rtol: float = 1e-6
     atol: float = 1e-6
@@ -191,8 +202,9 @@ class MeanValueOptions:
             raise ParameterError(f"icv_chamber: 'cambox' or 'vapor', got {self.icv_chamber!r}")
         if self.hpv_ball not in ("static", "dynamic"):
             raise ParameterError(f"hpv_ball: 'static' or 'dynamic', got {self.hpv_ball!r}")
-        if self.quad_points not in _GL:
-            raise ParameterError(f"quad_points: one of {sorted(_GL)}, got {self.quad_points!r}")
+        for k in ("quad_points", "ramp_quad_points"):
+            if getattr(self, k) not in _GL:
+                raise ParameterError(f"{k}: one of {sorted(_GL)}, got {getattr(self, k)!r}")
         if self.pump_lag_s is not None and not (1e-5 <= self.pump_lag_s <= 10.0):
             raise ParameterError(f"pump_lag_s: None or in [1e-5, 10] s, got {self.pump_lag_s!r}")
         if self.solver not in _SOLVERS:
@@ -461,8 +473,16 @@ def icv_limit_flow(params, p_gallery, p_vapor, rho_lp, mu_lp, p_chamber=None):
     return 0.5 * S.n_plungers * one
 
 
+def _gauss_nodes(lo, hi, n: int):
+    """``n``-point Gauss–Legendre nodes and weights on each interval ``[lo[k], hi[k]]`` (flat, piece-major)."""
+    gx, gw = (jnp.asarray(v) for v in _GL[n])
+    half = 0.5 * (hi - lo)
+    return ((lo[:, None] + half[:, None] * (gx[None, :] + 1.0)).reshape(-1),
+            (half[:, None] * gw[None, :]).reshape(-1))
+
+
 def mean_plunger_leakage(params, speed, T0, p_hp, p_in, m_stroke, rho_lp, mu_lp, quad_points: int = 8,
-                         return_trace: bool = False):
+                         return_trace: bool = False, ramp_points: int = 4):
     """Cycle-average plunger leakage of the whole pump (kg/s): thesis (2.33)–(2.41) averaged.
 
     The physical leakage kernel :func:`kernels.leakage.plunger_leakage`, with the cycle model's
@@ -482,8 +502,10 @@ def mean_plunger_leakage(params, speed, T0, p_hp, p_in, m_stroke, rho_lp, mu_lp,
     On the ramps the pressure solves ``ρ(p) = m/V`` on the fluid's isentrope, approximated by the
     quadratic ``p(ρ)`` through the ends and the mid-pressure point (explicit, no root finder in the
     right-hand side; within ~0.3 % of the exact inverse in pressure, tested).
-    Each of the 5 pieces is integrated by ``quad_points``-point Gauss–Legendre in φ (its ends move
-    with the state, so the quadrature follows the kinks). Mass is not reduced by the leakage
+    Each flat piece (2, 3 and 5) is integrated by ``quad_points``-point Gauss–Legendre in φ, each
+    ramp (1 and 4) by ``ramp_points``. The piece ends move with the state,
+    so the quadrature follows the kinks. On a flat piece the pressure is constant, so its fluid
+    properties are evaluated once per pressure, not per node. Mass is not reduced by the leakage
     itself (second order). Plungers are identical: the result is ``n_plungers ×`` one plunger.
 
     Args:
@@ -493,7 +515,7 @@ def mean_plunger_leakage(params, speed, T0, p_hp, p_in, m_stroke, rho_lp, mu_lp,
         p_in: chamber pressure during intake (Pa).
         m_stroke: mass taken in per stroke of one plunger (kg).
         rho_lp, mu_lp: inlet (LP) density (kg/m³) and viscosity (Pa·s).
-        quad_points: Gauss points per piece (static).
+        quad_points: Gauss points per flat piece (static); ramp_points: per ramp (static).
         return_trace: also return (φ, p, leakage) at the nodes (diagnostics, tests).
     Returns:
         kg/s (whole pump), or (kg/s, dict) with ``return_trace``.
@@ -531,24 +553,28 @@ def mean_plunger_leakage(params, speed, T0, p_hp, p_in, m_stroke, rho_lp, mu_lp,
         l2 = (r - rho_in) * (r - rho_mid) / ((rho_hp - rho_in) * (rho_hp - rho_mid))
         return l0 * p_in + l1 * p_mid + l2 * p_hp
 
-    # the 5 pieces as one vector of Gauss nodes: [a, b] per piece, ramp mass (0 for flat pieces)
-    n = quad_points
-    gx, gw = (jnp.asarray(v) for v in _GL[n])
-    lo = jnp.stack([jnp.zeros(()), phi_dec, jnp.full((), jnp.pi), phi_fill, phi_open])
-    hi = jnp.stack([phi_dec, jnp.full((), jnp.pi), phi_fill, phi_open, jnp.full((), 2.0 * jnp.pi)])
-    half = 0.5 * (hi - lo)
-    phi = (lo[:, None] + half[:, None] * (gx[None, :] + 1.0)).reshape(-1)
-    w = (half[:, None] * gw[None, :]).reshape(-1)
-    is_ramp = jnp.repeat(jnp.array([True, False, False, True, False]), n)
-    flat_p = jnp.repeat(jnp.stack([p_in, p_in, p_in, p_in, p_hp]), n)
-    ramp_m = jnp.repeat(jnp.stack([m_c, m_c, m_b, m_b, m_b]), n)
+    nr, nf = ramp_points, quad_points
+    # Gauss nodes: the two ramps (pieces 1, 4) with ``ramp_points`` nodes each, then the three
+    # flat pieces (2, 3, 5) with ``quad_points`` each. On a flat piece the pressure is constant,
+    # so the fluid properties are evaluated once per pressure (p_in, p_hp), not per node.
+    phi_r, w_r = _gauss_nodes(jnp.stack([jnp.zeros(()), phi_fill]), jnp.stack([phi_dec, phi_open]), nr)
+    phi_f, w_f = _gauss_nodes(jnp.stack([phi_dec, jnp.full((), jnp.pi), phi_open]),
+                              jnp.stack([jnp.full((), jnp.pi), phi_fill, jnp.full((), 2.0 * jnp.pi)]), nf)
+    ramp_m = jnp.repeat(jnp.stack([m_c, m_b]), nr)
+    x_r = 0.5 * h * (1.0 + jnp.cos(phi_r))
+    p_r = ramp_pressure(ramp_m / (v_c + a_pl * (h - x_r)))
+    p_two = jnp.stack([p_in, p_hp])  # the flat pieces' pressures
+    p_props = jnp.concatenate([p_r, p_two])
+    rho_all = fl.compressed_density(p_props, T0)
+    T_all = T0 + fl.temperature_rise(p_props)
+    mu_all = fl.viscosity(p_props, T_all)
+    flat_idx = p_r.shape[0] + jnp.repeat(jnp.array([0, 0, 1]), nf)  # pieces 2, 3 at p_in, 5 at p_hp
+    take = lambda a: jnp.concatenate([a[: p_r.shape[0]], a[flat_idx]])  # noqa: E731
+    phi = jnp.concatenate([phi_r, phi_f])
+    w = jnp.concatenate([w_r, w_f])
+    pc, rho_c, T_c, mu_c = take(p_props), take(rho_all), take(T_all), take(mu_all)
     x = 0.5 * h * (1.0 + jnp.cos(phi))
-    vol = v_c + a_pl * (h - x)
-    pc = jnp.where(is_ramp, ramp_pressure(ramp_m / vol), flat_p)
     v_up = -0.5 * h * jnp.sin(phi) * omega_lobe
-    rho_c = fl.compressed_density(pc, T0)
-    T_c = T0 + fl.temperature_rise(pc)
-    mu_c = fl.viscosity(pc, T_c)
     m = leakage.plunger_leakage(
         pc, env.cambox_pressure, -v_up, x, 0.5 * (rho_c + rho_lp), 0.5 * (mu_c + mu_lp), hp.plunger_diameter,
         lk.clearance, T_c - lk.reference_temperature, lk.length_min, lk.length_max, lk.barrel_outer_radius,
@@ -588,7 +614,7 @@ def hpp_mean_flows(params, op: OperatingPoint, p_lp2, p_line, c: dict, opts: "Me
     lin = LinearLeakage() if lin is None else lin
     strokes = op.speed / (2.0 * jnp.pi) * P.structure.lobes_per_plunger * P.structure.n_plungers
     physical = lambda: mean_plunger_leakage(P, op.speed, T0, p_hp, p_in, m_in / strokes, rho_lp, mu_lp,  # noqa: E731
-                                            opts.quad_points)
+                                            opts.quad_points, ramp_points=opts.ramp_quad_points)
     linear_fit = lambda: lin.flow(op.imv_current, op.speed * 60.0 / (2.0 * jnp.pi), p_line)  # noqa: E731
     if isinstance(linear, bool):
         m_leak = linear_fit() if linear else physical()

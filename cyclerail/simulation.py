@@ -8,8 +8,8 @@
 
 ``simulate_batch`` takes a batched :class:`~cyclerail.operating.OperatingPoint` (``operating.stack``
 or ``operating.read_points_csv``) and runs all points in one ``vmap``-ed, jit-compiled call (one
-compilation for any number of points; spread over the host's devices when there are several:
-one thread per device on CPU, ``simulation._ThreadPerDevice``).
+compilation for any number of points; on CPU spread over the cores, one thread per core,
+``simulation._Threaded``).
 
 Numerics (measured, see ``benchmarks/`` and the README): explicit Tsit5 with a PI step-size
 controller; the injector command edges are passed to the controller as ``step_ts`` so the steps
@@ -22,6 +22,7 @@ import csv
 import functools
 import json
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -429,30 +430,57 @@ def default_batch_mode() -> str:
     return "map" if jax.default_backend() == "cpu" else "vmap"
 
 
-class _ThreadPerDevice:
-    """A batch function run as one single-device program per host device, each from its own
-    thread: the batch is dealt into ``n_dev`` equal parts (the caller pads it to a multiple).
+def default_workers() -> int:
+    """Threads a batch is spread over: on CPU one per core this process may run on
+    (``os.sched_getaffinity``, so ``taskset`` is respected), at most 8; ``CYCLERAIL_WORKERS``
+    overrides; 1 on an accelerator (a GPU takes the whole batch in one ``vmap``)."""
+    env = os.environ.get("CYCLERAIL_WORKERS")
+    if env:
+        from cyclerail.parameters import ParameterError
 
-    Why not ``shard_map``: XLA:CPU does not run the partitions of one sharded program fully in
-    parallel here. 4 points × 2 revolutions, ``lax.map`` (2026-12-12, 2 cores): one device
-    4.57 s, ``shard_map`` over two 3.45 s, this 2.42 s (1.89×). JAX releases the GIL while a
-    program runs, and each device's program runs in its calling thread. The cost is one XLA
-    compilation per device (~10 s more for the second, once per process and setting).
+        if not env.isdigit() or not 1 <= int(env) <= 64:
+            raise ParameterError(f"CYCLERAIL_WORKERS: an integer in [1, 64], got {env!r}")
+        return int(env)
+    if jax.default_backend() != "cpu":
+        return 1
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover (not Linux)
+        n = os.cpu_count() or 1
+    return max(1, min(n, 8))
+
+
+class _Threaded:
+    """A batch function run in ``n_workers`` parts, each from its own thread: the batch is dealt
+    round-robin into the parts (the caller pads it to a multiple), part ``i`` runs on host device
+    ``i mod n_devices``.
+
+    Why threads, and why on ONE device by default (measured 2026-12-12, 2-core Xeon): JAX releases
+    the GIL while a compiled program runs, so two threads calling the same executable run on both
+    cores. 4 points × 2 revolutions, ``lax.map``: two halves one after the other 4.35 s, from two
+    threads on one device 2.29 s (1.90×), as fast as one thread per host device was (2.42 s;
+    ``shard_map`` over two devices 3.45 s). One device compiles once per setting (one executable
+    per device before). And a process with several host devices runs graph-mode programs slower:
+    the mean-value right-hand side in a loop costs 6.6 µs with 1, 11.1 µs with 2 and 15.0 µs with
+    4 host devices, for the identical optimized HLO; the 20-minute mean-value drive cycle takes
+    1.32 s on 1 and 2.35 s on 2 devices. So ``cyclerail`` no longer asks XLA for several host
+    devices (``CYCLERAIL_HOST_DEVICES=N`` still does; the parts are then spread over them).
     """
 
-    def __init__(self, g, n_dev: int):
+    def __init__(self, g, n_workers: int, n_dev: int = 1):
         from concurrent.futures import ThreadPoolExecutor
 
         self.fn = jax.jit(g)
-        self.devices = jax.local_devices()[:n_dev]
-        self.pool = ThreadPoolExecutor(max_workers=n_dev, thread_name_prefix="cyclerail-device")
+        self.n_workers = n_workers
+        self.devices = jax.local_devices()[:max(1, n_dev)]
+        self.pool = ThreadPoolExecutor(max_workers=n_workers, thread_name_prefix="cyclerail-batch")
 
     def _parts(self, params, ops) -> list:
-        # points dealt round-robin (i, i + n_dev, ...): a table sorted by speed would otherwise
-        # put all the slow, starved low-speed points on one device
-        n_dev = len(self.devices)
-        return [jax.device_put((params, jax.tree.map(lambda a: a[i::n_dev], ops)), d)
-                for i, d in enumerate(self.devices)]
+        # points dealt round-robin (i, i + n_workers, ...): a table sorted by speed would otherwise
+        # put all the slow, starved low-speed points into one part
+        n, devs = self.n_workers, self.devices
+        return [jax.device_put((params, jax.tree.map(lambda a: a[i::n], ops)), devs[i % len(devs)])
+                for i in range(n)]
 
     def _run(self, fns, params, ops):
         parts = self._parts(params, ops)
@@ -466,26 +494,32 @@ class _ThreadPerDevice:
         return jax.tree.map(merge, *outs)
 
     def __call__(self, params, ops):
-        return self._run([self.fn] * len(self.devices), params, ops)
+        return self._run([self.fn] * self.n_workers, params, ops)
 
     def lower(self, params, ops):
-        """Ahead-of-time, as ``jax.jit(...).lower(...).compile()``: one executable per device."""
-        lowered = [self.fn.lower(*a) for a in self._parts(params, ops)]
+        """Ahead-of-time, as ``jax.jit(...).lower(...).compile()``: one executable per device used."""
+        parts = self._parts(params, ops)
+        per_dev = {}
+        for i, a in enumerate(parts):
+            per_dev.setdefault(i % len(self.devices), (i, a))
+        lowered = {d: self.fn.lower(*a) for d, (_, a) in per_dev.items()}
         owner = self
 
         class _Lowered:
             def compile(self):
-                exes = [low.compile() for low in lowered]
-                return lambda p, o: owner._run(exes, p, o)
+                exes = {d: low.compile() for d, low in lowered.items()}
+                fns = [exes[i % len(owner.devices)] for i in range(owner.n_workers)]
+                return lambda p, o: owner._run(fns, p, o)
 
         return _Lowered()
 
 
 @functools.lru_cache(maxsize=32)
 def _compiled_batch(revolutions: int, n_save: int, fixed_rail: bool, opts: SolverOptions, n_dev: int,
-                    mode: str = "vmap"):
-    """The batch program: ``vmap`` sharded over the devices (``shard_map``), or ``lax.map`` run
-    per device from one thread each (:class:`_ThreadPerDevice`)."""
+                    mode: str = "vmap", workers: int = 1):
+    """The batch program: ``vmap`` or ``lax.map`` over the points; with ``workers > 1`` run in that
+    many parts from one thread each (:class:`_Threaded`, parts spread over ``n_dev`` host
+    devices); ``vmap`` on several devices without threads: ``shard_map`` (accelerators)."""
     f = functools.partial(_solve_one, revolutions=revolutions, n_save=n_save, fixed_rail=fixed_rail, opts=opts)
     if mode == "vmap":
         g = jax.vmap(f, in_axes=(None, 0))
@@ -494,22 +528,26 @@ def _compiled_batch(revolutions: int, n_save: int, fixed_rail: bool, opts: Solve
             return jax.lax.map(lambda op: f(params, op), ops)
     else:
         raise ValueError(f"batch mode must be 'vmap' or 'map', got {mode!r}")
+    if workers > 1:
+        return _Threaded(g, workers, n_dev)
     if n_dev == 1:
         return jax.jit(g)
-    return _ThreadPerDevice(g, n_dev) if mode == "map" else _sharded(g, n_dev)
+    return _sharded(g, n_dev)
 
 
 def simulate_batch(params, ops, revolutions: int = 6, warmup_revolutions: int = 2, save_step_deg: float = 0.5,
                    fixed_rail: bool = False, options: SolverOptions = SolverOptions(),
-                   chunk_size: int | None = None, progress=None, batch_mode: str | None = None) -> CycleResult:
+                   chunk_size: int | None = None, progress=None, batch_mode: str | None = None,
+                   workers: int | None = None) -> CycleResult:
     """Simulate a batch of operating points (leading axis of ``ops``) in vmapped, jit-compiled calls.
 
     The batch is cut into chunks of ``chunk_size`` points (default: all at once, or about ten
     chunks when a ``progress(done, total)`` callback is given); every chunk has the same padded
-    size, so one compilation serves the whole table. With several host devices (e.g.
-    ``XLA_FLAGS=--xla_force_host_platform_device_count=2``, which the ``cyclerail`` command sets)
-    each chunk is split over them — the devices give the cores ("map": one thread per device,
-    1.89× on 2 cores; "vmap": ``shard_map``).
+    size, so one compilation serves the whole table. On CPU each chunk is dealt into ``workers``
+    parts (default :func:`default_workers`: one per core), each run from its own thread
+    (:class:`_Threaded`: 1.90× on 2 cores); with several host devices
+    (``CYCLERAIL_HOST_DEVICES=N``) the parts are spread over them. On an accelerator the default
+    is one part; several accelerators take a ``vmap`` batch by ``shard_map``.
 
     ``batch_mode``: ``"vmap"`` vectorizes the points (what pays on a GPU); ``"map"`` runs them one
     after another inside the compiled program (``lax.map``), which on CPU is faster here (each
@@ -521,11 +559,20 @@ def simulate_batch(params, ops, revolutions: int = 6, warmup_revolutions: int = 
     p, name = _as_params(params)
     n = ops.batch_shape[0]
     n_dev = max(1, min(jax.local_device_count(), n))
+    if workers is None:
+        workers = max(default_workers(), n_dev if jax.default_backend() == "cpu" else 1)
+    if not isinstance(workers, int) or workers < 1:
+        from cyclerail.parameters import ParameterError
+
+        raise ParameterError(f"workers: an integer >= 1, got {workers!r}")
+    workers = min(workers, n)
     if chunk_size is None:
-        chunk_size = n if progress is None else max(n_dev, -(-n // 10))
-    chunk = -(-max(1, min(chunk_size, n)) // n_dev) * n_dev  # multiple of the device count
+        chunk_size = n if progress is None else max(workers, -(-n // 10))
+    step = max(workers, n_dev)
+    chunk = -(-max(1, min(chunk_size, n)) // step) * step  # multiple of the worker (device) count
     n_save = int(round(revolutions * 360 / save_step_deg)) + 1
-    fn = _compiled_batch(revolutions, n_save, bool(fixed_rail), options, n_dev, batch_mode or default_batch_mode())
+    fn = _compiled_batch(revolutions, n_save, bool(fixed_rail), options, n_dev, batch_mode or default_batch_mode(),
+                         workers)
     parts = []
     for start in range(0, n, chunk):
         idx = np.minimum(np.arange(start, start + chunk), n - 1)  # pad with the last point

@@ -273,11 +273,12 @@ def effective_area_from_current(
     q = jnp.ravel(current)
     c0, c1 = ct[0], ct[-1]
     qc = jnp.clip(q, c0, c1)
-    a = interpax.interp1d(qc, ct, at, method=method)
+    # the knot derivatives once (they depend on the table only); the spline's end slopes ARE
+    # the first and last of them (cubic Hermite), so the extrapolation needs no second spline call
+    fx = interpax.approx_df(ct, at, method, axis=0)
+    a = interpax.interp1d(qc, ct, at, method=method, fx=fx)
     if extrapolation == "linear":
-        ends = jnp.stack([c0, c1])
-        s0, s1 = interpax.interp1d(ends, ct, at, method=method, derivative=1)
-        slope = jnp.where(q < c0, s0, s1)
+        slope = jnp.where(q < c0, fx[0], fx[-1])
         a = a + slope * (q - qc)  # q − qc is exactly 0 inside the table
     if floor_width is None:
         floor_width = 1e-3 * at[0]

@@ -1,4 +1,5 @@
-"""Test configuration: float64 physics, two host devices, the `slow` lane (see pyproject).
+"""Test configuration: float64 physics, the `slow` lane (see pyproject); the package's default of one
+host device (the several-device path runs in a subprocess, tests/test_cycle_batch.py).
 
 JAX's strict dtype promotion (``jax_numpy_dtype_promotion='strict'``) is *not* enabled: it fights
 the libraries — interpax's spline evaluation (used by the IMV curve and the tabulated cam law)
@@ -10,9 +11,6 @@ import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 os.environ.setdefault("CYCLERAIL_NB_SMALL", "1")  # notebooks run on reduced sizes in the suite
-# two host devices, as the cyclerail command uses on this 2-core class of machine: exercises sharding
-if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
 
 import jax  # noqa: E402
 

@@ -95,3 +95,57 @@ def test_failed_solve_names_the_operating_point(ps):
     with pytest.raises(cr.SimulationError, match="1234 rpm"):
         cr.simulate(ps, op, revolutions=2, warmup_revolutions=0, fixed_rail=True,
                     options=cr.SolverOptions(max_steps_per_revolution=50))
+
+
+_THREAD_KW = dict(revolutions=2, warmup_revolutions=0, save_step_deg=10.0, fixed_rail=True, batch_mode="map")
+_THREAD_PTS = [(1500, 50, 1.0), (1900, 80, 2.0)]
+
+_SUBPROCESS = """
+import json, sys
+import cyclerail as cr, jax
+assert jax.local_device_count() == 2, jax.local_device_count()
+ps = cr.load_params("xpi_default")
+pts = [cr.operating_point(speed_rpm=s, imv_area_percent=a, injection_time_ms=et, rail_pressure_bar=1500)
+       for s, a, et in json.loads(sys.argv[1])]
+res = cr.simulate_batch(ps, cr.stack(pts), **json.loads(sys.argv[2]))
+print("MEANS", json.dumps([float(v) for v in res.means["hpp_delivered"]]))
+"""
+
+
+@pytest.fixture(scope="module")
+def thread_reference(ps):
+    """Each point alone through the one-thread batch path: the program every part runs."""
+    pts = [cr.operating_point(speed_rpm=s, imv_area_percent=a, injection_time_ms=et, rail_pressure_bar=1500)
+           for s, a, et in _THREAD_PTS]
+    alone = [cr.simulate_batch(ps, cr.stack([p]), workers=1, **_THREAD_KW) for p in pts]
+    return cr.stack(pts), alone
+
+
+def test_threaded_batch_is_bitwise_the_one_thread_program(ps, thread_reference):
+    """Two points, two threads on one device (the CPU default, simulation._Threaded): each thread
+    runs the 1-point program, so every point equals its run alone bit for bit. (A 2-point program
+    rounds differently: 2.7e-7 relative in the delivered flow here, see the test above.)"""
+    ops, alone = thread_reference
+    two = cr.simulate_batch(ps, ops, workers=2, **_THREAD_KW)
+    for i, one in enumerate(alone):
+        assert two.means["hpp_delivered"][i] == one.means["hpp_delivered"][0], i
+        np.testing.assert_array_equal(two.traces["p_chamber"][i], one.traces["p_chamber"][0])
+
+
+def test_batch_over_two_host_devices_in_a_subprocess(thread_reference):
+    """CYCLERAIL_HOST_DEVICES=2 (opt-in): the parts run on two host devices, same answers."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    _, alone = thread_reference
+    env = {**os.environ, "CYCLERAIL_HOST_DEVICES": "2"}
+    env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split()
+                                if "xla_force_host_platform_device_count" not in f)
+    kw = {k: v for k, v in _THREAD_KW.items()}
+    p = subprocess.run([sys.executable, "-c", _SUBPROCESS, json.dumps(_THREAD_PTS), json.dumps(kw)],
+                       capture_output=True, text=True, env=env, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    got = json.loads([ln for ln in p.stdout.splitlines() if ln.startswith("MEANS")][-1].split(" ", 1)[1])
+    np.testing.assert_allclose(got, [float(a.means["hpp_delivered"][0]) for a in alone], rtol=1e-12)
