@@ -470,7 +470,7 @@ class _Threaded:
     def __init__(self, g, n_workers: int, n_dev: int = 1):
         from concurrent.futures import ThreadPoolExecutor
 
-        self.fn = jax.jit(g)
+        self.fn = g if hasattr(g, "lower") else jax.jit(g)  # a jitted g keeps its compilation cache
         self.n_workers = n_workers
         self.devices = jax.local_devices()[:max(1, n_dev)]
         self.pool = ThreadPoolExecutor(max_workers=n_workers, thread_name_prefix="cyclerail-batch")
@@ -479,8 +479,10 @@ class _Threaded:
         # points dealt round-robin (i, i + n_workers, ...): a table sorted by speed would otherwise
         # put all the slow, starved low-speed points into one part
         n, devs = self.n_workers, self.devices
-        return [jax.device_put((params, jax.tree.map(lambda a: a[i::n], ops)), devs[i % len(devs)])
-                for i in range(n)]
+        parts = [(params, jax.tree.map(lambda a: a[i::n], ops)) for i in range(n)]
+        if len(devs) == 1:  # left uncommitted: the same compiled program as a call without threads
+            return parts
+        return [jax.device_put(a, devs[i % len(devs)]) for i, a in enumerate(parts)]
 
     def _run(self, fns, params, ops):
         parts = self._parts(params, ops)
@@ -529,7 +531,9 @@ def _compiled_batch(revolutions: int, n_save: int, fixed_rail: bool, opts: Solve
     else:
         raise ValueError(f"batch mode must be 'vmap' or 'map', got {mode!r}")
     if workers > 1:
-        return _Threaded(g, workers, n_dev)
+        # on one device the parts run the 1-thread program itself: one compilation serves both
+        return _Threaded(_compiled_batch(revolutions, n_save, fixed_rail, opts, 1, mode, 1) if n_dev == 1 else g,
+                         workers, n_dev)
     if n_dev == 1:
         return jax.jit(g)
     return _sharded(g, n_dev)

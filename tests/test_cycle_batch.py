@@ -126,12 +126,17 @@ def test_threaded_batch_is_bitwise_the_one_thread_program(ps, thread_reference):
     runs the 1-point program, so every point equals its run alone bit for bit. (A 2-point program
     rounds differently: 2.7e-7 relative in the delivered flow here, see the test above.)"""
     ops, alone = thread_reference
+    fn1 = sim._compiled_batch(2, 73, True, cr.SolverOptions(), 1, "map", 1)  # the 2-rev, 10° program
+    n_compiled = fn1._cache_size()
+    assert n_compiled >= 1  # (the fixture compiled it)
     two = cr.simulate_batch(ps, ops, workers=2, **_THREAD_KW)
+    assert fn1._cache_size() == n_compiled  # the threads ran the 1-thread program: no new compilation
     for i, one in enumerate(alone):
         assert two.means["hpp_delivered"][i] == one.means["hpp_delivered"][0], i
         np.testing.assert_array_equal(two.traces["p_chamber"][i], one.traces["p_chamber"][0])
 
 
+@pytest.mark.slow  # ~50 s (a fresh process compiles for each device); the default is one device
 def test_batch_over_two_host_devices_in_a_subprocess(thread_reference):
     """CYCLERAIL_HOST_DEVICES=2 (opt-in): the parts run on two host devices, same answers."""
     import json
