@@ -5,7 +5,8 @@
   ``meanvalue.initial_state``; ``cyclerail.meanvalue.simulate_mean_value`` as a user calls it
   (11 saved times: the figure is the solve, not the trace post-processing);
 * the 41-point batch (:func:`benchmarks.cycle_speed.batch_points`, rail fixed at each row's
-  pressure), 0.5 s each, ``simulate_mean_value_batch`` (one ``vmap``-ed program, one device);
+  pressure), 0.5 s each, ``simulate_mean_value_batch`` as a user calls it (one ``vmap``-ed part
+  per core, each from its own thread, one device);
 * full mode also: the differentiable core :func:`cyclerail.meanvalue.solve` ``vmap``-ed over the
   batch, jit-compiled, by one thread and by one thread per core (the batch dealt into one part per
   thread, ``simulation._Threaded``, composed here: the public batch function runs one ``vmap``),
@@ -75,14 +76,19 @@ def case_batch(ctx) -> list[dict]:
     npts = len(rows)
     sim_total = DURATION_S * npts
     out = []
-    label = f"mean-value model, {npts}-point batch, simulate_mean_value_batch (vmap, 1 device), {DURATION_S:g} s each"
+    from cyclerail.simulation import default_workers
+
+    w_user = min(default_workers(), npts)
+    label = (f"mean-value model, {npts}-point batch, simulate_mean_value_batch (vmap, {w_user} thread(s)), "
+             f"{DURATION_S:g} s each")
     ctx.progress(f"  {label}")
     try:
         m = measure(lambda: mv.simulate_mean_value_batch(ctx.params, ops, duration_s=DURATION_S, fixed_rail=True,
                                                          n_save=N_SAVE), ctx.batch_repeats)
         res = m.pop("out")
         acc, rej = _steps(res.stats)
-        out.append(_mv_row("mv_batch", label, m, sim_total, acc, rej, points=npts, workers=1, batch_mode="vmap"))
+        out.append(_mv_row("mv_batch", label, m, sim_total, acc, rej, points=npts, workers=w_user,
+                           batch_mode="vmap"))
     except Exception as exc:
         out.append(failed("mv_batch", 3, label, exc))
     if ctx.quick:

@@ -889,6 +889,15 @@ def _compiled(n_save: int, opts: MeanValueOptions, batched: bool):
     return jax.jit(f)
 
 
+@functools.lru_cache(maxsize=8)
+def _threaded(n_save: int, opts: MeanValueOptions, workers: int):
+    """The batched solve run in ``workers`` parts from one thread each (``simulation._Threaded``)."""
+    from cyclerail.simulation import _Threaded
+
+    f = jax.vmap(functools.partial(_solve_one, n_save=n_save, opts=opts), in_axes=(None, 0, None, 0, 0))
+    return _Threaded(lambda shared, b: f(shared[0], b[0], shared[1], b[1], b[2]), workers)
+
+
 def _bucket_rows(n: int) -> int:
     """Padded row count (compilations are shared between schedules of the same bucket)."""
     return max(8, 1 << (max(n, 2) - 1).bit_length())
@@ -1186,8 +1195,14 @@ def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *
                               options: MeanValueOptions = MeanValueOptions(),
                               linear_leakage: LinearLeakage | None = None, rail_pressure_bar=None,
                               n_save: int | None = None, save_dt_s: float | None = None,
-                              averaging_start_s: float | None = None, leakage=None) -> MeanValueResult:
+                              averaging_start_s: float | None = None, leakage=None,
+                              workers: int | None = None) -> MeanValueResult:
     """A batch of runs in one ``vmap``-ed, jit-compiled solve (leading axis of ``inputs``).
+
+    On CPU the batch is dealt into ``workers`` parts (default
+    :func:`cyclerail.simulation.default_workers`: one per core), each a ``vmap`` run from its own
+    thread (:class:`cyclerail.simulation._Threaded`; 41 points × 0.5 s, core solve: 1.67× on 2
+    cores, 2026-12-12).
 
     ``inputs``: a batched OperatingPoint (``operating.stack`` / ``read_points_csv``; each held for
     ``duration_s``) or a batched InputSchedule (``inputs.stack_schedules``: same number of rows).
@@ -1213,7 +1228,19 @@ def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *
     if len(leak) != nb or len(fixed) != nb or any(k not in _LEAKAGE_RECORD for k in leak):
         raise ParameterError(f"leakage / fixed_rail: one value per point ({nb}); leakage in {sorted(_LEAKAGE_RECORD)}")
     sw = _switches(sched, fixed, [k == "linear" for k in leak], batch=nb)
-    ys, code, nacc, nrej = fn(p, _pad(sched, _bucket_rows(sched.n_rows)), lin, rail0, sw)
+    from cyclerail.simulation import default_workers
+
+    workers = min(default_workers() if workers is None else int(workers), nb)
+    if workers < 1:
+        raise ParameterError(f"workers: an integer >= 1, got {workers!r}")
+    batched = (_pad(sched, _bucket_rows(sched.n_rows)), rail0, sw)
+    if workers == 1:
+        ys, code, nacc, nrej = fn(p, batched[0], lin, batched[1], batched[2])
+    else:  # pad to a multiple of the thread count with the last point, run, drop the padding
+        idx = np.minimum(np.arange(-(-nb // workers) * workers), nb - 1)
+        parts = jax.tree.map(lambda a: a[idx], batched)
+        out = _threaded(ns, _compile_key(options), workers)((p, lin), parts)
+        ys, code, nacc, nrej = jax.tree.map(lambda a: a[:nb], out)
     points = [(_describe_op(sched, i) if sched.n_rows == 2 else sched.describe(i)) for i in range(nb)]
     _check(code, points, ys)
     res = _build(ys, code, nacc, nrej, sched, name, fixed if np.ndim(fixed_rail) else bool(fixed_rail), options, lin,
