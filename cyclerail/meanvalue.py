@@ -573,7 +573,7 @@ def mean_plunger_leakage(params, speed, T0, p_hp, p_in, m_stroke, rho_lp, mu_lp,
     phi = jnp.concatenate([phi_r, phi_f])
     w = jnp.concatenate([w_r, w_f])
     pc, rho_c, T_c, mu_c = take(p_props), take(rho_all), take(T_all), take(mu_all)
-    x = 0.5 * h * (1.0 + jnp.cos(phi))
+    x = jnp.concatenate([x_r, 0.5 * h * (1.0 + jnp.cos(phi_f))])
     v_up = -0.5 * h * jnp.sin(phi) * omega_lobe
     m = leakage.plunger_leakage(
         pc, env.cambox_pressure, -v_up, x, 0.5 * (rho_c + rho_lp), 0.5 * (mu_c + mu_lp), hp.plunger_diameter,
@@ -1228,19 +1228,14 @@ def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *
     if len(leak) != nb or len(fixed) != nb or any(k not in _LEAKAGE_RECORD for k in leak):
         raise ParameterError(f"leakage / fixed_rail: one value per point ({nb}); leakage in {sorted(_LEAKAGE_RECORD)}")
     sw = _switches(sched, fixed, [k == "linear" for k in leak], batch=nb)
-    from cyclerail.simulation import default_workers
+    from cyclerail.simulation import resolve_workers
 
-    workers = min(default_workers() if workers is None else int(workers), nb)
-    if workers < 1:
-        raise ParameterError(f"workers: an integer >= 1, got {workers!r}")
+    workers = resolve_workers(workers, nb)
     batched = (_pad(sched, _bucket_rows(sched.n_rows)), rail0, sw)
     if workers == 1:
         ys, code, nacc, nrej = fn(p, batched[0], lin, batched[1], batched[2])
-    else:  # pad to a multiple of the thread count with the last point, run, drop the padding
-        idx = np.minimum(np.arange(-(-nb // workers) * workers), nb - 1)
-        parts = jax.tree.map(lambda a: a[idx], batched)
-        out = _threaded(ns, _compile_key(options), workers)((p, lin), parts)
-        ys, code, nacc, nrej = jax.tree.map(lambda a: a[:nb], out)
+    else:
+        ys, code, nacc, nrej = _threaded(ns, _compile_key(options), workers)((p, lin), batched)
     points = [(_describe_op(sched, i) if sched.n_rows == 2 else sched.describe(i)) for i in range(nb)]
     _check(code, points, ys)
     res = _build(ys, code, nacc, nrej, sched, name, fixed if np.ndim(fixed_rail) else bool(fixed_rail), options, lin,

@@ -450,10 +450,23 @@ def default_workers() -> int:
     return max(1, min(n, 8))
 
 
+def resolve_workers(workers, n_points: int, n_dev: int = 1) -> int:
+    """Thread count of a batch of ``n_points``: ``workers`` (checked) or the default (one per core,
+    :func:`default_workers`, at least one per host device on CPU), at most one per point."""
+    if workers is None:
+        workers = max(default_workers(), n_dev if jax.default_backend() == "cpu" else 1)
+    if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
+        from cyclerail.parameters import ParameterError
+
+        raise ParameterError(f"workers: an integer >= 1, got {workers!r}")
+    return min(workers, n_points)
+
+
 class _Threaded:
-    """A batch function run in ``n_workers`` parts, each from its own thread: the batch is dealt
-    round-robin into the parts (the caller pads it to a multiple), part ``i`` runs on host device
-    ``i mod n_devices``.
+    """A batch function run in ``n_workers`` parts, each from its own thread: the batch is padded
+    with its last point to a multiple of ``n_workers`` (equal parts: one compiled shape), dealt
+    round-robin into the parts, and the padding dropped from the result; part ``i`` runs on host
+    device ``i mod n_devices``.
 
     Why threads, and why on ONE device by default (measured 2026-12-12, 2-core Xeon): JAX releases
     the GIL while a compiled program runs, so two threads calling the same executable run on both
@@ -479,19 +492,22 @@ class _Threaded:
         # points dealt round-robin (i, i + n_workers, ...): a table sorted by speed would otherwise
         # put all the slow, starved low-speed points into one part
         n, devs = self.n_workers, self.devices
-        parts = [(params, jax.tree.map(lambda a: a[i::n], ops)) for i in range(n)]
+        m = jax.tree.leaves(ops)[0].shape[0]
+        idx = np.minimum(np.arange(-(-m // n) * n), m - 1)  # padded with the last point
+        parts = [(params, jax.tree.map(lambda a: a[idx[i::n]], ops)) for i in range(n)]
         if len(devs) == 1:  # left uncommitted: the same compiled program as a call without threads
             return parts
         return [jax.device_put(a, devs[i % len(devs)]) for i, a in enumerate(parts)]
 
     def _run(self, fns, params, ops):
         parts = self._parts(params, ops)
+        m = jax.tree.leaves(ops)[0].shape[0]
         futs = [self.pool.submit(lambda f=f, a=a: jax.block_until_ready(f(*a))) for f, a in zip(fns, parts)]
         outs = [f.result() for f in futs]
 
-        def merge(*xs):  # undo the round-robin deal
+        def merge(*xs):  # undo the round-robin deal and the padding
             xs = [np.asarray(x) for x in xs]
-            return np.stack(xs, axis=1).reshape((-1,) + xs[0].shape[1:])
+            return np.stack(xs, axis=1).reshape((-1,) + xs[0].shape[1:])[:m]
 
         return jax.tree.map(merge, *outs)
 
@@ -500,11 +516,8 @@ class _Threaded:
 
     def lower(self, params, ops):
         """Ahead-of-time, as ``jax.jit(...).lower(...).compile()``: one executable per device used."""
-        parts = self._parts(params, ops)
-        per_dev = {}
-        for i, a in enumerate(parts):
-            per_dev.setdefault(i % len(self.devices), (i, a))
-        lowered = {d: self.fn.lower(*a) for d, (_, a) in per_dev.items()}
+        parts = self._parts(params, ops)  # part d (d < number of devices) is the one on device d
+        lowered = {d: self.fn.lower(*parts[d]) for d in range(min(len(self.devices), self.n_workers))}
         owner = self
 
         class _Lowered:
@@ -563,13 +576,7 @@ def simulate_batch(params, ops, revolutions: int = 6, warmup_revolutions: int = 
     p, name = _as_params(params)
     n = ops.batch_shape[0]
     n_dev = max(1, min(jax.local_device_count(), n))
-    if workers is None:
-        workers = max(default_workers(), n_dev if jax.default_backend() == "cpu" else 1)
-    if not isinstance(workers, int) or workers < 1:
-        from cyclerail.parameters import ParameterError
-
-        raise ParameterError(f"workers: an integer >= 1, got {workers!r}")
-    workers = min(workers, n)
+    workers = resolve_workers(workers, n, n_dev)
     if chunk_size is None:
         chunk_size = n if progress is None else max(workers, -(-n // 10))
     step = max(workers, n_dev)

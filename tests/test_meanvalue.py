@@ -69,15 +69,18 @@ def batch():
 
 
 def test_batch_by_threads_equals_one_thread():
-    """The batch dealt into 2 parts, one thread each (the CPU default on 2 cores), = one vmap."""
-    sched = inputs.stack_schedules([SCHEDS[k] for k in ORDER])
-    kw = dict(fixed_rail=[FIXED[k] for k in ORDER], leakage=[LEAK[k] for k in ORDER], linear_leakage=LIN,
+    """The batch dealt into 2 parts, one thread each (the CPU default on 2 cores), = one vmap. Three
+    points: the parts are padded to equal size inside ``simulation._Threaded``."""
+    order = ("geo", "icv", "tv")  # fixed and free rail, both leakage laws
+    sched = inputs.stack_schedules([SCHEDS[k] for k in order])
+    kw = dict(fixed_rail=[FIXED[k] for k in order], leakage=[LEAK[k] for k in order], linear_leakage=LIN,
               n_save=N_SAVE)
     one = mv.simulate_mean_value_batch(PS, sched, workers=1, **kw)
     two = mv.simulate_mean_value_batch(PS, sched, workers=2, **kw)
     for k in ("hpp_inlet", "hpp_delivered", "hpp_leakage", "injected", "imv"):
         np.testing.assert_allclose(two.means[k], one.means[k], rtol=1e-9, err_msg=k)
     np.testing.assert_allclose(two.traces["p_rail"], one.traces["p_rail"], rtol=1e-9)
+    assert two.means["hpp_delivered"].shape == (3,)
 
 
 def _pt(batch, key):
