@@ -128,10 +128,56 @@ def case_batch(ctx) -> list[dict]:
     return out
 
 
+# one sequential drive-cycle run in a fresh process whose XLA CPU client has a one-thread pool
+# (cyclerail.runtime.serial_cpu_runtime), as `cyclerail simulate --model mean-value --inputs` runs it
+_SERIAL_SNIPPET = r"""
+import json, statistics, sys, time
+import numpy as np
+import cyclerail as cr
+serial = cr.runtime.serial_cpu_runtime()
+from cyclerail import meanvalue as mv
+from cyclerail.inputs import DRIVE_CYCLE_20MIN
+ps = cr.load_params(sys.argv[1])
+run = lambda: mv.simulate_mean_value(ps, DRIVE_CYCLE_20MIN, n_save=int(sys.argv[3]))
+t = time.perf_counter(); res = run(); first = time.perf_counter() - t
+times = []
+for _ in range(int(sys.argv[2])):
+    t = time.perf_counter(); res = run(); times.append(time.perf_counter() - t)
+print("SERIAL_JSON " + json.dumps(dict(serial=serial, first_s=first, times_s=times, wall_s=statistics.median(times),
+      accepted=int(np.sum(res.stats["accepted_steps"])), rejected=int(np.sum(res.stats["rejected_steps"])),
+      sim_s=float(res.time_s[-1] - res.time_s[0]))))
+"""
+
+
+def _drive_cycle_serial(ctx) -> dict:
+    import json
+    import subprocess
+    import sys
+
+    label = ("mean-value model, 20-minute drive cycle, physical leakage, fresh process with a one-thread XLA pool "
+             "(cyclerail.runtime.serial_cpu_runtime, as the CLI runs one sequential run)")
+    ctx.progress(f"  {label}")
+    p = subprocess.run([sys.executable, "-c", _SERIAL_SNIPPET, ctx.params.name, str(ctx.repeats), str(N_SAVE)],
+                       capture_output=True, text=True, timeout=1800)
+    line = [ln for ln in p.stdout.splitlines() if ln.startswith("SERIAL_JSON ")]
+    if p.returncode != 0 or not line:
+        return row("mv_drive_cycle_serial", 3, label, status=f"failed: exit {p.returncode}: {p.stderr.strip()[-300:]}")
+    d = json.loads(line[-1].split(" ", 1)[1])
+    if not d["serial"]:
+        return unavailable("mv_drive_cycle_serial", 3, label, "serial_cpu_runtime() made no change here "
+                           "(one usable core, or not Linux)")
+    m = {"first_s": d["first_s"], "wall_s": d["wall_s"], "times_s": d["times_s"], "repeats": len(d["times_s"]),
+         "compile_s": max(d["first_s"] - d["wall_s"], 0.0)}
+    return _mv_row("mv_drive_cycle_serial", label, m, d["sim_s"], d["accepted"], d["rejected"], points=1,
+                   leakage="physical", xla_pool="one thread")
+
+
 def case_drive_cycle(ctx) -> list[dict]:
     """The shipped 20-minute drive cycle, free rail, with each leakage law of the mean-value model:
     the physical cycle-average (default, a Gauss quadrature in every right-hand side) and the
-    thesis's linear fit (2.42) (the law of the shipped mean-value calibration)."""
+    thesis's linear fit (2.42) (the law of the shipped mean-value calibration); then the physical
+    one again in a fresh process with a one-thread XLA pool (:mod:`cyclerail.runtime`: how the CLI
+    runs a single sequential run; this process keeps the default pool for the batches)."""
     from cyclerail import meanvalue as mv
     from cyclerail.inputs import DRIVE_CYCLE_20MIN
 
@@ -151,4 +197,5 @@ def case_drive_cycle(ctx) -> list[dict]:
         acc, rej = _steps(res.stats)
         sim_s = float(res.time_s[-1] - res.time_s[0])
         out.append(_mv_row(cid, label, m, sim_s, acc, rej, points=1, leakage=leak))
+    out.append(_drive_cycle_serial(ctx))
     return out

@@ -63,6 +63,8 @@ GOALS = [
     ("mean_value", "mean-value model, 1 point: wall s per simulated s", "mv_single", "wall_per_sim_s", "<=", 1e-3),
     ("mean_value_batch", "mean-value model, 41-point batch: wall s per op-point-s (best)", "mv_batch_best",
      "wall_per_sim_s", "<=", 1e-3),
+    ("mean_value_drive", "mean-value model, 20-minute drive cycle, one sequential run (one-thread XLA pool, as the "
+     "CLI): wall s per simulated s", "mv_drive_cycle_serial", "wall_per_sim_s", "<=", 1e-3),
     ("compile_cold", "cycle model compile, cold: s", "compile_cold", "compile_s", "<=", 30.0),
     ("compile_warm", "cycle model compile, warm persistent cache: s", "compile_warm", "compile_s", "<=", 3.0),
 ]
@@ -297,7 +299,10 @@ def notes(result) -> list[str]:
                 if "mv_drive_cycle" in b else "") + (
                 f" ({b['mv_drive_cycle_linear']['wall_per_sim_s']:.3g} s/s with the linear leakage (2.42): the "
                 f"physical law's Gauss quadrature is most of a right-hand side)"
-                if "mv_drive_cycle_linear" in b else "") + ".")
+                if "mv_drive_cycle_linear" in b else "") + (
+                f", and at {b['mv_drive_cycle_serial']['wall_per_sim_s']:.3g} s/s in a process with a one-thread "
+                f"XLA pool (cyclerail.runtime)" if b.get("mv_drive_cycle_serial", {}).get("status") == "ok" else "")
+            + ".")
     w = b.get("compile_warm")
     if w and g["compile_warm"]["met"] is False:
         cold = b.get("compile_cold", {}).get("compile_s")

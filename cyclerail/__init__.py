@@ -5,7 +5,9 @@ of operating points use the cores by threads on one host device (``simulation._T
 ``CYCLERAIL_WORKERS`` sets the number). ``CYCLERAIL_HOST_DEVICES=N`` (read only if JAX has not
 been imported yet) asks XLA for N host devices instead; a batch is then spread over them. It is
 not the default: graph-mode programs such as the mean-value model run up to 2× slower in a
-process with several host devices (measured, see ``simulation._Threaded``).
+process with several host devices (measured, see ``simulation._Threaded``). Importing runs no
+JAX computation, so :func:`cyclerail.runtime.serial_cpu_runtime` (a one-thread XLA pool for long
+sequential runs, ~1.4× faster mean-value drive cycles) can still be called after it.
 """
 
 import os
@@ -25,8 +27,9 @@ __version__ = "0.1.0"
 from cyclerail.operating import OperatingPoint, operating_point, read_points_csv, stack  # noqa: E402
 from cyclerail.parameters import ParameterError, ParameterSet, load as load_params  # noqa: E402
 from cyclerail.simulation import CycleResult, SimulationError, SolverOptions, simulate, simulate_batch  # noqa: E402
+from cyclerail import runtime  # noqa: E402
 
 __all__ = [
     "OperatingPoint", "operating_point", "read_points_csv", "stack", "ParameterError", "ParameterSet",
-    "load_params", "CycleResult", "SimulationError", "SolverOptions", "simulate", "simulate_batch",
+    "load_params", "CycleResult", "SimulationError", "SolverOptions", "simulate", "simulate_batch", "runtime",
 ]

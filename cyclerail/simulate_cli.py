@@ -132,10 +132,13 @@ def cmd_simulate(a) -> int:
 
 
 def _simulate(a) -> int:
-    from cyclerail import operating, parameters
+    from cyclerail import operating, parameters, runtime
     from cyclerail.cli import _parse_sets
     from cyclerail.simulation import SolverOptions, simulate, simulate_batch
 
+    # one sequential mean-value run: XLA's CPU client with a one-thread pool, before the first
+    # computation (cyclerail.runtime: ~1.4x faster long runs; batches keep the default)
+    serial = a.model == "mean-value" and not a.points and runtime.serial_cpu_runtime()
     ps = parameters.load(a.params, overrides=_parse_sets(a.set) or None)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -143,7 +146,7 @@ def _simulate(a) -> int:
     fixed = not a.free_rail
     record = {"parameters": ps.name, "overrides": _parse_sets(a.set), "versions": _versions(),
               "fixed_rail": fixed, "revolutions": a.revolutions, "warmup_revolutions": a.warmup_revolutions,
-              "solver": opts.__dict__}
+              "solver": opts.__dict__, "xla_cpu_pool": "one thread" if serial else "default"}
     t0 = time.perf_counter()
     if a.model == "mean-value":
         from cyclerail import meanvalue as mv

@@ -433,7 +433,9 @@ def default_batch_mode() -> str:
 def default_workers() -> int:
     """Threads a batch is spread over: on CPU one per core this process may run on
     (``os.sched_getaffinity``, so ``taskset`` is respected), at most 8; ``CYCLERAIL_WORKERS``
-    overrides; 1 on an accelerator (a GPU takes the whole batch in one ``vmap``)."""
+    overrides; 1 on an accelerator (a GPU takes the whole batch in one ``vmap``) and in a process
+    whose CPU client has a one-thread pool (:func:`cyclerail.runtime.serial_cpu_runtime`: XLA runs
+    one program at a time there, so threads would only take turns)."""
     env = os.environ.get("CYCLERAIL_WORKERS")
     if env:
         from cyclerail.parameters import ParameterError
@@ -441,7 +443,9 @@ def default_workers() -> int:
         if not env.isdigit() or not 1 <= int(env) <= 64:
             raise ParameterError(f"CYCLERAIL_WORKERS: an integer in [1, 64], got {env!r}")
         return int(env)
-    if jax.default_backend() != "cpu":
+    from cyclerail import runtime
+
+    if jax.default_backend() != "cpu" or runtime.is_serial():
         return 1
     try:
         n = len(os.sched_getaffinity(0))

@@ -131,6 +131,13 @@ def cmd_calibrate(a) -> int:
     ok = summary["rail_pressure_bar"][0] <= 5 and summary["rail_pressure_bar"][1] <= 2 and \
         summary["total_injected_flow_g_s"][0] <= 3
     print("goals (training): rail max <= 5 %, median <= 2 %, injected max <= 3 %: " + ("met" if ok else "NOT met"))
+    from cyclerail.fitting import consistency
+
+    ib = consistency.injector_law_bound(data)
+    if ib["percent"] > 0:
+        print(f"data bound (fitting/consistency.py): a speed-independent injector law, non-decreasing in injection "
+              f"time and rail pressure (the mean-value model's, thesis (2.43)), misses the injected flow of case "
+              f"{ib['cases'][0]} or {ib['cases'][1]} by >= {ib['percent']:.2f} %")
     if cv is not None:
         cmax = float(np.max(np.abs(C.errors_table(cv["pred"], data)["rail_pressure_bar"]["rel_percent"])))
         print(f"goal (cross-validation): rail max <= 7 %: {'met' if cmax <= 7 else 'NOT met'} ({cmax:.2f} %)")

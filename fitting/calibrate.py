@@ -74,10 +74,12 @@ provenance (data file, date, model, final loss).
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import datetime
 import json
+import logging
 import math
 import sys
 import time
@@ -461,6 +463,22 @@ def _progress(step, total, loss, phase, t0, extra=""):
     sys.stdout.flush()
 
 
+@contextlib.contextmanager
+def _quiet_callback_log():
+    """JAX logs every exception raised in a host callback with its traceback before re-raising
+    it (logger ``jax._src.callback``). In the fit a diverged root find raises there by design
+    (equinox's checks, lineax's non-finite-input check) and the backtracking below handles it,
+    so those tracebacks — dozens per backtracked step — are kept off the terminal; the exception
+    itself still propagates."""
+    log = logging.getLogger("jax._src.callback")
+    old = log.level
+    log.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        log.setLevel(old)
+
+
 def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, weights=None,
               checkpoint: str | Path | None = None, checkpoint_every: int = 25, resume: bool = False,
               progress: bool = True, opts=None, cal: Calibration | None = None, fast_compile: bool = False,
@@ -517,14 +535,16 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
         fixed = jnp.ones((data.n,)) if ph == 0 else failed
         try:
             try:
-                (val, aux), g = jax.block_until_ready(vg(theta, data.ops, tg, sg, w, fixed))
+                with _quiet_callback_log():
+                    (val, aux), g = jax.block_until_ready(vg(theta, data.ops, tg, sg, w, fixed))
             except Exception:  # noqa: BLE001 - lineax refuses a non-finite Jacobian at a diverged root
                 if ph == 0:
                     raise
                 # a free-rail solve ended on a non-finite state and the implicit-gradient linear
                 # solve failed: take this step with every point's equation error (rail held)
                 fixed = jnp.ones((data.n,))
-                (val, aux), g = jax.block_until_ready(vg(theta, data.ops, tg, sg, w, fixed))
+                with _quiet_callback_log():
+                    (val, aux), g = jax.block_until_ready(vg(theta, data.ops, tg, sg, w, fixed))
         except Exception as exc:  # noqa: BLE001
             # the last update led to parameters where a root find diverged: go back to the
             # previous parameters and take the step again at half the size (backtracking)
@@ -561,7 +581,8 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
                                                                 "failed": np.asarray(failed).tolist()}))
         k += 1
     try:
-        (val, aux), _ = jax.block_until_ready(vg(theta, data.ops, tg, sg, w, jnp.zeros((data.n,))))
+        with _quiet_callback_log():
+            (val, aux), _ = jax.block_until_ready(vg(theta, data.ops, tg, sg, w, jnp.zeros((data.n,))))
         final = float(val)
         final_pen = float(aux.get("penalty", 0.0))
     except Exception:  # noqa: BLE001 (see above): report the last step's loss

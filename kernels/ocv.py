@@ -64,6 +64,8 @@ Further conventions
 
 from __future__ import annotations
 
+import math
+
 import jax.numpy as jnp
 import optimistix as optx
 
@@ -85,7 +87,7 @@ __all__ = [
 ]
 
 LIFT_WIDTH = 1e-7  # m
-_SQRT8 = 2.0 * jnp.sqrt(2.0)
+_SQRT8 = 2.0 * math.sqrt(2.0)
 _DOMAIN_MARGIN = 1e-6
 
 

@@ -17,3 +17,8 @@ import jax  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 import cyclerail  # noqa: E402,F401  (import also enables x64 for the package itself)
+
+# create the CPU client now, with XLA's default thread pool: importing cyclerail runs no JAX
+# computation, and a test that called `cyclerail simulate --model mean-value` in-process first
+# would otherwise give its whole pytest worker a one-thread pool (cyclerail.runtime)
+jax.devices()
