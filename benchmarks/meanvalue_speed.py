@@ -12,7 +12,10 @@
   thread, ``simulation._Threaded``, composed here: the public batch function runs one ``vmap``),
   ``block_until_ready``; and the
   20-minute drive cycle shipped with the package (free rail, time-varying inputs: the model's
-  purpose, where wall s per simulated s is not dominated by the start-up transient).
+  purpose, where wall s per simulated s is not dominated by the start-up transient), in this
+  process and once more in a fresh process with a one-thread XLA pool
+  (:func:`cyclerail.runtime.serial_cpu_runtime`, how ``cyclerail simulate --model mean-value``
+  runs one sequential run; row ``mv_drive_cycle_serial``, the drive-cycle goal row).
 
 Note for reading the figures: a held operating point settles within ≈ 0.1 s and the adaptive
 Rosenbrock steps then grow without bound, so wall s per simulated s of a held point falls
