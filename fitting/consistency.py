@@ -19,6 +19,15 @@ The bound is that of weighted L∞ isotonic regression on a partial order (Ubhay
 (w_i + w_j)``. With ``w_i = 1/y_i`` (relative error) the pair term is ``(y_i − y_j)/(y_i + y_j)``:
 a pair where the smaller command at no higher pressure injected more. The bound is attained, so it
 is the exact optimum of the class, not merely a lower bound.
+
+IMV area each point needs (:func:`required_imv_area`): at the *measured* rail pressure (rail
+held), the IMV effective area at which the model's rail balance closes, point by point. A model
+whose IMV area is a function of the current alone must need one area per current; how the
+needed areas of one current spread over speed is what the rest of the model (pump inlet, LP
+system, leakage, injector) fails to carry, whatever the IMV curve. Both models: the mean-value
+stationary solve with the rail held (the calibration's equation error, thesis (2.43) balance),
+or fixed-rail cycle-model batch runs (the cycle-mean rail balance of
+:func:`cyclerail.stationary.cycle_stationary`).
 """
 
 from __future__ import annotations
@@ -27,7 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MonotoneBound", "monotone_relative_bound", "injector_law_bound"]
+__all__ = ["MonotoneBound", "monotone_relative_bound", "injector_law_bound", "required_imv_area"]
 
 
 @dataclass(frozen=True)
@@ -95,3 +104,110 @@ def injector_law_bound(data, min_flow_g_s: float = 0.0, n_injectors: int = 5) ->
         cases = tuple(data.rows[idx[k]].get("case", str(idx[k] + 1)) for k in b.pair)
     return {"percent": b.percent, "cases": cases, "points": int(np.sum(keep))}
 
+
+
+def required_imv_area(params, data, *, model: str = "mean-value", opts=None, max_iter: int = 8,
+                      tol_g_s: float | None = None, revolutions: int = 4, warmup_revolutions: int = 2,
+                      progress=None) -> dict:
+    """The IMV effective area (% of ``imv.max_effective_area``) at which the model's rail balance
+    closes at each point's measured rail pressure (module docstring).
+
+    A secant iteration in ln(area) per point, vectorized over the table (each iteration one
+    compiled batch call), started at the set's own IMV curve at the point's current and 5 % above
+    it, steps limited to a factor e^0.5, the area to ≤ 100 %.
+
+    Args:
+        params: a :class:`cyclerail.parameters.ParameterSet` (its linear-leakage coefficients, if
+            it carries them, are used with the mean-value model's linear law).
+        data: :class:`cyclerail.fitting.calibrate.CalibrationData` (speed, current, injection
+            time, measured rail pressure).
+        model: ``"mean-value"`` or ``"cycle"``.
+        opts: :class:`cyclerail.meanvalue.MeanValueOptions` (default: the set's leakage law) or
+            :class:`cyclerail.simulation.SolverOptions` for the cycle model.
+        max_iter: secant steps after the two starting evaluations.
+        tol_g_s: |rail balance| (g/s) counted as closed (default 1e-6 mean-value, 0.05 cycle: the
+            cycle means of a few revolutions are not smooth in the area to better than that).
+        revolutions, warmup_revolutions: of each fixed-rail cycle run.
+        progress: optional ``progress(done, total)`` over the batch evaluations.
+    Returns:
+        dict of (n,) arrays: ``area_percent`` (needed), ``curve_percent`` (the set's curve at the
+        current), ``balance_g_s`` (rail net inflow at the needed area), ``converged`` (bool).
+    """
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    from cyclerail import meanvalue as mv
+    from cyclerail import stationary as st
+
+    if model not in ("mean-value", "cycle"):
+        from cyclerail.parameters import ParameterError
+
+        raise ParameterError(f"model: 'mean-value' or 'cycle', got {model!r}")
+    from cyclerail import cycle
+
+    P = params.params
+    rows = data.rows
+    a_max = float(P.imv.max_effective_area)
+    # the set's own curve at each point's current (the model's function, spline and all)
+    curve = np.asarray(jax.vmap(lambda op: cycle.imv_effective_area(P, op))(data.ops), dtype=float) / a_max
+    curve = np.clip(curve, 1e-4, 1.0)
+
+    base = eqx.tree_at(lambda o: (o.imv_by_area, o.rail_pressure), data.ops,
+                       (jnp.ones(len(rows)), jnp.asarray(data.targets["rail_pressure_bar"]) * 1e5))
+
+    def ops_at(frac):  # the measured points, IMV commanded by area, rail at the measured pressure
+        return eqx.tree_at(lambda o: o.imv_area_fraction, base, jnp.asarray(frac, dtype=jnp.float64))
+
+    if model == "mean-value":
+        o = mv.MeanValueOptions(leakage=mv.preferred_leakage(params)) if opts is None else opts
+        lin = mv.linear_leakage_of(params, None)
+        linear = o.leakage == "linear"
+        so = st._mv_options(mv._compile_key(o))
+
+        @jax.jit
+        def balance(ops):
+            def one(op):
+                _, e, code, _, _ = st.mean_value_stationary_core(P, op, opts=so, lin=lin, linear=linear,
+                                                                 fixed_rail=1.0)
+                return jnp.where(code == 0, st._balances(e)["p_rail"], jnp.nan)
+            return jax.vmap(one)(ops)
+
+        def g(frac):
+            return np.asarray(balance(ops_at(frac)), dtype=float)
+        tol = 1e-6 if tol_g_s is None else tol_g_s
+    else:
+        from cyclerail import simulation as sim
+
+        so = sim.SolverOptions() if opts is None else opts
+
+        def g(frac):
+            res = sim.simulate_batch(params, ops_at(frac), revolutions=revolutions,
+                                     warmup_revolutions=warmup_revolutions, save_step_deg=2.0, fixed_rail=True,
+                                     options=so)
+            return np.asarray(st._cycle_rail_balance(res)[0], dtype=float)
+        tol = 0.05 if tol_g_s is None else tol_g_s
+    total = max_iter + 2
+    xa, xb = np.log(curve), np.log(np.minimum(curve * 1.05, 1.0))
+    ga = g(np.exp(xa))
+    if progress is not None:
+        progress(1, total)
+    gb = g(np.exp(xb))
+    if progress is not None:
+        progress(2, total)
+    for k in range(max_iter):
+        done = np.abs(gb) <= tol
+        if done.all():
+            break
+        d = gb - ga
+        ok = np.isfinite(d) & (np.abs(d) > 1e-14)
+        xn = np.where(ok, xb - gb * (xb - xa) / np.where(ok, d, 1.0), xb)
+        xn = np.clip(xn, xb - 0.5, np.minimum(xb + 0.5, 0.0))
+        xn = np.where(done | ~np.isfinite(xn), xb, xn)
+        xa, ga = xb, gb
+        xb = xn
+        gb = np.where(done, gb, g(np.exp(xb)))
+        if progress is not None:
+            progress(k + 3, total)
+    return {"area_percent": 100 * np.exp(xb), "curve_percent": 100 * curve, "balance_g_s": gb,
+            "converged": np.isfinite(gb) & (np.abs(gb) <= tol)}

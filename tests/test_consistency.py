@@ -73,3 +73,45 @@ def test_training_file_injected_flow_bound():
     # leaving out the near-zero injections (< 1 g/s) does not change it
     b1 = cons.injector_law_bound(data, min_flow_g_s=1.0)
     assert b1["points"] == 27 and b1["percent"] == pytest.approx(by_hand, rel=1e-9)
+
+
+def test_required_imv_area_is_the_curve_where_the_model_predicted_the_pressure():
+    """Put the mean-value model's own free-rail stationary pressures in place of the measured
+    ones: the IMV area that closes the rail balance there is the set's curve at each current."""
+    import dataclasses
+
+    ps = cr.load_params("xpi_calibrated_linear")
+    data = cal.load_data(cr.operating.TRAINING_POINTS_CSV).subset([2, 14, 25, 30])  # cases 3, 18, 34, 41
+    pred = cal.predict(ps, data)
+    assert all(s == "converged" for s in pred["status"])
+    own = dataclasses.replace(data, targets={**data.targets, "rail_pressure_bar": pred["rail_pressure_bar"]})
+    r = cons.required_imv_area(ps, own)
+    assert r["converged"].all()
+    np.testing.assert_allclose(r["area_percent"], r["curve_percent"], rtol=1e-6)
+    assert np.max(np.abs(r["balance_g_s"])) <= 1e-6
+    # at the measured pressures the areas differ from the curve (the fit's residuals), and they
+    # close the balance there too
+    m = cons.required_imv_area(ps, data)
+    assert m["converged"].all() and np.max(np.abs(m["area_percent"] / m["curve_percent"] - 1)) > 1e-3
+
+
+def test_required_imv_area_refuses_an_unknown_model():
+    from cyclerail.parameters import ParameterError
+
+    data = cal.load_data(cr.operating.TRAINING_POINTS_CSV).subset([0])
+    with pytest.raises(ParameterError, match="model"):
+        cons.required_imv_area(cr.load_params("xpi_default"), data, model="gt-fuel")
+
+
+@pytest.mark.slow
+def test_required_imv_area_cycle_model_closes_the_rail_balance():
+    """The cycle-model path: fixed-rail batch runs at the measured pressure; case 29 (1900 rpm,
+    1.05 A). The needed area closes the cycle-mean rail balance, and it lies within the App. D
+    spread of the mean-value model's (the cycle model needs up to ~13 % more area)."""
+    ps = cr.load_params("xpi_calibrated")
+    data = cal.load_data(cr.operating.TRAINING_POINTS_CSV).subset([21])
+    assert data.rows[0]["case"] == "29"
+    c = cons.required_imv_area(ps, data, model="cycle")
+    assert c["converged"].all() and abs(float(c["balance_g_s"][0])) <= 0.05
+    m = cons.required_imv_area(ps, data)
+    assert 0.95 <= float(c["area_percent"][0] / m["area_percent"][0]) <= 1.2
