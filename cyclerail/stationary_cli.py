@@ -125,14 +125,15 @@ def cmd_calibrate(a) -> int:
         cv_err = C.errors_table(cv["pred"], data)
         _print_table(data, cv["pred"], cv_err, f"{a.cv_folds}-fold cross-validation (held-out predictions)")
     paths = C.report_plots(data, pred, report, cv)
+    from cyclerail.fitting import consistency
+
+    paths.append(consistency.imv_area_plot(res.parameter_set, data, report))
     for p in paths:
         print(f"wrote {p}")
     summary = {k: (v["max_abs_percent"], v["median_abs_percent"]) for k, v in err.items()}
     ok = summary["rail_pressure_bar"][0] <= 5 and summary["rail_pressure_bar"][1] <= 2 and \
         summary["total_injected_flow_g_s"][0] <= 3
     print("goals (training): rail max <= 5 %, median <= 2 %, injected max <= 3 %: " + ("met" if ok else "NOT met"))
-    from cyclerail.fitting import consistency
-
     ib = consistency.injector_law_bound(data)
     if ib["percent"] > 0:
         print(f"data bound (fitting/consistency.py): a speed-independent injector law, non-decreasing in injection "

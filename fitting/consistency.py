@@ -33,10 +33,12 @@ or fixed-rail cycle-model batch runs (the cycle-mean rail balance of
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-__all__ = ["MonotoneBound", "monotone_relative_bound", "injector_law_bound", "required_imv_area"]
+__all__ = ["MonotoneBound", "monotone_relative_bound", "injector_law_bound", "required_imv_area",
+           "imv_area_plot"]
 
 
 @dataclass(frozen=True)
@@ -211,3 +213,54 @@ def required_imv_area(params, data, *, model: str = "mean-value", opts=None, max
             progress(k + 3, total)
     return {"area_percent": 100 * np.exp(xb), "curve_percent": 100 * curve, "balance_g_s": gb,
             "converged": np.isfinite(gb) & (np.abs(gb) <= tol)}
+
+
+def imv_area_plot(params, data, out_dir, needed: dict | None = None, title: str = ""):
+    """``imv_area_needed.png``: the IMV area each point needs (:func:`required_imv_area`, mean-value
+    model unless ``needed`` is given) against its current, coloured by speed, over the set's own
+    curve. Points of one current that do not sit on one area show what the IMV curve cannot
+    absorb. Returns the path."""
+    import jax
+    import jax.numpy as jnp
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    import equinox as eqx
+
+    from cyclerail import cycle
+    from cyclerail.operating import operating_point
+
+    r = required_imv_area(params, data) if needed is None else needed
+    P = params.params
+    a_max = float(P.imv.max_effective_area)
+    cur = np.array([float(row["imv_current_A"]) for row in data.rows])
+    rpm = np.array([float(row["engine_speed_rpm"]) for row in data.rows])
+    grid = np.linspace(max(0.0, cur.min() - 0.1), cur.max() + 0.1, 200)
+    op0 = operating_point(speed_rpm=1500.0, imv_current_A=1.0)
+    curve = jax.vmap(lambda i: cycle.imv_effective_area(P, eqx.tree_at(lambda o: o.imv_current, op0, i)))(
+        jnp.asarray(grid))
+    fig, ax = plt.subplots(figsize=(7.5, 4.8))
+    ax.plot(grid, 100 * np.asarray(curve) / a_max, "k-", lw=1, label=f"IMV curve of {params.name}")
+    ok = np.asarray(r["converged"])
+    sc = ax.scatter(cur[ok], r["area_percent"][ok], c=rpm[ok], cmap="viridis", s=28, zorder=3,
+                    label="area the point needs (rail balance closed at the measured pressure)")
+    if (~ok).any():
+        ax.scatter(cur[~ok], r["area_percent"][~ok], facecolors="none", edgecolors="r", s=40, zorder=3,
+                   label="not closed (last iterate)")
+    fig.colorbar(sc, ax=ax, label="engine speed (rpm)")
+    ax.set_yscale("log")
+    ax.set_xlabel("IMV current (A)")
+    ax.set_ylabel("IMV effective area (% of max)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    ax.set_title("IMV area needed per measured point (fitting/consistency.py)" + title, fontsize=9)
+    fig.tight_layout()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "imv_area_needed.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+

@@ -115,3 +115,10 @@ def test_required_imv_area_cycle_model_closes_the_rail_balance():
     assert c["converged"].all() and abs(float(c["balance_g_s"][0])) <= 0.05
     m = cons.required_imv_area(ps, data)
     assert 0.95 <= float(c["area_percent"][0] / m["area_percent"][0]) <= 1.2
+
+
+def test_imv_area_plot(tmp_path):
+    ps = cr.load_params("xpi_calibrated_linear")
+    data = cal.load_data(cr.operating.TRAINING_POINTS_CSV)
+    p = cons.imv_area_plot(ps, data, tmp_path)
+    assert p.name == "imv_area_needed.png" and p.stat().st_size > 20_000
