@@ -160,7 +160,7 @@ def _drive_cycle_serial(ctx) -> dict:
     label = ("mean-value model, 20-minute drive cycle, physical leakage, fresh process with a one-thread XLA pool "
              "(cyclerail.runtime.serial_cpu_runtime, as the CLI runs one sequential run)")
     ctx.progress(f"  {label}")
-    p = subprocess.run([sys.executable, "-c", _SERIAL_SNIPPET, ctx.params.name, str(ctx.repeats), str(N_SAVE)],
+    p = subprocess.run([sys.executable, "-c", _SERIAL_SNIPPET, ctx.params_arg, str(ctx.repeats), str(N_SAVE)],
                        capture_output=True, text=True, timeout=1800)
     line = [ln for ln in p.stdout.splitlines() if ln.startswith("SERIAL_JSON ")]
     if p.returncode != 0 or not line:

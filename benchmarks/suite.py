@@ -80,6 +80,7 @@ class Context:
     progress: Progress
     cycle_stationary_points: int | None = None
     shared: dict = field(default_factory=dict)
+    params_arg: str = "xpi_default"  # the --params argument (name or TOML path), for fresh processes
 
 
 def _runners():
@@ -106,7 +107,8 @@ def run(quick: bool = False, cases=None, repeats: int | None = None, progress: b
     ctx = Context(params=cr.load_params(params), quick=quick, repeats=rep,
                   batch_repeats=1, scipy_repeats=1,
                   progress=Progress(len(chosen), progress),
-                  cycle_stationary_points=cycle_stationary_points if cycle_stationary_points or not quick else 2)
+                  cycle_stationary_points=cycle_stationary_points if cycle_stationary_points or not quick else 2,
+                  params_arg=str(params))
     t0 = time.perf_counter()
     result = {"suite": "cyclerail benchmarks", "quick": quick, "cases_run": chosen, "params": params,
               "repeats": rep, "machine": common.machine(), "rows": []}

@@ -32,6 +32,7 @@ or fixed-rail cycle-model batch runs (the cycle-mean rail balance of
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -107,6 +108,24 @@ def injector_law_bound(data, min_flow_g_s: float = 0.0, n_injectors: int = 5) ->
     return {"percent": b.percent, "cases": cases, "points": int(np.sum(keep))}
 
 
+@functools.lru_cache(maxsize=8)
+def _mv_balance_fn(so, linear: bool):
+    """Compiled rail balance (g/s) of the mean-value model with the rail held at each point's
+    ``rail_pressure`` (the stationary solve of LP1, LP2 and line; NaN where it fails), vmapped."""
+    import jax
+    import jax.numpy as jnp
+
+    from cyclerail import stationary as st
+
+    @jax.jit
+    def balance(P, ops, lin):
+        def one(op):
+            _, e, code, _, _ = st.mean_value_stationary_core(P, op, opts=so, lin=lin, linear=linear, fixed_rail=1.0)
+            return jnp.where(code == 0, st._balances(e)["p_rail"], jnp.nan)
+        return jax.vmap(one)(ops)
+
+    return balance
+
 
 def required_imv_area(params, data, *, model: str = "mean-value", opts=None, max_iter: int = 8,
                       tol_g_s: float | None = None, revolutions: int = 4, warmup_revolutions: int = 2,
@@ -165,18 +184,10 @@ def required_imv_area(params, data, *, model: str = "mean-value", opts=None, max
         o = mv.MeanValueOptions(leakage=mv.preferred_leakage(params)) if opts is None else opts
         lin = mv.linear_leakage_of(params, None)
         linear = o.leakage == "linear"
-        so = st._mv_options(mv._compile_key(o))
-
-        @jax.jit
-        def balance(ops):
-            def one(op):
-                _, e, code, _, _ = st.mean_value_stationary_core(P, op, opts=so, lin=lin, linear=linear,
-                                                                 fixed_rail=1.0)
-                return jnp.where(code == 0, st._balances(e)["p_rail"], jnp.nan)
-            return jax.vmap(one)(ops)
+        balance = _mv_balance_fn(st._mv_options(mv._compile_key(o)), linear)
 
         def g(frac):
-            return np.asarray(balance(ops_at(frac)), dtype=float)
+            return np.asarray(balance(P, ops_at(frac), lin), dtype=float)
         tol = 1e-6 if tol_g_s is None else tol_g_s
     else:
         from cyclerail import simulation as sim
@@ -190,7 +201,8 @@ def required_imv_area(params, data, *, model: str = "mean-value", opts=None, max
             return np.asarray(st._cycle_rail_balance(res)[0], dtype=float)
         tol = 0.05 if tol_g_s is None else tol_g_s
     total = max_iter + 2
-    xa, xb = np.log(curve), np.log(np.minimum(curve * 1.05, 1.0))
+    xa = np.log(curve)
+    xb = np.where(curve * 1.05 <= 1.0, xa + np.log(1.05), xa - np.log(1.05))  # (fully open: step down)
     ga = g(np.exp(xa))
     if progress is not None:
         progress(1, total)
