@@ -119,6 +119,6 @@ def test_required_imv_area_cycle_model_closes_the_rail_balance():
 
 def test_imv_area_plot(tmp_path):
     ps = cr.load_params("xpi_calibrated_linear")
-    data = cal.load_data(cr.operating.TRAINING_POINTS_CSV)
+    data = cal.load_data(cr.operating.TRAINING_POINTS_CSV).subset([2, 14, 25, 30])  # (the compiled batch above)
     p = cons.imv_area_plot(ps, data, tmp_path)
     assert p.name == "imv_area_needed.png" and p.stat().st_size > 20_000
