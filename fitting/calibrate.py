@@ -65,9 +65,10 @@ Priors (regularisers, no per-point factor):
   (2.42) leakage coefficients.
 
 Optimizer: optax Adam (learning rate ``lr``, cosine decay per phase). A step after which a root
-find diverges is retaken at half the size; when even 1/1000 of it fails in the output-error
-phase the fit stops at the last parameters with a solvable loss (``stopped_early`` of the
-result, a warning on stderr). Checkpoints (``.ckpt.eqx`` + ``.ckpt.json`` next to the output)
+find diverges is retaken at half the size; when even 1/1000 of it fails in the equation-error
+phase, the output-error phase starts from the last parameters that solved (a warning on
+stderr); in the output-error phase the fit then stops at the last parameters with a solvable
+loss (``stopped_early`` of the result, a warning on stderr). Checkpoints (``.ckpt.eqx`` + ``.ckpt.json`` next to the output)
 every ``checkpoint_every`` steps; ``resume=True`` restarts from the last one. The written TOML has ``base = "xpi_default"`` and every fitted key with its
 provenance (data file, date, model, final loss).
 """
@@ -557,6 +558,18 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
                 print(f"\n  warning: step {k + 2}: the stationary solve fails at every step size; stopping the fit "
                       f"after step {k + 1} of {total} (the last parameters with a solvable loss)", file=sys.stderr)
                 break
+            if prev is not None and scale < 1e-3 and ph == 0 and steps[1] > 0:
+                # equation-error phase: only a warm start for the output-error phase; when even a
+                # tiny step fails there, begin the output-error phase from the last parameters
+                # that solved (its own solves and backtracking take over)
+                theta, state, k_last = prev
+                history = [h for h in history if h[0] <= k_last]
+                print(f"\n  warning: step {k_last + 2}: the equation-error solve fails at every step size; "
+                      f"starting the output-error phase from step {k_last + 1}'s parameters", file=sys.stderr)
+                k, scale, prev = steps[0], 1.0, None
+                state = opts_[1].init(theta)
+                failed = jnp.zeros((data.n,))
+                continue
             if prev is None or scale < 1e-3:
                 raise RuntimeError(f"calibration step {k + 1}: the stationary solve failed at the current "
                                    f"parameters and backtracking did not help ({type(exc).__name__})") from exc

@@ -217,3 +217,36 @@ def test_linear_fit_starts_from_the_sets_own_coefficients():
     ref = cr.meanvalue.LinearLeakage().as_dict()
     for k, v in d0.linear_leakage(d0.theta0()).as_dict().items():
         assert v == pytest.approx(ref[k], rel=1e-12), k
+
+
+def test_equation_error_phase_that_stalls_hands_over_to_the_output_error_phase(monkeypatch, capsys):
+    """When every backtracked step of phase 1 (rail held) fails, the fit starts phase 2 from the
+    last parameters that solved instead of aborting (the loop logic, with a stand-in loss whose
+    rail-held solve works at the first 3 parameter vectors it sees and 'diverges' at any other)."""
+    data = C.load_data(TRAIN).subset([0, 1, 2])
+    calls = {"free": 0}
+    seen = []
+
+    def fake_vg(cal, opts=None, fast_compile=False):
+        def vg(theta, ops, tg, sg, w, fixed):
+            held = bool(np.all(np.asarray(fixed) > 0.5))
+            key = tuple(np.concatenate([np.ravel(np.asarray(v)) for v in jax.tree.leaves(theta)]).tolist())
+            if held:
+                if len(seen) < 3 and key not in seen:
+                    seen.append(key)
+                elif key not in seen:
+                    raise ValueError("stand-in: the rail-held root find diverged")
+            else:
+                calls["free"] += 1
+            g = jax.tree.map(lambda a: jnp.ones_like(a), theta)
+            return (jnp.asarray(10.0 - calls["free"]), {"ok": jnp.ones(data.n), "n_failed": jnp.asarray(0.0),
+                                                        "penalty": jnp.asarray(0.0)}), g
+        return vg
+
+    monkeypatch.setattr(C, "value_and_grad_fn", fake_vg)
+    res = C.calibrate(data, cr.load_params("xpi_default"), steps=(10, 4), progress=False)
+    err = capsys.readouterr().err
+    assert "starting the output-error phase" in err
+    phases = [h[1] for h in res.loss_history]
+    assert phases[:3] == [1, 1, 1] and phases[3:] == [2, 2, 2, 2]  # 3 phase-1 steps, then all of phase 2
+    assert res.stopped_early is None and np.isfinite(res.final_loss)
