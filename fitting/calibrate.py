@@ -566,9 +566,9 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
                 history = [h for h in history if h[0] <= k_last]
                 print(f"\n  warning: step {k_last + 2}: the equation-error solve fails at every step size; "
                       f"starting the output-error phase from step {k_last + 1}'s parameters", file=sys.stderr)
+                # (the loop head re-initialises the optimizer for phase 2; failed is all 0 after
+                # phase-1 steps, which hold every rail)
                 k, scale, prev = steps[0], 1.0, None
-                state = opts_[1].init(theta)
-                failed = jnp.zeros((data.n,))
                 continue
             if prev is None or scale < 1e-3:
                 raise RuntimeError(f"calibration step {k + 1}: the stationary solve failed at the current "

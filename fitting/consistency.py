@@ -93,11 +93,12 @@ def injector_law_bound(data, min_flow_g_s: float = 0.0, n_injectors: int = 5) ->
         shorter command first, or ``()``), ``points`` (number of points used).
     """
     from cyclerail.kernels.injector import injections_per_second
+    from cyclerail.units import UNITS
 
     ops = data.ops
     flow = np.asarray(data.targets["total_injected_flow_g_s"], dtype=float)
     keep = flow > max(min_flow_g_s, 0.0)
-    rate = np.asarray(injections_per_second(np.asarray(ops.speed) * 60.0 / (2.0 * np.pi), n_injectors))
+    rate = np.asarray(injections_per_second(np.asarray(ops.speed) / UNITS["rpm"][0], n_injectors))
     mass = flow / rate  # g per injection
     keys = np.stack([np.asarray(ops.injection_time), np.asarray(data.targets["rail_pressure_bar"])], axis=1)
     b = monotone_relative_bound(keys[keep], mass[keep])
@@ -232,14 +233,13 @@ def imv_area_plot(params, data, out_dir, needed: dict | None = None, title: str 
     model unless ``needed`` is given) against its current, coloured by speed, over the set's own
     curve. Points of one current that do not sit on one area show what the IMV curve cannot
     absorb. Returns the path."""
+    import equinox as eqx
     import jax
     import jax.numpy as jnp
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    import equinox as eqx
 
     from cyclerail import cycle
     from cyclerail.operating import operating_point
