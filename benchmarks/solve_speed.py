@@ -137,6 +137,54 @@ def case_calibration(ctx) -> list[dict]:
                            **({} if finite else {"status": "failed: non-finite loss or gradient"}), **m))
         except Exception as exc:
             out.append(failed(cid, 6, label, exc))
-    out.append(unavailable("calibration_cycle", 6, "calibration step (value + gradient), cycle model",
-                           "fitting/calibrate.py calibrates the mean-value stationary model only"))
+    out.append(case_calibration_cycle(ctx))
     return out
+
+
+def case_calibration_cycle(ctx) -> dict:
+    """One space-mapping iteration of the cycle-model calibration (fitting/cycle_calibration.py)
+    on the training points, timed by part: the fine evaluation (fixed-rail cycle batch at the
+    measured pressures, 4 revolutions, compile included: it is paid per iteration as one batch
+    call), the parameter extraction (mean-value secant, compiled) and one surrogate step
+    (value + gradient with the IMV factors, median after the compile). Full mode only."""
+    import time as _t
+
+    import jax.numpy as jnp
+
+    cid, label = "calibration_cycle", "calibration of the cycle model: one space-mapping iteration, training points"
+    if ctx.quick:
+        return unavailable(cid, 6, label, "full mode only (a cycle batch of the training points takes minutes)")
+    try:
+        from cyclerail.fitting import calibrate as C
+        from cyclerail.fitting import cycle_calibration as CC
+        from cyclerail.parameters import load as load_set
+
+        data = C.load_data(TRAIN_CSV)
+        base = load_set("xpi_calibrated")
+        cal = C.Calibration(base, leakage="physical")
+        theta = cal.theta0()
+        ps = cal.parameter_set(theta)
+        ctx.progress(f"  {label}: fine evaluation")
+        with ctx.progress.heartbeat("fine"):
+            fine = CC.fixed_rail_outputs(ps, data, model="cycle", revolutions=4, warmup_revolutions=2)
+        t = _t.perf_counter()
+        s, good = CC._extract(ps, data, fine, cal, progress=False)
+        t_extract = _t.perf_counter() - t
+        vg = C.value_and_grad_fn(cal)
+        tg, sg = C._arrays(data)
+        sj = jnp.asarray(s)
+        with ctx.progress.heartbeat("surrogate step"):
+            m = measure(lambda: vg(theta, data.ops, tg, sg, jnp.ones(data.n), jnp.zeros(data.n), imv_scale=sj),
+                        ctx.repeats)
+        (val, aux), _ = m.pop("out")
+        ee = CC.equation_error(data, fine)
+        steps = 150
+        total = fine["wall_s"] + t_extract + steps * m["wall_s"]
+        return row(cid, 6, label, model="cycle", points=data.n, fine_wall_s=fine["wall_s"],
+                   extraction_wall_s=t_extract, surrogate_step_s=m["wall_s"], surrogate_compile_s=m["compile_s"],
+                   iteration_wall_s=total, fine_loss=ee["loss"], surrogate_loss=float(val),
+                   extracted=int(good.sum()), wall_s=total,
+                   note=f"fine {fine['wall_s']:.0f} s + extraction {t_extract:.1f} s + {steps} surrogate steps x "
+                        f"{m['wall_s']:.3f} s = {total:.0f} s per iteration (surrogate compile {m['compile_s']:.0f} s once)")
+    except Exception as exc:
+        return failed(cid, 6, label, exc)

@@ -371,6 +371,8 @@ def table(result: dict) -> str:
                   f"{r['unsolved'][0]['result'].split(':')[0] if r.get('unsolved') else 'see JSON'}), time counted")
         if r.get("converged") is not None:
             st = f"ok; {r['converged']}/{r['points']} converged"
+        if r.get("iteration_wall_s") is not None and r["status"] == "ok":
+            st = f"ok; fine loss {r['fine_loss']:.4g}; {r['note']}"
         if r.get("gradient_finite") is not None and r["status"] == "ok":
             st = f"ok; loss {r['loss']:.4g}, {r['n_parameters']} gradient entries finite"
         lines.append(

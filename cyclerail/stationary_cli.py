@@ -23,8 +23,9 @@ from pathlib import Path
 # shipped calibrated parameter set per model (README: one set per model where the calibrations differ).
 # The mean-value set was calibrated with the thesis' linear HPP leakage (2.42), whose coefficients
 # live in the sidecar NAME.leakage.json next to the TOML; the cycle model has the physical leakage
-# only, and uses the set calibrated with it.
-DEFAULT_PARAMS = {"mean-value": "xpi_calibrated_linear", "cycle": "xpi_calibrated"}
+# only, and uses its own calibration (fitting/cycle_calibration.py: space mapping, started from the
+# mean-value model's physical-leakage set xpi_calibrated).
+DEFAULT_PARAMS = {"mean-value": "xpi_calibrated_linear", "cycle": "xpi_calibrated_cycle"}
 
 OUT_COLUMNS = ("predicted_rail_pressure_bar", "predicted_total_injected_flow_g_s", "predicted_pilot_leakage_flow_g_s",
                "predicted_total_return_flow_g_s", "predicted_total_flow_g_s", "status")
@@ -92,11 +93,12 @@ def cmd_calibrate(a) -> int:
 
     from cyclerail.fitting import calibrate as C
 
-    if a.model != "mean-value":
-        print("error: cycle-model calibration is not implemented yet (see README, issue 5); use --model mean-value",
-              file=sys.stderr)
-        return 2
-    base = _load_params(a.base)
+    if a.model == "cycle":
+        return _calibrate_cycle(a)
+    a.leakage = a.leakage or "linear"
+    a.lr = 0.04 if a.lr is None else a.lr
+    a.cv_folds = 5 if a.cv_folds is None else a.cv_folds
+    base = _load_params(a.base or "xpi_default")
     data = C.load_data(a.data)
     smooth = C.IMV_SMOOTHNESS_DEFAULT if a.imv_smoothness is None else a.imv_smoothness
     cal = C.Calibration(base, leakage=a.leakage, icv_chamber=a.icv_chamber, imv_smoothness=smooth,
@@ -145,6 +147,58 @@ def cmd_calibrate(a) -> int:
     return 0
 
 
+def _calibrate_cycle(a) -> int:
+    """``cyclerail calibrate --model cycle``: space mapping on the mean-value model
+    (:mod:`cyclerail.fitting.cycle_calibration`)."""
+    from cyclerail.fitting import calibrate as C
+    from cyclerail.fitting import cycle_calibration as CC
+
+    if a.leakage == "linear":
+        print("error: --leakage linear: the cycle model has the physical HPP leakage (2.33)-(2.41) only", file=sys.stderr)
+        return 2
+    if a.cv_folds and a.cv_folds > 1:
+        print(f"error: --cv-folds {a.cv_folds} with --model cycle: a cross-validation repeats the whole calibration per "
+              f"fold (k x ~15 min); run it on the mean-value model (--model mean-value --leakage physical)", file=sys.stderr)
+        return 2
+    base = _load_params(a.base or "xpi_calibrated")
+    data = C.load_data(a.data)
+    smooth = C.IMV_SMOOTHNESS_DEFAULT if a.imv_smoothness is None else a.imv_smoothness
+    cal = C.Calibration(base, leakage="physical", imv_smoothness=smooth, scalar_prior=a.scalar_prior)
+    out = Path(a.out)
+    report = Path(a.report_dir) if a.report_dir else out.parent / (out.stem + "_report")
+    ck = Path(a.checkpoint) if a.checkpoint else out.parent / out.stem
+    print(f"calibrating the cycle model on {data.n} points of {a.data} (base {base.name}) by space mapping on the "
+          f"mean-value model: {a.sm_iterations} iteration(s) of a fixed-rail cycle batch ({a.revolutions} revolutions) "
+          f"and a {a.sm_steps}-step surrogate fit", flush=True)
+    res = CC.calibrate_cycle(data, base, iterations=a.sm_iterations, steps=a.sm_steps, lr=0.02 if a.lr is None else a.lr,
+                             revolutions=a.revolutions, cal=cal, checkpoint=ck, resume=a.resume, verify=a.verify)
+    losses = ", ".join(f"{r['fine_loss']:.4g}" for r in res.iterations)
+    print(f"fine (cycle-model) loss per evaluation: {losses}; chosen: evaluation {res.best} "
+          f"({res.wall_s:.0f} s in all)")
+    C.write_toml(res.calibration, out, base_name=base.name if base.name.startswith("xpi_") else "xpi_default",
+                 extra_comment=(f"cycle model calibrated by space mapping on the mean-value model "
+                                f"(fitting/cycle_calibration.py): {a.sm_iterations} iteration(s), {a.sm_steps} surrogate "
+                                f"steps each, {a.revolutions} revolutions per fixed-rail batch; final loss = the cycle "
+                                f"model's equation-error loss at the measured rail pressures\n"
+                                f"fine loss per evaluation: {losses}; chosen evaluation {res.best}"))
+    print(f"wrote {out}")
+    pred, err = res.fine["pred"], res.fine["errors"]
+    _print_table(data, pred, err, "training points, cycle model at the measured rail pressure (rail pressure: the "
+                                  "pressure its balance implies to first order)")
+    paths = C.report_plots(data, pred, report, None, title=" (cycle model, equation error)")
+    if res.verify is not None:
+        _print_table(data, res.verify["pred"], res.verify["errors"], "training points, cycle model, free-rail "
+                                                                     "stationary solve")
+        paths += C.report_plots(data, res.verify["pred"], report / "verify", None, title=" (cycle model, stationary)")
+        err = res.verify["errors"]
+    for p_ in paths:
+        print(f"wrote {p_}")
+    e = err["rail_pressure_bar"]
+    ok = e["max_abs_percent"] <= 5 and e["median_abs_percent"] <= 2 and err["total_injected_flow_g_s"]["max_abs_percent"] <= 3
+    print("goals (training): rail max <= 5 %, median <= 2 %, injected max <= 3 %: " + ("met" if ok else "NOT met"))
+    return 0
+
+
 def _print_table(data, pred, err, title):
     print(f"\n{title}: errors in % of the measured value")
     hdr = f"{'case':>5} {'rpm':>5} {'I/A':>5} {'ET/ms':>6} | {'p meas':>7} {'p pred':>7} {'err%':>6} | " \
@@ -181,13 +235,16 @@ def add_calibrate_parser(sub) -> None:
     p.add_argument("--data", required=True, help="measured table (columns of stationary_points_train.csv)")
     p.add_argument("--model", choices=("mean-value", "cycle"), default="mean-value")
     p.add_argument("--out", required=True, help="parameter-set TOML to write (base = --base + fitted keys)")
-    p.add_argument("--base", default="xpi_default", help="base parameter set (default xpi_default)")
-    p.add_argument("--leakage", choices=("physical", "linear"), default="linear",
+    p.add_argument("--base", default=None, help="base parameter set (default xpi_default; with --model cycle "
+                   "xpi_calibrated, the mean-value model's physical-leakage calibration, where the space mapping starts)")
+    p.add_argument("--leakage", choices=("physical", "linear"), default=None,
                    help="HPP leakage of the mean-value model: the thesis' linear fit (2.42), fitted too (default; "
-                        "coefficients written to OUT.leakage.json), or the physical (2.33)-(2.41) with the fitted clearance")
+                        "coefficients written to OUT.leakage.json), or the physical (2.33)-(2.41) with the fitted "
+                        "clearance (--model cycle: physical only)")
     p.add_argument("--steps", type=int, nargs=2, default=(200, 600), metavar=("N_EQ", "N_OUT"),
                    help="Adam steps of the equation-error and output-error phases")
-    p.add_argument("--lr", type=float, default=0.04, help="Adam learning rate (on the unconstrained parameters)")
+    p.add_argument("--lr", type=float, default=None, help="Adam learning rate (on the unconstrained parameters; "
+                   "default 0.04, with --model cycle 0.02 for the warm-started surrogate fits)")
     p.add_argument("--checkpoint-every", type=int, default=25, help="write a checkpoint every N steps")
     p.add_argument("--checkpoint", default=None, help="checkpoint path prefix (default: next to --out, "
                    "OUT.ckpt.eqx / OUT.ckpt.json)")
@@ -201,6 +258,14 @@ def add_calibrate_parser(sub) -> None:
     p.add_argument("--scalar-prior", type=float, default=0.0, metavar="W",
                    help="weight of the prior pulling the fitted scalars toward the base set (factor 2 / quarter "
                         "of the bounds, 1 sigma; default 0: off)")
-    p.add_argument("--cv-folds", type=int, default=5, help="k of the k-fold cross-validation (0: none)")
+    p.add_argument("--cv-folds", type=int, default=None, help="k of the k-fold cross-validation (0: none; default 5, "
+                   "with --model cycle 0)")
+    p.add_argument("--sm-iterations", type=int, default=3, help="--model cycle: space-mapping iterations (each a "
+                   "fixed-rail cycle batch and a surrogate fit; fitting/cycle_calibration.py)")
+    p.add_argument("--sm-steps", type=int, default=150, help="--model cycle: Adam steps of each surrogate fit")
+    p.add_argument("--revolutions", type=int, default=4, help="--model cycle: revolutions of each fixed-rail cycle "
+                   "batch (2 of them warm-up)")
+    p.add_argument("--verify", action="store_true", help="--model cycle: also solve the result's free-rail stationary "
+                   "points with the cycle model (~1 min per point on 2 cores)")
     p.add_argument("--report-dir", default=None, help="folder of the PNG report (default OUT_report/)")
     p.set_defaults(func=cmd_calibrate)

@@ -103,7 +103,7 @@ from cyclerail.parameters import leakage_sidecar  # NAME.leakage.json next to a 
 from cyclerail.units import UNITS
 
 __all__ = ["FIT_PARAMS", "IMV_GRID_A", "SIGMA", "IMV_SMOOTHNESS_DEFAULT", "IMV_SLOPE_SIGMA", "imv_smoothness_penalty",
-           "scalar_prior_penalty", "Calibration", "CalibrationData", "load_data", "calibrate",
+           "scalar_prior_penalty", "implied_rail_pressure", "scaled_imv_op", "Calibration", "CalibrationData", "load_data", "calibrate",
            "cross_validate", "predict", "errors_table", "write_toml", "report_plots"]
 
 # currents of the fitted IMV table (A): every measured current is a node
@@ -367,16 +367,41 @@ def scalar_prior_penalty(cal: Calibration, theta):
 # --------------------------------------------------------------------------------------------
 # loss
 # --------------------------------------------------------------------------------------------
-def _point_errors(P, op, tgt, sig, fixed, opts, lin=None):
-    """Scaled errors of one point (dict name -> scalar) and diagnostics."""
+def implied_rail_pressure(p_meas_bar, balance_g_s, fl: dict):
+    """The rail pressure (bar) that a net rail inflow ``balance_g_s`` at the held pressure
+    ``p_meas_bar`` implies to first order (module docstring, phase 1): ``p·(1 + r/s)`` with
+    ``s = ½(ṁ_inj + ṁ_pilot) + ṁ_static + ṁ_leak`` (g/s; the injector flows grow with √p, the
+    leakages with p). Arrays of numpy or jax; ``fl``: flows (g/s) by the names of
+    :func:`cyclerail.stationary.flows_from_evaluation`."""
+    sens = 0.5 * (fl["injected"] + fl["pilot"]) + fl["static_leakage"] + fl["hpp_leakage"] + 1e-3
+    return p_meas_bar * (1.0 + balance_g_s / sens)
+
+
+def scaled_imv_op(P, op, scale):
+    """``op`` with its IMV commanded by area: ``scale`` × the area the curve of ``P`` gives at the
+    point's current (:func:`cyclerail.cycle.imv_effective_area`, differentiable in the table). The
+    per-point input map of the space-mapping calibration (:mod:`cyclerail.fitting.cycle_calibration`):
+    not a parameter of the fitted set, which keeps one curve for all points. Works on one point or
+    a batch (leading axis)."""
+    from cyclerail import cycle
+
+    area = cycle.imv_effective_area(P, op)
+    frac = jnp.asarray(scale) * area / P.imv.max_effective_area
+    return eqx.tree_at(lambda o: (o.imv_by_area, o.imv_area_fraction), op, (jnp.ones_like(frac), frac))
+
+
+def _point_errors(P, op, tgt, sig, fixed, opts, lin=None, imv_scale=None):
+    """Scaled errors of one point (dict name -> scalar) and diagnostics. ``imv_scale``: see
+    :func:`scaled_imv_op` (None: the IMV as the point commands it)."""
+    if imv_scale is not None:
+        op = scaled_imv_op(P, op, imv_scale)
     x, e, code, steps, resid = st.mean_value_stationary_core(P, op, None, opts=opts, fixed_rail=fixed, lin=lin,
                                                              linear=lin is not None)
     fl = st.flows_from_evaluation(e)
     r_rail = st._balances(e)["p_rail"]  # g/s (fixed rail: the equation error; free rail: ~0)
-    sens = 0.5 * (fl["injected"] + fl["pilot"]) + fl["static_leakage"] + fl["hpp_leakage"] + 1e-3
     p_meas = op.rail_pressure / BAR
     p_free = e["p_rail"] / BAR
-    p_pred = jnp.where(fixed > 0.5, p_meas * (1.0 + r_rail / sens), p_free)
+    p_pred = jnp.where(fixed > 0.5, implied_rail_pressure(p_meas, r_rail, fl), p_free)
     err = {"rail_pressure_bar": (p_pred - tgt["rail_pressure_bar"]) / sig["rail_pressure_bar"]}
     for k in FLOW_TARGETS:
         err[k] = (fl[k] - tgt[k]) / sig[k]
@@ -386,21 +411,27 @@ def _point_errors(P, op, tgt, sig, fixed, opts, lin=None):
 
 
 def make_loss(cal: Calibration, opts: mv.MeanValueOptions | None = None):
-    """``loss(theta, ops, targets, sigma, weights, fixed) -> (loss, aux)``: the weighted mean over
+    """``loss(theta, ops, targets, sigma, weights, fixed, imv_scale=None) -> (loss, aux)``: the weighted mean over
     points of the sum of squared scaled errors, plus the priors of ``cal``
     (:meth:`Calibration.penalty` divided by the number of points, in ``aux["penalty"]``; left out
     when their weights are 0); points whose solve failed get weight 0 (counted in
     ``aux["n_failed"]``). ``fixed`` (traced 0/1, scalar or per point): equation error (phase 1) or
     output error (phase 2). In phase 2 a point whose free-rail solve failed at the previous step is
     taken with its equation error at the next one (so it keeps pulling the parameters back into
-    the range where it has a stationary point)."""
+    the range where it has a stationary point). ``imv_scale`` (per point, optional): each point's
+    IMV area is that factor times the curve's (:func:`scaled_imv_op`, space mapping)."""
     o = st._mv_options(opts if opts is not None else cal.options)
 
-    def loss(theta, ops, targets, sigma, weights, fixed):
+    def loss(theta, ops, targets, sigma, weights, fixed, imv_scale=None):
         P = cal.params(theta)
         lin = cal.linear_leakage(theta)
         fx = jnp.broadcast_to(jnp.asarray(fixed, dtype=jnp.float64), weights.shape)
-        err, ok, pred, steps = jax.vmap(lambda op, t, s, f: _point_errors(P, op, t, s, f, o, lin))(ops, targets, sigma, fx)
+        if imv_scale is None:
+            err, ok, pred, steps = jax.vmap(lambda op, t, s, f: _point_errors(P, op, t, s, f, o, lin))(
+                ops, targets, sigma, fx)
+        else:  # the space-mapped surrogate (scaled_imv_op)
+            err, ok, pred, steps = jax.vmap(lambda op, t, s, f, c: _point_errors(P, op, t, s, f, o, lin, c))(
+                ops, targets, sigma, fx, jnp.broadcast_to(jnp.asarray(imv_scale, dtype=jnp.float64), weights.shape))
         per = sum(jnp.where(ok, v, 0.0) ** 2 for v in err.values())
         w = weights * ok
         npts = jnp.maximum(jnp.sum(weights), 1.0)
@@ -484,14 +515,20 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
               checkpoint: str | Path | None = None, checkpoint_every: int = 25, resume: bool = False,
               progress: bool = True, opts=None, cal: Calibration | None = None, fast_compile: bool = False,
               stop_after: int | None = None, imv_smoothness: float | None = None,
-              scalar_prior: float | None = None) -> CalibrationResult:
+              scalar_prior: float | None = None, theta_start: dict | None = None,
+              imv_scale=None, keep_best: bool = False) -> CalibrationResult:
     """Fit :data:`FIT_PARAMS` and the IMV curve to ``data`` (mean-value stationary model).
 
     ``steps = (phase-1 steps, phase-2 steps)`` (see module docstring); ``weights``: per-point
     0/1 (cross-validation folds); ``checkpoint``: path prefix for checkpoints, ``resume``:
     restart from it; ``stop_after``: stop after this many steps of this call (an interrupted
     run, for tests of ``resume``); ``imv_smoothness``, ``scalar_prior``: prior weights (module
-    docstring; ``None``: those of ``cal``, default :data:`IMV_SMOOTHNESS_DEFAULT` and 0).
+    docstring; ``None``: those of ``cal``, default :data:`IMV_SMOOTHNESS_DEFAULT` and 0);
+    ``theta_start``: start here instead of at ``cal.theta0()`` (a warm start that keeps the
+    compiled loss of ``cal``); ``imv_scale``: per-point IMV area factors of the space-mapped
+    surrogate (:func:`make_loss`, :mod:`cyclerail.fitting.cycle_calibration`); ``keep_best``: end at
+    the output-error step with the lowest loss among those where every point solved, not at the
+    last step (for short warm-started fits whose loss jumps when a point's free-rail solve fails).
     """
     from cyclerail.parameters import load
 
@@ -503,7 +540,8 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
     tg, sg = _arrays(data)
     w = jnp.ones((data.n,)) if weights is None else jnp.asarray(weights, dtype=jnp.float64)
     total = int(sum(steps))
-    theta = cal.theta0()
+    theta = cal.theta0() if theta_start is None else jax.tree.map(jnp.asarray, theta_start)
+    kw = {} if imv_scale is None else {"imv_scale": jnp.asarray(imv_scale, dtype=jnp.float64)}
 
     def schedule(n):
         return optax.cosine_decay_schedule(lr, max(n, 1), alpha=0.05)
@@ -528,6 +566,7 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
     end = total if stop_after is None else min(total, k0 + stop_after)
     scale, prev, used = 1.0, None, 1.0  # used: the step scale of the last update taken
     stopped_early = None
+    best = None  # (loss, theta) of the best fully solved output-error step (keep_best)
     k = k0
     while k < end:
         ph = 0 if k < steps[0] else 1
@@ -537,7 +576,7 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
         try:
             try:
                 with _quiet_callback_log():
-                    (val, aux), g = jax.block_until_ready(vg(theta, data.ops, tg, sg, w, fixed))
+                    (val, aux), g = jax.block_until_ready(vg(theta, data.ops, tg, sg, w, fixed, **kw))
             except Exception:  # noqa: BLE001 - lineax refuses a non-finite Jacobian at a diverged root
                 if ph == 0:
                     raise
@@ -545,7 +584,7 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
                 # solve failed: take this step with every point's equation error (rail held)
                 fixed = jnp.ones((data.n,))
                 with _quiet_callback_log():
-                    (val, aux), g = jax.block_until_ready(vg(theta, data.ops, tg, sg, w, fixed))
+                    (val, aux), g = jax.block_until_ready(vg(theta, data.ops, tg, sg, w, fixed, **kw))
         except Exception as exc:  # noqa: BLE001
             # the last update led to parameters where a root find diverged: go back to the
             # previous parameters and take the step again at half the size (backtracking)
@@ -580,6 +619,9 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
             history = [h for h in history if h[0] < k]
             continue
         failed = jnp.where(fixed > 0.5, 0.0, 1.0 - aux["ok"])
+        if keep_best and ph == 1 and float(aux["n_failed"]) == 0 and float(jnp.sum(fixed)) == 0 \
+                and (best is None or float(val) < best[0]):
+            best = (float(val), theta)
         prev = (theta, state, k)
         upd, state = opts_[ph].update(g, state, theta)
         theta = optax.apply_updates(theta, jax.tree.map(lambda u: scale * u, upd))
@@ -593,9 +635,11 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
             Path(str(ck) + ".ckpt.json").write_text(json.dumps({"step": k + 1, "history": history,
                                                                 "failed": np.asarray(failed).tolist()}))
         k += 1
+    if keep_best and best is not None:
+        theta = best[1]
     try:
         with _quiet_callback_log():
-            (val, aux), _ = jax.block_until_ready(vg(theta, data.ops, tg, sg, w, jnp.zeros((data.n,))))
+            (val, aux), _ = jax.block_until_ready(vg(theta, data.ops, tg, sg, w, jnp.zeros((data.n,)), **kw))
         final = float(val)
         final_pen = float(aux.get("penalty", 0.0))
     except Exception:  # noqa: BLE001 (see above): report the last step's loss
@@ -613,14 +657,16 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
 # --------------------------------------------------------------------------------------------
 # predictions, errors, cross-validation
 # --------------------------------------------------------------------------------------------
-def predict(ps, data: CalibrationData, opts=None, linear_leakage=None) -> dict:
+def predict(ps, data: CalibrationData, opts=None, linear_leakage=None, imv_scale=None) -> dict:
     """Free-rail stationary predictions (file units) at the points of ``data``, plus status.
 
     Default leakage: the linear fit (2.42) when ``linear_leakage`` is given or the set carries
-    its coefficients (``ps.linear_leakage``), else the physical one."""
+    its coefficients (``ps.linear_leakage``), else the physical one. ``imv_scale``: per-point IMV
+    area factors (:func:`scaled_imv_op`; the space-mapped surrogate)."""
     if linear_leakage is not None or (opts is None and mv.preferred_leakage(ps) == "linear"):
         opts = dataclasses.replace(opts or mv.MeanValueOptions(), leakage="linear")
-    res = st.mean_value_stationary(ps, data.ops, opts=opts, linear_leakage=linear_leakage)
+    ops = data.ops if imv_scale is None else scaled_imv_op(ps.params, data.ops, jnp.asarray(imv_scale))
+    res = st.mean_value_stationary(ps, ops, opts=opts, linear_leakage=linear_leakage)
     out = {"rail_pressure_bar": np.asarray(res.rail_pressure_Pa) / BAR}
     for k in FLOW_TARGETS:
         out[k] = np.asarray(res.flows[k])
@@ -688,7 +734,9 @@ def write_toml(res: CalibrationResult, path, cal: Calibration | None = None, bas
     ps = res.parameter_set
     when = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
     keys = list(FIT_PARAMS) + ["imv.table_current_A", "imv.table_effective_area_mm2"]
-    src = (f"calibrated by fitting/calibrate.py ({res.model} stationary model) to {Path(res.data_path).name} "
+    how = ("fitting/cycle_calibration.py (cycle model, space mapping on the mean-value model)" if res.model == "cycle"
+           else f"fitting/calibrate.py ({res.model} stationary model)")
+    src = (f"calibrated by {how} to {Path(res.data_path).name} "
            f"({res.n_points} points), {when}, final loss {res.final_loss:.4g}")
     lines = [f"# cyclerail parameter set: calibrated {res.model} model, HPP leakage "
              + ("thesis (2.42) linear fit (coefficients in " + leakage_sidecar(path).name + ")"

@@ -112,7 +112,9 @@ def injector_law_bound(data, min_flow_g_s: float = 0.0, n_injectors: int = 5) ->
 @functools.lru_cache(maxsize=8)
 def _mv_balance_fn(so, linear: bool):
     """Compiled rail balance (g/s) of the mean-value model with the rail held at each point's
-    ``rail_pressure`` (the stationary solve of LP1, LP2 and line; NaN where it fails), vmapped."""
+    ``rail_pressure`` (the stationary solve of LP1, LP2 and line; NaN where it fails), vmapped;
+    ``fn(P, ops, lin) -> (balance, flows)``, flows (g/s) by the names of
+    :func:`cyclerail.stationary.flows_from_evaluation`. One compilation per options."""
     import jax
     import jax.numpy as jnp
 
@@ -122,7 +124,7 @@ def _mv_balance_fn(so, linear: bool):
     def balance(P, ops, lin):
         def one(op):
             _, e, code, _, _ = st.mean_value_stationary_core(P, op, opts=so, lin=lin, linear=linear, fixed_rail=1.0)
-            return jnp.where(code == 0, st._balances(e)["p_rail"], jnp.nan)
+            return jnp.where(code == 0, st._balances(e)["p_rail"], jnp.nan), st.flows_from_evaluation(e)
         return jax.vmap(one)(ops)
 
     return balance
@@ -130,7 +132,7 @@ def _mv_balance_fn(so, linear: bool):
 
 def required_imv_area(params, data, *, model: str = "mean-value", opts=None, max_iter: int = 8,
                       tol_g_s: float | None = None, revolutions: int = 4, warmup_revolutions: int = 2,
-                      progress=None) -> dict:
+                      progress=None, target_g_s=None) -> dict:
     """The IMV effective area (% of ``imv.max_effective_area``) at which the model's rail balance
     closes at each point's measured rail pressure (module docstring).
 
@@ -151,6 +153,9 @@ def required_imv_area(params, data, *, model: str = "mean-value", opts=None, max
             cycle means of a few revolutions are not smooth in the area to better than that).
         revolutions, warmup_revolutions: of each fixed-rail cycle run.
         progress: optional ``progress(done, total)`` over the batch evaluations.
+        target_g_s: per-point rail balance (g/s) to reach instead of 0 (the parameter extraction of
+            :mod:`cyclerail.fitting.cycle_calibration`: the area at which the mean-value model
+            reproduces another model's balance); ``balance_g_s`` is then the remaining difference.
     Returns:
         dict of (n,) arrays: ``area_percent`` (needed), ``curve_percent`` (the set's curve at the
         current), ``balance_g_s`` (rail net inflow at the needed area), ``converged`` (bool).
@@ -188,7 +193,7 @@ def required_imv_area(params, data, *, model: str = "mean-value", opts=None, max
         balance = _mv_balance_fn(st._mv_options(mv._compile_key(o)), linear)
 
         def g(frac):
-            return np.asarray(balance(P, ops_at(frac), lin), dtype=float)
+            return np.asarray(balance(P, ops_at(frac), lin)[0], dtype=float)
         tol = 1e-6 if tol_g_s is None else tol_g_s
     else:
         from cyclerail import simulation as sim
@@ -201,6 +206,11 @@ def required_imv_area(params, data, *, model: str = "mean-value", opts=None, max
                                      options=so)
             return np.asarray(st._cycle_rail_balance(res)[0], dtype=float)
         tol = 0.05 if tol_g_s is None else tol_g_s
+    if target_g_s is not None:
+        g0, target = g, np.broadcast_to(np.asarray(target_g_s, dtype=float), curve.shape)
+
+        def g(frac):  # noqa: F811 - the balance relative to the target
+            return g0(frac) - target
     total = max_iter + 2
     xa = np.log(curve)
     xb = np.where(curve * 1.05 <= 1.0, xa + np.log(1.05), xa - np.log(1.05))  # (fully open: step down)

@@ -177,7 +177,7 @@ def test_cycle_stationary_against_free_rail_transient():
     reach the same rail pressure within 0.5 %."""
     from cyclerail import simulation as sim
 
-    ps = cr.load_params("xpi_calibrated")  # the cycle model's default: physical leakage
+    ps = cr.load_params("xpi_calibrated")  # physical leakage (the start of the cycle model's calibration)
 
     op = operating_point(speed_rpm=1900, imv_current_A=1.45, injection_time_ms=0.852, rail_pressure_bar=1500)
     r = st.cycle_stationary(ps, op, revolutions=4, warmup_revolutions=2, max_iter=4, rtol=2e-3)
