@@ -160,6 +160,14 @@ def _calibrate_cycle(a) -> int:
         print(f"error: --cv-folds {a.cv_folds} with --model cycle: a cross-validation repeats the whole calibration per "
               f"fold (k x ~15 min); run it on the mean-value model (--model mean-value --leakage physical)", file=sys.stderr)
         return 2
+    if a.icv_chamber != "vapor":
+        print("error: --icv-chamber with --model cycle: the cycle model has its own ICV dynamics; the option "
+              "chooses the mean-value model's law", file=sys.stderr)
+        return 2
+    if a.revolutions < 3:
+        print(f"error: --revolutions {a.revolutions}: at least 3 with --model cycle (2 warm-up revolutions, then the "
+              f"cycle means)", file=sys.stderr)
+        return 2
     base = _load_params(a.base or "xpi_calibrated")
     data = C.load_data(a.data)
     smooth = C.IMV_SMOOTHNESS_DEFAULT if a.imv_smoothness is None else a.imv_smoothness
@@ -242,7 +250,8 @@ def add_calibrate_parser(sub) -> None:
                         "coefficients written to OUT.leakage.json), or the physical (2.33)-(2.41) with the fitted "
                         "clearance (--model cycle: physical only)")
     p.add_argument("--steps", type=int, nargs=2, default=(200, 600), metavar=("N_EQ", "N_OUT"),
-                   help="Adam steps of the equation-error and output-error phases")
+                   help="Adam steps of the equation-error and output-error phases (mean-value model; with --model "
+                        "cycle see --sm-steps)")
     p.add_argument("--lr", type=float, default=None, help="Adam learning rate (on the unconstrained parameters; "
                    "default 0.04, with --model cycle 0.02 for the warm-started surrogate fits)")
     p.add_argument("--checkpoint-every", type=int, default=25, help="write a checkpoint every N steps")

@@ -527,8 +527,9 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
     ``theta_start``: start here instead of at ``cal.theta0()`` (a warm start that keeps the
     compiled loss of ``cal``); ``imv_scale``: per-point IMV area factors of the space-mapped
     surrogate (:func:`make_loss`, :mod:`cyclerail.fitting.cycle_calibration`); ``keep_best``: end at
-    the output-error step with the lowest loss among those where every point solved, not at the
-    last step (for short warm-started fits whose loss jumps when a point's free-rail solve fails).
+    the output-error step with the fewest failed free-rail solves and, among those, the lowest
+    loss (steps that took a point's equation error do not count), not at the last step (for short
+    warm-started fits whose loss jumps when a point's free-rail solve fails).
     """
     from cyclerail.parameters import load
 
@@ -566,7 +567,7 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
     end = total if stop_after is None else min(total, k0 + stop_after)
     scale, prev, used = 1.0, None, 1.0  # used: the step scale of the last update taken
     stopped_early = None
-    best = None  # (loss, theta) of the best fully solved output-error step (keep_best)
+    best = None  # ((n_failed, loss), theta, step) of the best output-error step (keep_best)
     k = k0
     while k < end:
         ph = 0 if k < steps[0] else 1
@@ -619,9 +620,10 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
             history = [h for h in history if h[0] < k]
             continue
         failed = jnp.where(fixed > 0.5, 0.0, 1.0 - aux["ok"])
-        if keep_best and ph == 1 and float(aux["n_failed"]) == 0 and float(jnp.sum(fixed)) == 0 \
-                and (best is None or float(val) < best[0]):
-            best = (float(val), theta)
+        if keep_best and ph == 1 and float(jnp.sum(fixed)) == 0:
+            key = (float(aux["n_failed"]), float(val))  # fewest failed free-rail solves, then the lowest loss
+            if best is None or key < best[0]:
+                best = (key, theta, k)
         prev = (theta, state, k)
         upd, state = opts_[ph].update(g, state, theta)
         theta = optax.apply_updates(theta, jax.tree.map(lambda u: scale * u, upd))
@@ -637,13 +639,17 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
         k += 1
     if keep_best and best is not None:
         theta = best[1]
+        if progress:
+            print(f"\n  ending at step {best[2] + 1}'s parameters (loss {best[0][1]:.4g}, {int(best[0][0])} failed; "
+                  f"keep_best)", end="")
     try:
         with _quiet_callback_log():
             (val, aux), _ = jax.block_until_ready(vg(theta, data.ops, tg, sg, w, jnp.zeros((data.n,)), **kw))
         final = float(val)
         final_pen = float(aux.get("penalty", 0.0))
-    except Exception:  # noqa: BLE001 (see above): report the last step's loss
-        final = float(history[-1][2]) if history else float("nan")
+    except Exception:  # noqa: BLE001 (see above): report the last step's loss (keep_best: that step's)
+        final = (best[0][1] if keep_best and best is not None else float(history[-1][2]) if history
+                 else float("nan"))
         final_pen = float(cal.penalty(theta)) / max(float(jnp.sum(w)), 1.0)
     if progress:
         print()

@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -146,7 +147,8 @@ class SpaceMappingResult:
     :func:`~cyclerail.fitting.calibrate.write_toml` writes; ``iterations``: one dict per fine
     evaluation (``fine_loss``, ``surrogate_loss`` of the fit that followed, the extracted
     ``imv_scale``, wall times); ``best``: index of the chosen evaluation (0 = the base set);
-    ``fine``: :func:`equation_error` at the chosen θ; ``imv_scale``: the factors extracted there."""
+    ``fine``: :func:`equation_error` at the chosen θ; ``imv_scale``: the factors extracted there
+    (ones where no extraction followed the evaluation, as for the last one)."""
 
     calibration: C.CalibrationResult
     iterations: list
@@ -175,7 +177,9 @@ def _extract(ps, data, out, cal, progress):
 
 def _save(ck: Path, state: dict):
     ck.parent.mkdir(parents=True, exist_ok=True)
-    Path(str(ck) + ".sm.json").write_text(json.dumps(state))
+    tmp = Path(str(ck) + ".sm.json.tmp")
+    tmp.write_text(json.dumps(state))
+    os.replace(tmp, Path(str(ck) + ".sm.json"))  # a run killed while writing keeps the previous state
 
 
 def calibrate_cycle(data, base=None, *, iterations: int = 3, steps: int = 150, lr: float = 0.02,
@@ -218,6 +222,10 @@ def calibrate_cycle(data, base=None, *, iterations: int = 3, steps: int = 150, l
         st_ = json.loads(Path(str(ck) + ".sm.json").read_text())
         its = st_["iterations"]
         thetas = [{k: jnp.asarray(np.asarray(v, dtype=np.float64)) for k, v in th.items()} for th in st_["thetas"]]
+        if len(its) == len(thetas):
+            # the last record has no surrogate fit after it (a finished run, or a fit that failed):
+            # take it again from its fine evaluation (kept as "pending": no new fine batch)
+            its.pop()
         theta = thetas[-1]
         if progress:
             print(f"  resuming the space mapping after {len(its)} fine evaluation(s) ({ck}.sm.json)")
@@ -288,6 +296,12 @@ def calibrate_cycle(data, base=None, *, iterations: int = 3, steps: int = 150, l
             print(f"  IMV factors of the surrogate: {np.min(s):.3f} ... {np.max(s):.3f} (median {np.median(s):.3f}); "
                   f"surrogate fit, {steps} steps{left}", flush=True)
         idx = np.flatnonzero(use)
+        if idx.size == 0:
+            print(f"\n  warning: space mapping {k + 1}: the surrogate solves at no point; stopping with the "
+                  f"{k + 1} evaluated parameter set(s)", file=sys.stderr)
+            its.append(rec)
+            snapshot()
+            break
         try:
             res = C.calibrate(data if use.all() else data.subset(idx), base, steps=(0, steps), lr=lr, cal=cal,
                               theta_start=theta_k, imv_scale=s[idx], progress=progress, fast_compile=fast_compile,
@@ -316,7 +330,8 @@ def calibrate_cycle(data, base=None, *, iterations: int = 3, steps: int = 150, l
     s_best = np.asarray(its[best].get("imv_scale", np.ones(data.n)))
     hist = [[i, 0, float(r["fine_loss"]), float(r["fine_failed"])] for i, r in enumerate(its)]
     cres = C.CalibrationResult(thetas[best], ps, hist, float(ee_b["loss"]), (0, steps * iterations),
-                               time.perf_counter() - t0, data.n, data.path, model="cycle", leakage="physical")
+                               time.perf_counter() - t0, data.n, data.path, model="cycle", leakage="physical",
+                               imv_smoothness=cal.imv_smoothness, scalar_prior=cal.scalar_prior)
     ver = None
     if verify:
         from cyclerail import stationary as st

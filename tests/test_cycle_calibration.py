@@ -95,6 +95,11 @@ def test_one_space_mapping_iteration_lowers_the_fine_loss(setup, tmp_path):
                                fine_options=CAMBOX, cal=cal, progress=False, fast_compile=True,
                                checkpoint=tmp_path / "sm", resume=True)
     assert again.best == 1 and again.fine["loss"] == pytest.approx(f1, rel=1e-9)
+    # a finished run resumed with one more iteration fits again from its last fine evaluation
+    more = CC.calibrate_cycle(data, base, iterations=2, steps=12, lr=0.02, fine_model="mean-value",
+                              fine_options=CAMBOX, cal=cal, progress=False, fast_compile=True,
+                              checkpoint=tmp_path / "sm", resume=True)
+    assert len(more.iterations) == 3 and more.iterations[1]["fine_loss"] == pytest.approx(f1, rel=1e-9)
 
 
 def test_cli_refuses_what_the_cycle_calibration_cannot_do(capsys):
@@ -104,6 +109,8 @@ def test_cli_refuses_what_the_cycle_calibration_cannot_do(capsys):
     assert "physical HPP leakage" in capsys.readouterr().err
     assert main(["calibrate", "--data", str(TRAIN), "--model", "cycle", "--cv-folds", "5", "--out", "x.toml"]) == 2
     assert "cross-validation" in capsys.readouterr().err
+    assert main(["calibrate", "--data", str(TRAIN), "--model", "cycle", "--revolutions", "2", "--out", "x.toml"]) == 2
+    assert "at least 3" in capsys.readouterr().err
 
 
 @pytest.mark.slow
