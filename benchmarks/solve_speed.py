@@ -144,8 +144,8 @@ def case_calibration(ctx) -> list[dict]:
 def case_calibration_cycle(ctx) -> dict:
     """One space-mapping iteration of the cycle-model calibration (fitting/cycle_calibration.py)
     on the training points, timed by part: the fine evaluation (fixed-rail cycle batch at the
-    measured pressures, 4 revolutions, compile included: it is paid per iteration as one batch
-    call), the parameter extraction (mean-value secant, compiled) and one surrogate step
+    measured pressures, 4 revolutions, compile included: the first of a run pays it), the parameter
+    extraction (mean-value secant, its compile included likewise) and one surrogate step
     (value + gradient with the IMV factors, median after the compile). Full mode only."""
     import time as _t
 
@@ -184,7 +184,8 @@ def case_calibration_cycle(ctx) -> dict:
                    extraction_wall_s=t_extract, surrogate_step_s=m["wall_s"], surrogate_compile_s=m["compile_s"],
                    iteration_wall_s=total, fine_loss=ee["loss"], surrogate_loss=float(val),
                    extracted=int(good.sum()), wall_s=total,
-                   note=f"fine {fine['wall_s']:.0f} s + extraction {t_extract:.1f} s + {steps} surrogate steps x "
-                        f"{m['wall_s']:.3f} s = {total:.0f} s per iteration (surrogate compile {m['compile_s']:.0f} s once)")
+                   note=f"fine {fine['wall_s']:.0f} s + extraction {t_extract:.1f} s (both with their compile) + "
+                        f"{steps} surrogate steps x {m['wall_s']:.3f} s = {total:.0f} s per iteration (surrogate "
+                        f"compile {m['compile_s']:.0f} s once)")
     except Exception as exc:
         return failed(cid, 6, label, exc)

@@ -275,6 +275,6 @@ def add_calibrate_parser(sub) -> None:
     p.add_argument("--revolutions", type=int, default=4, help="--model cycle: revolutions of each fixed-rail cycle "
                    "batch (2 of them warm-up)")
     p.add_argument("--verify", action="store_true", help="--model cycle: also solve the result's free-rail stationary "
-                   "points with the cycle model (~1 min per point on 2 cores)")
+                   "points with the cycle model (~80 s per point on 2 cores)")
     p.add_argument("--report-dir", default=None, help="folder of the PNG report (default OUT_report/)")
     p.set_defaults(func=cmd_calibrate)

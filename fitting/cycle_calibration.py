@@ -4,7 +4,7 @@
 
 The cycle model costs 15–60 s of wall time per simulated second and point on this CPU (README
 "Speed"); a gradient step through it over the 31 training points would cost minutes, and its
-free-rail stationary solve ~1 min per point. The mean-value model shares every kernel and
+free-rail stationary solve ~80 s per point. The mean-value model shares every kernel and
 parameter with it and solves a stationary point in ~0.1 s with exact implicit gradients, but it
 differs from it where the IMV limits the inlet (README "Cycle model vs mean-value model": the
 cycle model takes 7–13 % less inlet flow there). *Space mapping* (Bandler et al., IEEE Trans.
@@ -35,7 +35,7 @@ pressure its balance ``r_i`` implies to first order
 (:func:`cyclerail.fitting.calibrate.implied_rail_pressure`, the mean-value calibration's phase 1)
 and its flows, in the calibration's loss (:data:`cyclerail.fitting.calibrate.SIGMA`). The result
 is the evaluated θ_k with the lowest fine loss (the iteration is not monotone). A free-rail
-check of the result with the cycle model's own stationary solver is optional (``verify``; ~1 min
+check of the result with the cycle model's own stationary solver is optional (``verify``; ~80 s
 per point).
 
 Fine evaluations dominate the cost: ``iterations + 1`` cycle batches of the 31 points
