@@ -453,11 +453,22 @@ def value_and_grad_fn(cal: Calibration, opts=None, fast_compile: bool = False):
     """The jit-compiled ``value_and_grad`` of :func:`make_loss` (one compilation per calibration
     setup and batch size; data, weights and the phase are traced arguments). ``fast_compile``:
     XLA optimization level 0 (:data:`cyclerail.stationary.FAST_COMPILE`): ~40 % less compile
-    time, ~2–3× slower steps — for short runs (tests)."""
+    time, ~2–3× slower steps — for short runs (tests).
+
+    The returned function takes ``imv_scale`` (per-point IMV area factors of the space-mapped
+    surrogate, :func:`scaled_imv_op`) as an optional keyword; without it every factor is 1, so
+    the plain and the space-mapped calibration share one compiled program."""
     key = (id(cal), opts, fast_compile, cal.imv_smoothness, cal.scalar_prior)
     if key not in _VG_CACHE:
-        _VG_CACHE[key] = jax.jit(jax.value_and_grad(make_loss(cal, opts), has_aux=True),
-                                 compiler_options=st.FAST_COMPILE if fast_compile else None)
+        jitted = jax.jit(jax.value_and_grad(make_loss(cal, opts), has_aux=True),
+                         compiler_options=st.FAST_COMPILE if fast_compile else None)
+
+        def vg(theta, ops, targets, sigma, weights, fixed, imv_scale=None):
+            s = jnp.ones(weights.shape) if imv_scale is None else jnp.asarray(imv_scale, dtype=jnp.float64)
+            return jitted(theta, ops, targets, sigma, weights, fixed, imv_scale=s)
+
+        vg.jitted = jitted
+        _VG_CACHE[key] = vg
     return _VG_CACHE[key]
 
 

@@ -185,7 +185,8 @@ def _save(ck: Path, state: dict):
 def calibrate_cycle(data, base=None, *, iterations: int = 3, steps: int = 150, lr: float = 0.02,
                     revolutions: int = 4, warmup_revolutions: int = 2, fine_model: str = "cycle", fine_options=None,
                     cal: C.Calibration | None = None, checkpoint: str | Path | None = None, resume: bool = False,
-                    progress: bool = True, verify: bool = False, fast_compile: bool = False) -> SpaceMappingResult:
+                    progress: bool = True, verify: bool = False, fast_compile: bool = False,
+                    theta_start: dict | None = None) -> SpaceMappingResult:
     """Calibrate the cycle model to ``data`` by space mapping (module docstring).
 
     Args:
@@ -204,6 +205,8 @@ def calibrate_cycle(data, base=None, *, iterations: int = 3, steps: int = 150, l
             goes to ``PREFIX.sm.json``, and ``resume=True`` continues from it.
         verify: also solve the chosen set's free-rail stationary points with the cycle model
             (:func:`cyclerail.stationary.cycle_stationary`, slow).
+        fast_compile: XLA level 0 for the surrogate's loss (short runs, tests).
+        theta_start: start here instead of at ``cal.theta0()`` (the base set's values).
     """
     from cyclerail.parameters import load
 
@@ -214,7 +217,7 @@ def calibrate_cycle(data, base=None, *, iterations: int = 3, steps: int = 150, l
 
         raise ParameterError("calibrate_cycle: the cycle model has the physical HPP leakage only; leakage='physical'")
     t0 = time.perf_counter()
-    theta = cal.theta0()
+    theta = cal.theta0() if theta_start is None else jax.tree.map(jnp.asarray, theta_start)
     its: list = []
     thetas: list = []
     ck = None if checkpoint is None else Path(checkpoint)
@@ -291,7 +294,7 @@ def calibrate_cycle(data, base=None, *, iterations: int = 3, steps: int = 150, l
         use = fixed_rail_outputs(ps_k, held, model="mean-value", options=cal.options)["ok"]
         rec.update(imv_scale=s.tolist(), extracted=good.tolist(), fitted=use.tolist())
         if progress:
-            left = "" if use.all() else f"; left out (no held-rail surrogate solve): case(s) " + \
+            left = "" if use.all() else "; left out (no held-rail surrogate solve): case(s) " + \
                 str([data.rows[i].get("case", i + 1) for i in np.flatnonzero(~use)])
             print(f"  IMV factors of the surrogate: {np.min(s):.3f} ... {np.max(s):.3f} (median {np.median(s):.3f}); "
                   f"surrogate fit, {steps} steps{left}", flush=True)

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import cyclerail as cr
+from cyclerail import meanvalue as mv
 from cyclerail.fitting import calibrate as C
 
 TRAIN = cr.operating.TRAINING_POINTS_CSV
@@ -108,6 +109,59 @@ def test_short_calibration_loss_falls_and_resume(setup, short, tmp_path):
         res.parameter_set.values["injector.nozzle_effective_area_mm2"], rel=1e-5)
     assert ps.values["imv.table_current_A"] == list(C.IMV_GRID_A)
     assert math.isfinite(res.final_loss)
+
+
+def test_one_space_mapping_iteration_lowers_the_fine_loss(setup, short, tmp_path):
+    """Cycle-model calibration by space mapping (``fitting/cycle_calibration.py``) with the mean-value
+    model's cam-box ICV law as a cheap stand-in fine model, started at the short calibration
+    (every point solves there): one iteration lowers the fine loss, the surrogate's gradients with
+    the IMV factors match central differences, a finished run resumes and extends. Shares the
+    compiled loss of the other tests (the factors are a traced argument)."""
+    from cyclerail.fitting import cycle_calibration as CC
+
+    base, cal, data = setup
+    CAMBOX = mv.MeanValueOptions(leakage="physical", icv_chamber="cambox")
+    res = CC.calibrate_cycle(data, base, iterations=1, steps=12, lr=0.02, fine_model="mean-value",
+                             fine_options=CAMBOX, cal=cal, progress=False, fast_compile=True, theta_start=short.theta,
+                             checkpoint=tmp_path / "sm")
+    f0, f1 = (r["fine_loss"] for r in res.iterations)
+    assert f1 < 0.9 * f0, (f0, f1)
+    assert res.best == 1 and res.calibration.model == "cycle"
+    assert res.calibration.final_loss == pytest.approx(f1)
+    # the surrogate's implicit gradients (free rail, IMV factors applied) match central differences
+    vg = C.value_and_grad_fn(cal, None, True)  # the compilation the fit used
+    tg, sg = C._arrays(data)
+    s = jnp.asarray(res.iterations[0]["imv_scale"])
+    th = res.calibration.theta
+
+    def loss(t):
+        (v, aux), g = vg(t, data.ops, tg, sg, jnp.ones(data.n), jnp.zeros(data.n), imv_scale=s)
+        return float(v), aux, g
+
+    val, aux, g = loss(th)
+    assert np.all(np.asarray(aux["ok"]))
+    for key, j in (("imv_raw", 6), ("leakage.clearance_um", None)):
+        h = 1e-5
+        e = jax.tree.map(jnp.zeros_like, th)
+        e[key] = e[key].at[j].set(1.0) if j is not None else jnp.ones_like(e[key])
+        fd = (loss(jax.tree.map(lambda a, b: a + h * b, th, e))[0] - loss(jax.tree.map(lambda a, b: a - h * b, th, e))[0]) / (2 * h)
+        ad = float(g[key][j]) if j is not None else float(g[key])
+        assert ad == pytest.approx(fd, rel=2e-3, abs=1e-6 * max(1.0, abs(val))), (key, ad, fd)
+    # the written set loads and carries the fitted values
+    path = C.write_toml(res.calibration, tmp_path / "fit.toml", base_name="xpi_default")
+    ps = cr.load_params(path)
+    v = res.calibration.parameter_set.values
+    assert ps.values["leakage.clearance_um"] == pytest.approx(v["leakage.clearance_um"], rel=1e-5)
+    # resuming a finished run re-evaluates only the chosen parameters (no new surrogate fit)
+    again = CC.calibrate_cycle(data, base, iterations=1, steps=12, lr=0.02, fine_model="mean-value",
+                               fine_options=CAMBOX, cal=cal, progress=False, fast_compile=True, theta_start=short.theta,
+                               checkpoint=tmp_path / "sm", resume=True)
+    assert again.best == 1 and again.fine["loss"] == pytest.approx(f1, rel=1e-9)
+    # a finished run resumed with one more iteration fits again from its last fine evaluation
+    more = CC.calibrate_cycle(data, base, iterations=2, steps=12, lr=0.02, fine_model="mean-value",
+                              fine_options=CAMBOX, cal=cal, progress=False, fast_compile=True, theta_start=short.theta,
+                              checkpoint=tmp_path / "sm", resume=True)
+    assert len(more.iterations) == 3 and more.iterations[1]["fine_loss"] == pytest.approx(f1, rel=1e-9)
 
 
 @pytest.mark.slow
