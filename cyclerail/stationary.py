@@ -458,6 +458,19 @@ def mean_value_stationary(params, ops: OperatingPoint, *, opts: mv.MeanValueOpti
 # --------------------------------------------------------------------------------------------
 # cycle model
 # --------------------------------------------------------------------------------------------
+def cycle_output_flows(means: dict) -> dict:
+    """Cycle-mean flows (g/s) of a cycle run, plus the same flows under the names of the
+    measured columns (``total_injected_flow_g_s``, ``pilot_leakage_flow_g_s``,
+    ``total_return_flow_g_s``, ``total_flow_g_s``), as :func:`flows_from_evaluation` gives them
+    for the mean-value model."""
+    out = dict(means)
+    out["total_injected_flow_g_s"] = out["injected"]
+    out["pilot_leakage_flow_g_s"] = out["pilot"]
+    out["total_return_flow_g_s"] = out["total_return"]
+    out["total_flow_g_s"] = out["total_flow"]
+    return out
+
+
 def _cycle_rail_balance(res) -> tuple[np.ndarray, dict]:
     """Cycle-mean net rail inflow (g/s) of a fixed-rail batch run, and the mean flows (g/s)."""
     m = res.means
@@ -536,11 +549,7 @@ def cycle_stationary(params, ops: OperatingPoint, *, revolutions: int = 6, warmu
             status.append(f"not converged: rail balance {gb[i]:.3g} g/s after {it} cycle runs "
                           f"(last step {step[i] / BAR:.3g} bar)")
     # the fixed-rail run at pb: flows at the final pressure (the last correction is < rtol·p)
-    flows = {k: jnp.asarray(v) for k, v in m.items()}
-    flows["total_injected_flow_g_s"] = flows["injected"]
-    flows["pilot_leakage_flow_g_s"] = flows["pilot"]
-    flows["total_return_flow_g_s"] = flows["total_return"]
-    flows["total_flow_g_s"] = flows["total_flow"]
+    flows = {k: jnp.asarray(v) for k, v in cycle_output_flows(m).items()}
     state = jax.tree.map(lambda a: jnp.asarray(np.asarray(a)[:, -1]), r.state)
     res = dict(state=state, rail_pressure_Pa=jnp.asarray(pb), flows=flows,
                converged=jnp.asarray(np.array([s_ == "converged" for s_ in status])),

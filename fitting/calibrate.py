@@ -390,11 +390,10 @@ def scaled_imv_op(P, op, scale):
     return eqx.tree_at(lambda o: (o.imv_by_area, o.imv_area_fraction), op, (jnp.ones_like(frac), frac))
 
 
-def _point_errors(P, op, tgt, sig, fixed, opts, lin=None, imv_scale=None):
+def _point_errors(P, op, tgt, sig, fixed, opts, lin, imv_scale):
     """Scaled errors of one point (dict name -> scalar) and diagnostics. ``imv_scale``: see
-    :func:`scaled_imv_op` (None: the IMV as the point commands it)."""
-    if imv_scale is not None:
-        op = scaled_imv_op(P, op, imv_scale)
+    :func:`scaled_imv_op` (1: the IMV as the point commands it)."""
+    op = scaled_imv_op(P, op, imv_scale)
     x, e, code, steps, resid = st.mean_value_stationary_core(P, op, None, opts=opts, fixed_rail=fixed, lin=lin,
                                                              linear=lin is not None)
     fl = st.flows_from_evaluation(e)
@@ -419,19 +418,16 @@ def make_loss(cal: Calibration, opts: mv.MeanValueOptions | None = None):
     output error (phase 2). In phase 2 a point whose free-rail solve failed at the previous step is
     taken with its equation error at the next one (so it keeps pulling the parameters back into
     the range where it has a stationary point). ``imv_scale`` (per point, optional): each point's
-    IMV area is that factor times the curve's (:func:`scaled_imv_op`, space mapping)."""
+    IMV area is that factor times the curve's (:func:`scaled_imv_op`, space mapping; None: 1)."""
     o = st._mv_options(opts if opts is not None else cal.options)
 
     def loss(theta, ops, targets, sigma, weights, fixed, imv_scale=None):
         P = cal.params(theta)
         lin = cal.linear_leakage(theta)
         fx = jnp.broadcast_to(jnp.asarray(fixed, dtype=jnp.float64), weights.shape)
-        if imv_scale is None:
-            err, ok, pred, steps = jax.vmap(lambda op, t, s, f: _point_errors(P, op, t, s, f, o, lin))(
-                ops, targets, sigma, fx)
-        else:  # the space-mapped surrogate (scaled_imv_op)
-            err, ok, pred, steps = jax.vmap(lambda op, t, s, f, c: _point_errors(P, op, t, s, f, o, lin, c))(
-                ops, targets, sigma, fx, jnp.broadcast_to(jnp.asarray(imv_scale, dtype=jnp.float64), weights.shape))
+        c = jnp.broadcast_to(jnp.asarray(1.0 if imv_scale is None else imv_scale, dtype=jnp.float64), weights.shape)
+        err, ok, pred, steps = jax.vmap(lambda op, t, s, f, c_: _point_errors(P, op, t, s, f, o, lin, c_))(
+            ops, targets, sigma, fx, c)
         per = sum(jnp.where(ok, v, 0.0) ** 2 for v in err.values())
         w = weights * ok
         npts = jnp.maximum(jnp.sum(weights), 1.0)
@@ -467,7 +463,6 @@ def value_and_grad_fn(cal: Calibration, opts=None, fast_compile: bool = False):
             s = jnp.ones(weights.shape) if imv_scale is None else jnp.asarray(imv_scale, dtype=jnp.float64)
             return jitted(theta, ops, targets, sigma, weights, fixed, imv_scale=s)
 
-        vg.jitted = jitted
         _VG_CACHE[key] = vg
     return _VG_CACHE[key]
 
@@ -674,16 +669,14 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
 # --------------------------------------------------------------------------------------------
 # predictions, errors, cross-validation
 # --------------------------------------------------------------------------------------------
-def predict(ps, data: CalibrationData, opts=None, linear_leakage=None, imv_scale=None) -> dict:
+def predict(ps, data: CalibrationData, opts=None, linear_leakage=None) -> dict:
     """Free-rail stationary predictions (file units) at the points of ``data``, plus status.
 
     Default leakage: the linear fit (2.42) when ``linear_leakage`` is given or the set carries
-    its coefficients (``ps.linear_leakage``), else the physical one. ``imv_scale``: per-point IMV
-    area factors (:func:`scaled_imv_op`; the space-mapped surrogate)."""
+    its coefficients (``ps.linear_leakage``), else the physical one."""
     if linear_leakage is not None or (opts is None and mv.preferred_leakage(ps) == "linear"):
         opts = dataclasses.replace(opts or mv.MeanValueOptions(), leakage="linear")
-    ops = data.ops if imv_scale is None else scaled_imv_op(ps.params, data.ops, jnp.asarray(imv_scale))
-    res = st.mean_value_stationary(ps, ops, opts=opts, linear_leakage=linear_leakage)
+    res = st.mean_value_stationary(ps, data.ops, opts=opts, linear_leakage=linear_leakage)
     out = {"rail_pressure_bar": np.asarray(res.rail_pressure_Pa) / BAR}
     for k in FLOW_TARGETS:
         out[k] = np.asarray(res.flows[k])

@@ -50,13 +50,14 @@ import json
 import os
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cyclerail.cycle import BAR
 from cyclerail.fitting import calibrate as C
 
 __all__ = ["fixed_rail_outputs", "equation_error", "calibrate_cycle", "SpaceMappingResult"]
@@ -70,7 +71,7 @@ def _held_ops(data):
     """The measured points with the rail held at the measured pressure (Pa)."""
     import equinox as eqx
 
-    return eqx.tree_at(lambda o: o.rail_pressure, data.ops, jnp.asarray(data.targets["rail_pressure_bar"]) * 1e5)
+    return eqx.tree_at(lambda o: o.rail_pressure, data.ops, jnp.asarray(data.targets["rail_pressure_bar"]) * BAR)
 
 
 def fixed_rail_outputs(ps, data, *, model: str = "cycle", revolutions: int = 4, warmup_revolutions: int = 2,
@@ -96,11 +97,7 @@ def fixed_rail_outputs(ps, data, *, model: str = "cycle", revolutions: int = 4, 
                                  save_step_deg=2.0, fixed_rail=True,
                                  options=sim.SolverOptions() if options is None else options, progress=progress)
         bal, m = st._cycle_rail_balance(res)
-        fl = {k: np.asarray(v, dtype=float) for k, v in m.items()}
-        fl["total_injected_flow_g_s"] = fl["injected"]
-        fl["pilot_leakage_flow_g_s"] = fl["pilot"]
-        fl["total_return_flow_g_s"] = fl["total_return"]
-        fl["total_flow_g_s"] = fl["total_flow"]
+        fl = {k: np.asarray(v, dtype=float) for k, v in st.cycle_output_flows(m).items()}
     elif model == "mean-value":
         from cyclerail import meanvalue as mv
         from cyclerail.fitting import consistency
@@ -157,7 +154,6 @@ class SpaceMappingResult:
     imv_scale: np.ndarray
     wall_s: float
     verify: dict | None = None
-    history: list = field(default_factory=list)
 
 
 def _extract(ps, data, out, cal, progress):
@@ -170,8 +166,8 @@ def _extract(ps, data, out, cal, progress):
     good = r["converged"] & out["ok"] & (s >= SCALE_RANGE[0]) & (s <= SCALE_RANGE[1])
     if progress and (~good).any():
         bad = [data.rows[i].get("case", i + 1) for i in np.flatnonzero(~good)]
-        print(f"  extraction: no mean-value IMV area reproduces the cycle balance at case(s) {bad}; factor 1 there",
-              file=sys.stderr)
+        print(f"  extraction: no mean-value IMV area reproduces the cycle balance at case(s) {bad}; they keep their "
+              f"previous factor (1 at the start)", file=sys.stderr)
     return np.where(good, s, 1.0), good
 
 
@@ -221,8 +217,10 @@ def calibrate_cycle(data, base=None, *, iterations: int = 3, steps: int = 150, l
     its: list = []
     thetas: list = []
     ck = None if checkpoint is None else Path(checkpoint)
+    pending: dict = {}  # the fine evaluation of the current iteration (kept in the checkpoint)
     if resume and ck is not None and Path(str(ck) + ".sm.json").exists():
         st_ = json.loads(Path(str(ck) + ".sm.json").read_text())
+        pending = st_.get("pending") or {}
         its = st_["iterations"]
         thetas = [{k: jnp.asarray(np.asarray(v, dtype=np.float64)) for k, v in th.items()} for th in st_["thetas"]]
         if len(its) == len(thetas):
@@ -252,10 +250,6 @@ def calibrate_cycle(data, base=None, *, iterations: int = 3, steps: int = 150, l
                   f"error {er['max_abs_percent']:.1f} / {er['median_abs_percent']:.1f} %  ({out['wall_s']:.0f} s)",
                   flush=True)
         return ps_k, out, ee
-
-    pending: dict = {}  # the fine evaluation of the current iteration (kept in the checkpoint)
-    if resume and ck is not None and Path(str(ck) + ".sm.json").exists():
-        pending = json.loads(Path(str(ck) + ".sm.json").read_text()).get("pending") or {}
 
     def snapshot():
         if ck is not None:
@@ -343,9 +337,9 @@ def calibrate_cycle(data, base=None, *, iterations: int = 3, steps: int = 150, l
             print("verification: free-rail stationary points of the cycle model ...", flush=True)
         r = st.cycle_stationary(ps, data.ops, progress=(lambda d, n: print(f"\r  {d}/{n}", end="", flush=True))
                                 if progress else None)
-        pred = {"rail_pressure_bar": np.asarray(r.rail_pressure_Pa) / 1e5,
+        pred = {"rail_pressure_bar": np.asarray(r.rail_pressure_Pa) / BAR,
                 **{kk: np.asarray(r.flows[kk]) for kk in C.FLOW_TARGETS}, "status": list(r.status)}
         ver = dict(pred=pred, errors=C.errors_table(pred, data))
         if progress:
             print()
-    return SpaceMappingResult(cres, its, best, ee_b, s_best, time.perf_counter() - t0, ver, hist)
+    return SpaceMappingResult(cres, its, best, ee_b, s_best, time.perf_counter() - t0, ver)
