@@ -170,11 +170,28 @@ def _edges(params, op, revolutions: int):
     return jnp.where(inside, ts, t1)
 
 
-def _solve_one(params, op, *, revolutions: int, n_save: int, fixed_rail: bool, opts: SolverOptions):
+def _warm_state(params, op, y, fixed_rail: bool) -> dict:
+    """A run's start from a given state ``y`` (solver units, e.g. the last column of a previous
+    result's ``state``): its ``cum`` integrals restarted at zero and, with the rail held, the rail
+    at ``op.rail_pressure`` and the line moved by the same step (the orifice drop kept)."""
+    y = {**y, "cum": jax.tree.map(jnp.zeros_like, y["cum"])}
+    if fixed_rail:
+        p_new = op.rail_pressure / BAR
+        y["p_line"] = y["p_line"] + (p_new - y["p_rail"])
+        y["p_rail"] = p_new + 0.0 * y["p_rail"]
+    return y
+
+
+def _solve_one(params, op, *, revolutions: int, n_save: int, fixed_rail: bool, opts: SolverOptions,
+               warm: bool = False):
+    if warm:  # op is (operating point, start state): see _warm_state
+        op, y_start = op
+        y0_tree = _warm_state(params, op, y_start, fixed_rail)
+    else:
+        y0_tree = cycle.initial_state(params, op, fixed_rail)
     omega = op.speed
     t1 = revolutions * 2 * jnp.pi / omega
     ts = jnp.linspace(0.0, 1.0, n_save) * t1
-    y0_tree = cycle.initial_state(params, op, fixed_rail)
     y0, unravel = jax.flatten_util.ravel_pytree(y0_tree)
     ctrl = opts.make_controller(_edges(params, op, revolutions))
     c = cycle.precompute(params, op)
@@ -198,8 +215,9 @@ def _solve_one(params, op, *, revolutions: int, n_save: int, fixed_rail: bool, o
 
 
 @functools.lru_cache(maxsize=32)
-def _compiled(revolutions: int, n_save: int, fixed_rail: bool, opts: SolverOptions):
-    f = functools.partial(_solve_one, revolutions=revolutions, n_save=n_save, fixed_rail=fixed_rail, opts=opts)
+def _compiled(revolutions: int, n_save: int, fixed_rail: bool, opts: SolverOptions, warm: bool = False):
+    f = functools.partial(_solve_one, revolutions=revolutions, n_save=n_save, fixed_rail=fixed_rail, opts=opts,
+                          warm=warm)
     return jax.jit(f)
 
 
@@ -402,14 +420,43 @@ def _validate_run(revolutions, warmup, save_step_deg):
         raise ParameterError(f"save_step_deg: in [0.01, 30] and dividing 360, got {save_step_deg!r}")
 
 
+def _check_initial_state(params, op, y, batch: int | None) -> dict:
+    """``initial_state`` of a run: a state dict like :func:`cyclerail.cycle.initial_state`'s
+    (solver units), with a leading axis of the batch size for a batch."""
+    from cyclerail.parameters import ParameterError
+
+    ref = cycle.initial_state(params, op if batch is None else jax.tree.map(lambda a: a[0], op), False)
+    if not isinstance(y, dict) or set(y) != set(ref):
+        raise ParameterError("initial_state: a cycle-model state dict with the keys "
+                             f"{sorted(ref)} (e.g. a previous result's state at its last column), "
+                             f"got {sorted(y) if isinstance(y, dict) else type(y).__name__}")
+    out = jax.tree.map(lambda a: jnp.asarray(a, dtype=jnp.float64), y)
+    for path, leaf, r in zip(jax.tree_util.tree_leaves_with_path(out), jax.tree.leaves(out), jax.tree.leaves(ref)):
+        want = np.shape(r) if batch is None else (batch,) + np.shape(r)
+        if leaf.shape != want:
+            raise ParameterError(f"initial_state{jax.tree_util.keystr(path[0])}: shape {want} expected, "
+                                 f"got {leaf.shape}")
+        if not bool(jnp.all(jnp.isfinite(leaf))):
+            raise ParameterError(f"initial_state{jax.tree_util.keystr(path[0])}: non-finite values")
+    return out
+
+
 def simulate(params, op, revolutions: int = 6, warmup_revolutions: int = 2, save_step_deg: float = 0.5,
-             fixed_rail: bool = False, options: SolverOptions = SolverOptions()) -> CycleResult:
-    """Simulate one operating point for ``revolutions`` crank revolutions (cycle model)."""
+             fixed_rail: bool = False, options: SolverOptions = SolverOptions(),
+             initial_state: dict | None = None) -> CycleResult:
+    """Simulate one operating point for ``revolutions`` crank revolutions (cycle model).
+
+    ``initial_state``: start from this state (solver units, e.g. ``res.state`` at its last column
+    after an even number of revolutions, so that cam and injector phases match crank angle 0)
+    instead of :func:`cyclerail.cycle.initial_state`; its ``cum`` integrals restart at zero, and
+    with ``fixed_rail`` the rail is set to ``op.rail_pressure`` and the line moved with it.
+    """
     _validate_run(revolutions, warmup_revolutions, save_step_deg)
     p, name = _as_params(params)
     n_save = int(round(revolutions * 360 / save_step_deg)) + 1
-    fn = _compiled(revolutions, n_save, bool(fixed_rail), options)
-    ys, code, nacc, nrej = fn(p, op)
+    warm = initial_state is not None
+    fn = _compiled(revolutions, n_save, bool(fixed_rail), options, warm)
+    ys, code, nacc, nrej = fn(p, (op, _check_initial_state(p, op, initial_state, None)) if warm else op)
     points = [op.describe()]
     _check(code, points, ys)
     return _build(p, name, op, ys, code, nacc, nrej, revolutions, warmup_revolutions, save_step_deg,
@@ -467,10 +514,19 @@ def resolve_workers(workers, n_points: int, n_dev: int = 1) -> int:
 
 
 class _Threaded:
-    """A batch function run in ``n_workers`` parts, each from its own thread: the batch is padded
-    with its last point to a multiple of ``n_workers`` (equal parts: one compiled shape), dealt
-    round-robin into the parts, and the padding dropped from the result; part ``i`` runs on host
-    device ``i mod n_devices``.
+    """A batch function run in parts from ``n_workers`` threads; part ``i`` runs on host device
+    ``i mod n_devices``. Two ways to cut the batch:
+
+    - ``task_size=None``: ``n_workers`` equal parts, the batch padded with its last point to a
+      multiple of ``n_workers`` (one compiled shape per batch size) and dealt round-robin (a
+      table sorted by speed would otherwise put all the slow low-speed points into one part).
+      For vmapped programs, whose cost per point falls with the points per call (mean-value).
+    - ``task_size=k``: parts of ``k`` points (the last one padded) in a queue that the threads
+      take from as they get free: one compiled shape for every batch size, and the load balances
+      itself. For the cycle model (``k = 1``), whose points cost from 2 to 30 s for the same
+      4 revolutions (measured 2026-12-13, training table, ``xpi_calibrated_cycle``: 700 rpm case
+      8 took 1.36 million steps, 1900 rpm case 30 74 000). Equal halves left one core idle: a
+      31-point stationary solve ran at 101 % CPU for 13 min.
 
     Why threads, and why on ONE device by default (measured 2026-12-12, 2-core Xeon): JAX releases
     the GIL while a compiled program runs, so two threads calling the same executable run on both
@@ -484,21 +540,26 @@ class _Threaded:
     devices (``CYCLERAIL_HOST_DEVICES=N`` still does; the parts are then spread over them).
     """
 
-    def __init__(self, g, n_workers: int, n_dev: int = 1):
+    def __init__(self, g, n_workers: int, n_dev: int = 1, task_size: int | None = None):
         from concurrent.futures import ThreadPoolExecutor
 
         self.fn = g if hasattr(g, "lower") else jax.jit(g)  # a jitted g keeps its compilation cache
         self.n_workers = n_workers
+        self.task_size = task_size
         self.devices = jax.local_devices()[:max(1, n_dev)]
         self.pool = ThreadPoolExecutor(max_workers=n_workers, thread_name_prefix="cyclerail-batch")
 
     def _parts(self, params, ops) -> list:
-        # points dealt round-robin (i, i + n_workers, ...): a table sorted by speed would otherwise
-        # put all the slow, starved low-speed points into one part
-        n, devs = self.n_workers, self.devices
+        devs = self.devices
         m = jax.tree.leaves(ops)[0].shape[0]
-        idx = np.minimum(np.arange(-(-m // n) * n), m - 1)  # padded with the last point
-        parts = [(params, jax.tree.map(lambda a: a[idx[i::n]], ops)) for i in range(n)]
+        if self.task_size is None:
+            n = self.n_workers
+            idx = np.minimum(np.arange(-(-m // n) * n), m - 1)  # padded with the last point
+            parts = [(params, jax.tree.map(lambda a: a[idx[i::n]], ops)) for i in range(n)]
+        else:
+            k = self.task_size
+            idx = np.minimum(np.arange(-(-m // k) * k), m - 1)
+            parts = [(params, jax.tree.map(lambda a: a[idx[j:j + k]], ops)) for j in range(0, idx.size, k)]
         if len(devs) == 1:  # left uncommitted: the same compiled program as a call without threads
             return parts
         return [jax.device_put(a, devs[i % len(devs)]) for i, a in enumerate(parts)]
@@ -506,40 +567,43 @@ class _Threaded:
     def _run(self, fns, params, ops):
         parts = self._parts(params, ops)
         m = jax.tree.leaves(ops)[0].shape[0]
-        futs = [self.pool.submit(lambda f=f, a=a: jax.block_until_ready(f(*a))) for f, a in zip(fns, parts)]
+        futs = [self.pool.submit(lambda f=f, a=a: jax.block_until_ready(f(*a)))
+                for f, a in zip(fns(len(parts)), parts)]
         outs = [f.result() for f in futs]
 
-        def merge(*xs):  # undo the round-robin deal and the padding
+        def merge(*xs):  # undo the deal (round-robin or in order) and the padding
             xs = [np.asarray(x) for x in xs]
-            return np.stack(xs, axis=1).reshape((-1,) + xs[0].shape[1:])[:m]
+            if self.task_size is None:
+                return np.stack(xs, axis=1).reshape((-1,) + xs[0].shape[1:])[:m]
+            return np.concatenate(xs, axis=0)[:m]
 
         return jax.tree.map(merge, *outs)
 
     def __call__(self, params, ops):
-        return self._run([self.fn] * self.n_workers, params, ops)
+        return self._run(lambda n: [self.fn] * n, params, ops)
 
     def lower(self, params, ops):
         """Ahead-of-time, as ``jax.jit(...).lower(...).compile()``: one executable per device used."""
         parts = self._parts(params, ops)  # part d (d < number of devices) is the one on device d
-        lowered = {d: self.fn.lower(*parts[d]) for d in range(min(len(self.devices), self.n_workers))}
+        lowered = {d: self.fn.lower(*parts[d]) for d in range(min(len(self.devices), len(parts)))}
         owner = self
 
         class _Lowered:
             def compile(self):
                 exes = {d: low.compile() for d, low in lowered.items()}
-                fns = [exes[i % len(owner.devices)] for i in range(owner.n_workers)]
-                return lambda p, o: owner._run(fns, p, o)
+                return lambda p, o: owner._run(lambda n: [exes[i % len(exes)] for i in range(n)], p, o)
 
         return _Lowered()
 
 
 @functools.lru_cache(maxsize=32)
 def _compiled_batch(revolutions: int, n_save: int, fixed_rail: bool, opts: SolverOptions, n_dev: int,
-                    mode: str = "vmap", workers: int = 1):
+                    mode: str = "vmap", workers: int = 1, warm: bool = False):
     """The batch program: ``vmap`` or ``lax.map`` over the points; with ``workers > 1`` run in that
     many parts from one thread each (:class:`_Threaded`, parts spread over ``n_dev`` host
     devices); ``vmap`` on several devices without threads: ``shard_map`` (accelerators)."""
-    f = functools.partial(_solve_one, revolutions=revolutions, n_save=n_save, fixed_rail=fixed_rail, opts=opts)
+    f = functools.partial(_solve_one, revolutions=revolutions, n_save=n_save, fixed_rail=fixed_rail, opts=opts,
+                          warm=warm)
     if mode == "vmap":
         g = jax.vmap(f, in_axes=(None, 0))
     elif mode == "map":
@@ -549,8 +613,8 @@ def _compiled_batch(revolutions: int, n_save: int, fixed_rail: bool, opts: Solve
         raise ValueError(f"batch mode must be 'vmap' or 'map', got {mode!r}")
     if workers > 1:
         # on one device the parts run the 1-thread program itself: one compilation serves both
-        return _Threaded(_compiled_batch(revolutions, n_save, fixed_rail, opts, 1, mode, 1) if n_dev == 1 else g,
-                         workers, n_dev)
+        return _Threaded(_compiled_batch(revolutions, n_save, fixed_rail, opts, 1, mode, 1, warm) if n_dev == 1 else g,
+                         workers, n_dev, task_size=1 if mode == "map" else None)
     if n_dev == 1:
         return jax.jit(g)
     return _sharded(g, n_dev)
@@ -559,14 +623,15 @@ def _compiled_batch(revolutions: int, n_save: int, fixed_rail: bool, opts: Solve
 def simulate_batch(params, ops, revolutions: int = 6, warmup_revolutions: int = 2, save_step_deg: float = 0.5,
                    fixed_rail: bool = False, options: SolverOptions = SolverOptions(),
                    chunk_size: int | None = None, progress=None, batch_mode: str | None = None,
-                   workers: int | None = None) -> CycleResult:
+                   workers: int | None = None, initial_state: dict | None = None) -> CycleResult:
     """Simulate a batch of operating points (leading axis of ``ops``) in vmapped, jit-compiled calls.
 
     The batch is cut into chunks of ``chunk_size`` points (default: all at once, or about ten
     chunks when a ``progress(done, total)`` callback is given); every chunk has the same padded
-    size, so one compilation serves the whole table. On CPU each chunk is dealt into ``workers``
-    parts (default :func:`default_workers`: one per core), each run from its own thread
-    (:class:`_Threaded`: 1.90× on 2 cores); with several host devices
+    size, so one compilation serves the whole table. On CPU each chunk is run by ``workers``
+    threads (default :func:`default_workers`: one per core; :class:`_Threaded`: 1.90× on 2
+    cores), in "map" mode one point per task from a queue (the load balances itself, and any
+    batch size runs the same compiled one-point program); with several host devices
     (``CYCLERAIL_HOST_DEVICES=N``) the parts are spread over them. On an accelerator the default
     is one part; several accelerators take a ``vmap`` batch by ``shard_map``.
 
@@ -575,10 +640,14 @@ def simulate_batch(params, ops, revolutions: int = 6, warmup_revolutions: int = 
     point keeps its own step sequence, no lockstep, and the per-step buffers stay small enough for
     XLA:CPU's sequential executor) and is bitwise the single-point arithmetic. Default: "map" on
     CPU, "vmap" on accelerators.
+
+    ``initial_state``: per-point start states (leading axis = points), as in :func:`simulate`.
     """
     _validate_run(revolutions, warmup_revolutions, save_step_deg)
     p, name = _as_params(params)
     n = ops.batch_shape[0]
+    warm = initial_state is not None
+    args = (ops, _check_initial_state(p, ops, initial_state, n)) if warm else ops
     n_dev = max(1, min(jax.local_device_count(), n))
     workers = resolve_workers(workers, n, n_dev)
     if chunk_size is None:
@@ -587,11 +656,12 @@ def simulate_batch(params, ops, revolutions: int = 6, warmup_revolutions: int = 
     chunk = -(-max(1, min(chunk_size, n)) // step) * step  # multiple of the worker (device) count
     n_save = int(round(revolutions * 360 / save_step_deg)) + 1
     fn = _compiled_batch(revolutions, n_save, bool(fixed_rail), options, n_dev, batch_mode or default_batch_mode(),
-                         workers)
+                         workers, warm)
     parts = []
+    queued = getattr(fn, "task_size", None) is not None  # one compiled shape whatever the chunk: no padding
     for start in range(0, n, chunk):
-        idx = np.minimum(np.arange(start, start + chunk), n - 1)  # pad with the last point
-        sub = jax.tree.map(lambda a: a[idx], ops)
+        idx = np.minimum(np.arange(start, min(start + chunk, n) if queued else start + chunk), n - 1)  # pad: last point
+        sub = jax.tree.map(lambda a: a[idx], args)
         out = fn(p, sub)
         k = min(chunk, n - start)
         parts.append(jax.tree.map(lambda a: np.asarray(a)[:k], out))

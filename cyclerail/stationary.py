@@ -29,9 +29,10 @@ Mean-value model (:func:`mean_value_stationary`)
 
 Cycle model (:func:`cycle_stationary`)
     A root find on the rail pressure ``p`` of ``g(p) = ṁ_orifice(p) − ṁ_rail,out(p)`` (g/s),
-    cycle-averaged over whole 720° injection cycles of the cycle model in fixed-rail mode after
-    warm-up revolutions that bring the pump to its periodic state (see the function). Warm-started
-    from the mean-value answer.
+    cycle-averaged over whole 720° injection cycles of the cycle model in fixed-rail mode, each
+    run continuing from the previous run's state; the steps come from the mean-value model
+    corrected by the two models' difference (space mapping), and convergence is judged against
+    the cycle-to-cycle scatter of ``g`` (see the function).
 
 Results are :class:`StationaryResult`. Output flow names (g/s), the measured quantities of
 ``shared/data/stationary_points_train.csv``:
@@ -105,6 +106,8 @@ class StationaryResult(eqx.Module):
     - ``converged``: bool array; ``status``: list of strings ("converged" or the reason)
     - ``iterations``: root-finder iterations; ``residual_g_s``: max |net mass flow| (g/s)
     - ``model``: "mean-value" or "cycle"
+    - ``rail_pressure_scatter_Pa`` (cycle model): the standard error of the stationary rail
+      pressure from the cycle-to-cycle scatter of the rail balance (:func:`cycle_stationary`)
     """
 
     state: dict
@@ -115,6 +118,7 @@ class StationaryResult(eqx.Module):
     iterations: jax.Array
     residual_g_s: jax.Array
     model: str = eqx.field(static=True, default="mean-value")
+    rail_pressure_scatter_Pa: jax.Array | None = None
 
     @property
     def rail_pressure_bar(self):
@@ -124,6 +128,8 @@ class StationaryResult(eqx.Module):
         """The outputs of point ``i`` (or of an unbatched result) as a flat dict of floats/str."""
         g = (lambda a: float(np.asarray(a))) if i is None else (lambda a: float(np.asarray(a)[i]))
         out = {"predicted_rail_pressure_bar": g(self.rail_pressure_Pa) / BAR}
+        if self.rail_pressure_scatter_Pa is not None:
+            out["predicted_rail_pressure_scatter_bar"] = g(self.rail_pressure_scatter_Pa) / BAR
         for k in OUTPUT_FLOWS:
             out[f"predicted_{k}"] = g(self.flows[k])
         out["status"] = self.status[0 if i is None else i]
@@ -311,7 +317,8 @@ def _bounds(params, op, names):
 def mean_value_stationary_core(params, op: OperatingPoint, x0: dict | None = None, *,
                                opts: mv.MeanValueOptions | None = None,
                                sopts: StationaryOptions = StationaryOptions(),
-                               lin: mv.LinearLeakage | None = None, linear=None, fixed_rail=None):
+                               lin: mv.LinearLeakage | None = None, linear=None, fixed_rail=None,
+                               rail_inflow_g_s=0.0):
     """Differentiable core of one (unbatched) stationary solve: ``(x, e, result, steps, resid)``.
 
     ``x``: the unknown states at the root (solver units, dict), ``e``: :func:`meanvalue.evaluate`
@@ -319,7 +326,9 @@ def mean_value_stationary_core(params, op: OperatingPoint, x0: dict | None = Non
     mass flow| (g/s) of the volumes solved for. ``x0``: initial guess (states; default
     :func:`_mv_initial_guess`). ``fixed_rail``: None or a (traced) 0/1 switch: 1 holds the rail
     at ``op.rail_pressure`` and solves only LP1, LP2 and line (the rail's net inflow is then
-    ``_balances(e)["p_rail"]``: the calibration's equation error). jit/vmap/grad-able in
+    ``_balances(e)["p_rail"]``: the calibration's equation error). ``rail_inflow_g_s``: an extra
+    inflow (g/s) into the rail's balance (the cycle model's stationary solve shifts the mean-value
+    balance by the two models' difference with it: :func:`cycle_stationary`). jit/vmap/grad-able in
     ``params`` and ``op``; gradients by implicit differentiation (optimistix ``ImplicitAdjoint``).
     """
     opts = _mv_options(opts)
@@ -331,14 +340,16 @@ def mean_value_stationary_core(params, op: OperatingPoint, x0: dict | None = Non
     z0 = jax.tree.map(jax.lax.stop_gradient, _from_states(x0, params, op, opts))
 
     def fn(z, a):
-        P, o = a
+        P, o, q = a
         r = mean_value_residual(_to_states(z, P, o, opts), P, o, opts, lin, linear)
+        r["p_rail"] = r["p_rail"] + q
         if fixed_rail is not None:  # rail held: its equation pins z_rail to the given pressure
             r["p_rail"] = jnp.where(fixed > 0.5, z["p_rail"] - jnp.sqrt(o.rail_pressure / BAR), r["p_rail"])
         return r
 
     lo, hi = _bounds(params, op, tuple(z0))
-    sol = optx.root_find(fn, optx.Newton(rtol=sopts.rtol, atol=sopts.atol), z0, args=(params, op),
+    inflow = jnp.asarray(rail_inflow_g_s, dtype=jnp.float64)
+    sol = optx.root_find(fn, optx.Newton(rtol=sopts.rtol, atol=sopts.atol), z0, args=(params, op, inflow),
                          options=dict(lower=lo, upper=hi), max_steps=sopts.max_steps, throw=False)
     x = _to_states(sol.value, params, op, opts)
     finite = jnp.all(jnp.stack([jnp.isfinite(v) for v in jax.tree.leaves(x)]))
@@ -346,7 +357,7 @@ def mean_value_stationary_core(params, op: OperatingPoint, x0: dict | None = Non
     y = _full_state(x, params, op, opts)
     e = _evaluate(y, params, op, opts, lin, linear)
     b = _balances(e)
-    b["p_rail"] = (1.0 - fixed) * b["p_rail"]
+    b["p_rail"] = (1.0 - fixed) * (b["p_rail"] + inflow)
     resid = jnp.max(jnp.stack([jnp.abs(v) for v in jax.tree.leaves(b)]))
     return x, e, code, sol.stats["num_steps"], resid
 
@@ -471,6 +482,9 @@ def cycle_output_flows(means: dict) -> dict:
     return out
 
 
+_RAIL_OUT_CUM = ("injected", "pilot", "static_leak", "mdv", "hpv")  # cum keys of the rail's outflows
+
+
 def _cycle_rail_balance(res) -> tuple[np.ndarray, dict]:
     """Cycle-mean net rail inflow (g/s) of a fixed-rail batch run, and the mean flows (g/s)."""
     m = res.means
@@ -478,82 +492,233 @@ def _cycle_rail_balance(res) -> tuple[np.ndarray, dict]:
     return np.asarray(m["orifice"] - out), m
 
 
-def cycle_stationary(params, ops: OperatingPoint, *, revolutions: int = 6, warmup_revolutions: int = 2,
-                     max_iter: int = 5, rtol: float = 1e-3, mv_result: StationaryResult | None = None,
-                     options=None, progress=None, save_step_deg: float = 2.0) -> StationaryResult:
+def _per_cycle_balance(res) -> np.ndarray:
+    """Net rail inflow (g/s) of every whole 720° injection cycle after the warm-up of a batched
+    fixed-rail run, shape (points, cycles): from the cumulative-mass traces ``res.cum`` (kg)."""
+    n_save = res.time_s.shape[1]
+    per = (n_save - 1) * 720 // int(round(res.crank_angle_deg[-1]))
+    i0 = int(round(res.warmup_revolutions * 360 / (res.crank_angle_deg[1] - res.crank_angle_deg[0])))
+    idx = np.arange(i0, n_save, per)
+
+    def mass(key):  # kg at the cycle boundaries, summed over plungers / injectors
+        c = np.asarray(res.cum[key])[:, idx]
+        return c.reshape(c.shape[0], c.shape[1], -1).sum(axis=-1)
+
+    m = mass("orifice") - sum(mass(k) for k in _RAIL_OUT_CUM)
+    dt = np.diff(res.time_s[:, idx], axis=1)
+    return np.diff(m, axis=1) / dt / GRAM
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled_mv_map(opts: mv.MeanValueOptions, sopts: StationaryOptions):
+    """The mean-value side of :func:`cycle_stationary`, vmapped over points:
+    ``fn(P, ops, g_cycle, shift) -> (g_mv, dg_dp, p_next, ok)``: with the rail held at
+    ``op.rail_pressure``, the mean-value rail balance ``g_mv`` (g/s) and its slope ``dg_dp``
+    (g/s per Pa); and the rail pressure (Pa)
+    of the mean-value stationary point whose rail balance is shifted by ``shift·(g_cycle − g_mv)``
+    — with ``shift = 1`` the point where the mean-value model, corrected by the two models'
+    difference at the current pressure, balances; with ``shift = 0`` the plain mean-value answer.
+    ``ok``: both Newton solves succeeded."""
+    def held(P, op, p):
+        o = eqx.tree_at(lambda q: q.rail_pressure, op, p)
+        x, e, code, _, _ = mean_value_stationary_core(P, o, opts=opts, sopts=sopts, linear=False, fixed_rail=1.0)
+        return _balances(e)["p_rail"], (x, code)
+
+    def one(P, op, g_cycle, shift):
+        p = jnp.asarray(op.rail_pressure, dtype=jnp.float64)
+        # (the slope by a forward difference over 0.1 %, both pressures in one vmap: forward mode
+        # through the implicit function theorem would hand lineax the NaN Jacobian of a point
+        # whose held solve failed, and lineax raises on it)
+        gs, (_, codes) = jax.vmap(lambda q: held(P, op, q))(jnp.stack([p, 1.001 * p]))
+        g_mv, dg = gs[0], (gs[1] - gs[0]) / (1e-3 * p)
+        code_h = jnp.maximum(codes[0], codes[1])
+        x, _, code, _, _ = mean_value_stationary_core(P, op, opts=opts, sopts=sopts, linear=False,
+                                                      rail_inflow_g_s=shift * (g_cycle - g_mv))
+        ok = (code_h == 0) & (code == 0) & jnp.isfinite(g_mv)
+        return g_mv, dg, x["p_rail"] * BAR, ok
+
+    return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)), compiler_options=FAST_COMPILE)
+
+
+P_CYCLE_MIN_BAR, P_CYCLE_MAX_BAR = 20.0, 3000.0  # box of the cycle model's rail-pressure iterates
+
+
+def cycle_stationary(params, ops: OperatingPoint, *, revolutions: int = 4, warmup_revolutions: int = 2,
+                     max_iter: int = 6, rtol: float = 1e-3, mv_result: StationaryResult | None = None,
+                     mv_options: mv.MeanValueOptions | None = None, options=None, progress=None,
+                     save_step_deg: float = 2.0, scatter_factor: float = 2.0) -> StationaryResult:
     """Stationary rail pressure of the cycle model: a root find on the rail pressure ``p`` of the
     cycle-averaged rail balance ``g(p) = mean ṁ_orifice − mean(ṁ_injected + ṁ_pilot + ṁ_static +
-    ṁ_MDV + ṁ_HPV)`` (g/s), thesis (2.43), over the periodic pump cycle.
+    ṁ_MDV + ṁ_HPV)`` (g/s), thesis (2.43), over the pump's periodic operation.
 
-    Each evaluation of ``g`` is one batched cycle-model run (:func:`cyclerail.simulation.simulate_batch`)
-    in fixed-rail mode at the current ``p`` of every point: ``warmup_revolutions`` bring the pump,
-    the valves, the line and the LP volumes into their periodic state, the means are taken over
-    the remaining whole 720° injection cycles. The iteration is the secant method on the scalar
-    ``g`` per point (vectorized over the batch), warm-started from the mean-value stationary
-    answer (``mv_result`` or :func:`mean_value_stationary`) and its 2 % neighbour; stop when the
-    secant step is below ``rtol·p``. (A root finder of optimistix would need ``∂g/∂p``: forward
-    mode through thousands of explicit steps per revolution, which doubles the cost of every
-    evaluation; the secant needs none. The iteration loop is over root-finder steps, each a
-    compiled batch solve — not a time loop.) The answer is periodic-state exact up to the cycle
-    means' resolution; a free-rail transient reaches the same pressure (slow-lane test).
+    **Evaluations.** Each evaluation of ``g`` is one batched cycle-model run
+    (:func:`cyclerail.simulation.simulate_batch`) in fixed-rail mode of ``revolutions`` at the
+    current ``p`` of every point not yet converged. The first starts from rest and skips
+    ``warmup_revolutions``; every later one starts from the point's state at the end of its
+    previous run (``initial_state``: rail and line moved to the new pressure), which is already
+    periodic, and averages over all its revolutions. ``g`` is averaged over whole 720° injection
+    cycles.
+
+    **Iteration** (space mapping on the mean-value model, which shares every kernel and
+    parameter). The first ``p`` is the mean-value stationary answer (``mv_result``, or solved
+    here). Every run ``k`` then gives a *mapped root* ``r_k``: the root of the mean-value rail
+    balance shifted by the two models' difference at the run's pressure, ``g_mv(r) + (g(p_k) −
+    g_mv(p_k)) = 0`` (a mean-value stationary solve with an extra rail inflow; exact where the
+    two models differ by a constant, as for the IMV-limited inlet of App. D, and it carries the
+    mean-value model's curvature where ``g`` is flat). The first run's ``r_0`` is the first
+    step; from then on the next pressure is the mean of the warm runs' ``r_k``, within a factor
+    1.5 of the current one and in [20, 3000] bar. The reported pressure is that mean; the flows
+    are the means over the same runs.
+
+    **Cycle-to-cycle scatter.** A starved pump does not repeat exactly from one 720° cycle to the
+    next (the ICVs open, close and bounce differently). Measured at case 25 of the training table
+    (1900 rpm, 1.45 A): the rail balance of single cycles scatters by ~0.35 g/s where a 1 %
+    change of the rail pressure moves it by 0.05 g/s, and at case 30 by σ ≈ 0.45 g/s on a 44 g/s
+    delivery, the same with 100× tighter solver tolerances: the model's scatter, not the
+    solver's. Means of two cycles then move the root by several percent from run to run, and
+    neither the sign of ``g`` nor a secant of two runs can be trusted (at case 25 a secant
+    slope came out 3× too steep). Hence the mean of the mapped roots, and a standard error of
+    it, ``rail_pressure_scatter_Pa``, from the spread of the ``r_k`` (at least the within-run
+    estimate). A point is converged after at least two warm runs when the new mean is within
+    ``max(rtol·p, scatter_factor × standard error)`` of the pressure just run. (A root finder of
+    optimistix would need ``∂g/∂p`` of the cycle model itself, forward mode through thousands of
+    explicit steps per revolution, and ``g`` is noisy at the scale of its scatter. The loop is
+    over root-finder steps, each a compiled batch solve, not a time loop.) A free-rail transient
+    reaches the same pressure within 0.5 % plus twice that standard error (slow-lane test).
 
     Returns a :class:`StationaryResult` (``model="cycle"``): ``state`` holds the final cycle
-    state of the last fixed-rail run (solver units), ``flows`` the cycle means (g/s) with the
-    names of :data:`OUTPUT_FLOWS`, ``iterations`` the number of batch runs.
+    state of each point's last fixed-rail run (solver units), ``flows`` its cycle means (g/s) with
+    the names of :data:`OUTPUT_FLOWS`, ``iterations`` the number of cycle runs of the point,
+    ``residual_g_s`` the last run's ``|g|``.
     """
+    from cyclerail import cycle
     from cyclerail import simulation as sim
 
+    P = getattr(params, "params", params)
     single = not ops.batch_shape
     bops = jax.tree.map(lambda a: jnp.asarray(a)[None], ops) if single else ops
     n = bops.batch_shape[0]
-    if mv_result is None:
-        mv_result = mean_value_stationary(params, bops)
-    p0 = np.asarray(mv_result.rail_pressure_Pa, dtype=float).reshape(n)
-    p0 = np.clip(np.where(np.isfinite(p0), p0, np.asarray(bops.rail_pressure)), 50 * BAR, 3000 * BAR)
+    from cyclerail.parameters import ParameterError
+
+    if (revolutions - warmup_revolutions) % 2 or revolutions % 2 or not 0 <= warmup_revolutions < revolutions:
+        raise ParameterError("revolutions and revolutions - warmup_revolutions must be even and warmup_revolutions "
+                             "in [0, revolutions) (whole 720° cycles; the next run starts where this one ended), "
+                             f"got {revolutions}, {warmup_revolutions}")
+    if not isinstance(max_iter, int) or max_iter < 3:
+        raise ParameterError(f"max_iter: an integer >= 3 (a converged point needs a first run and two warm ones), "
+                             f"got {max_iter!r}")
     opts = sim.SolverOptions() if options is None else options
-    total = max_iter + 1
+    mvo = _mv_options(mv.MeanValueOptions() if mv_options is None else mv_options)
+    mv_fn = _compiled_mv_map(mv._compile_key(mvo), StationaryOptions())
+    nb = _bucket(n)
+    pad = np.minimum(np.arange(nb), n - 1)
+    pops = jax.tree.map(lambda a: jnp.asarray(a)[pad], bops)
 
-    def run(pr, k):
-        o = eqx.tree_at(lambda q: q.rail_pressure, bops, jnp.asarray(pr))
-        r = sim.simulate_batch(params, o, revolutions=revolutions, warmup_revolutions=warmup_revolutions,
-                               save_step_deg=save_step_deg, fixed_rail=True, options=opts)
-        if progress is not None:
-            progress(min(k + 1, total) * n, total * n)
+    def mv_map(p, g, shift):  # mean-value side at rail pressures p (Pa), all points (padded batch)
+        o = eqx.tree_at(lambda q: q.rail_pressure, pops, jnp.asarray(np.asarray(p)[pad]))
+        out = mv_fn(P, o, jnp.asarray(np.asarray(g)[pad]), jnp.full((nb,), float(shift)))
+        return [np.asarray(a)[:n] for a in out]
+
+    p_guess = np.asarray(bops.rail_pressure, dtype=float).reshape(n)
+    if mv_result is None:
+        _, _, p_mv, ok = mv_map(p_guess, np.zeros(n), 0.0)
+    else:
+        p_mv = np.asarray(mv_result.rail_pressure_Pa, dtype=float).reshape(n)
+        ok = np.isfinite(p_mv)
+    lo_b, hi_b = P_CYCLE_MIN_BAR * BAR, P_CYCLE_MAX_BAR * BAR
+    p = np.clip(np.where(ok & np.isfinite(p_mv), p_mv, p_guess), lo_b, hi_b)
+
+    # per point: last run, pooled scatter, the mapped roots of every run
+    g_last = np.full(n, np.nan)
+    flows = None
+    evals = np.zeros(n, dtype=int)
+    ss, dof = np.zeros(n), np.zeros(n)  # within-run sum of squares of the per-cycle balances
+    sum_r, sum_r2, n_runs = np.zeros(n), np.zeros(n), np.zeros(n)  # the warm runs' mapped roots
+    scatter_p = np.full(n, np.nan)
+    p_final = p.copy()  # reported: the mean of the warm runs' roots
+    p_eval = p.copy()  # the pressure of the point's last run
+    active = np.ones(n, dtype=bool)
+    reason = np.array([""] * n, dtype=object)
+    speed = np.asarray(bops.speed).reshape(n)
+    y_start = jax.tree.map(np.array, jax.vmap(lambda o: cycle.initial_state(P, o, True))(bops))  # numpy, per point
+    for k in range(max_iter):
+        idx = np.where(active)[0]
+        if idx.size == 0:
+            break
+        idx = idx[np.argsort(speed[idx], kind="stable")]  # similar points side by side in the threads
+        o = jax.tree.map(lambda a: jnp.asarray(a)[idx], bops)
+        o = eqx.tree_at(lambda q: q.rail_pressure, o, jnp.asarray(p[idx]))
+        r = sim.simulate_batch(params, o, revolutions=revolutions, warmup_revolutions=warmup_revolutions if k == 0 else 0,
+                               save_step_deg=save_step_deg, fixed_rail=True, options=opts,
+                               initial_state=jax.tree.map(lambda a: a[idx], y_start))
         g, m = _cycle_rail_balance(r)
-        return g, m, r
-
-    pa, pb = p0, p0 * 1.02
-    ga, _, _ = run(pa, 0)
-    gb, m, r = run(pb, 1)
-    done = np.zeros(n, dtype=bool)
-    it = 2
-    step = np.full(n, np.inf)
-    while it <= max_iter and not done.all():
-        dg = gb - ga
-        ok = np.abs(dg) > 1e-12
-        pn = np.where(ok, pb - gb * (pb - pa) / np.where(ok, dg, 1.0), pb)
-        pn = np.clip(pn, 0.5 * pb, 1.5 * pb)
-        step = np.abs(pn - pb)
-        pa, ga = pb, gb
-        pb = np.where(done, pb, pn)
-        gb, m, r = run(pb, it)
-        it += 1
-        done = done | (step < rtol * pb)
+        gc = _per_cycle_balance(r)
+        last = jax.tree.map(lambda a: np.asarray(a)[:, -1], r.state)
+        for full, new in zip(jax.tree.leaves(y_start), jax.tree.leaves(last)):
+            full[idx] = new  # the next run of the point starts here (and it is the reported state)
+        fl = cycle_output_flows(m)
+        if flows is None:
+            flows = {kk: np.full(n, np.nan) for kk in fl}
+            flow_sum = {kk: np.zeros(n) for kk in fl}
+        evals[idx] += 1
+        g_last[idx] = g
+        if gc.shape[1] > 1:
+            ss[idx] += ((gc - gc.mean(axis=1, keepdims=True)) ** 2).sum(axis=1)
+            dof[idx] += gc.shape[1] - 1
+        pi = p[idx]
+        bad = ~np.isfinite(g)
+        # this run's mapped root: where the mean-value balance, shifted by g − g_mv, is zero
+        _, dg_mv, p_sm, ok = (a[idx] for a in mv_map(p, np.nan_to_num(g_last), 1.0))
+        slope_ok = np.isfinite(dg_mv) & (dg_mv < 0)
+        r_k = np.where(ok & np.isfinite(p_sm), p_sm, np.where(
+            slope_ok, pi - g / np.where(slope_ok, dg_mv, -1.0), pi * np.where(g > 0, 1.05, 0.95)))
+        r_k = np.clip(r_k, pi / 1.5, 1.5 * pi)
+        if k > 0:  # the pool: the warm runs (the first run's root is only the first step)
+            rr = np.where(bad, pi, r_k)
+            sum_r[idx] += rr
+            sum_r2[idx] += rr**2
+            n_runs[idx] += 1
+            for kk, v in fl.items():
+                flow_sum[kk][idx] += v
+        nr = n_runs[idx]
+        for kk, v in fl.items():  # the flows: means over the pooled runs (the first run's until then)
+            flows[kk][idx] = np.where(nr > 0, flow_sum[kk][idx] / np.maximum(nr, 1), v)
+        p_hat = np.where(nr > 0, sum_r[idx] / np.maximum(nr, 1), r_k)
+        p_hat = np.clip(p_hat, pi / 1.5, 1.5 * pi).clip(lo_b, hi_b)
+        # standard error of p_hat: the spread of the runs' roots (it holds every kind of scatter,
+        # also a slow one that the cycles of one run share), at least the within-run estimate
+        var_between = np.maximum(sum_r2[idx] - sum_r[idx] ** 2 / np.maximum(nr, 1), 0.0) / np.maximum(nr - 1, 1)
+        sigma = np.sqrt(ss[idx] / np.maximum(dof[idx], 1))
+        within = sigma / np.sqrt(gc.shape[1]) / np.abs(np.where(slope_ok, dg_mv, np.nan))
+        se_p = np.where(nr >= 2, np.sqrt(np.maximum(var_between, np.nan_to_num(within) ** 2) / np.maximum(nr, 1)),
+                        np.nan)
+        scatter_p[idx] = se_p
+        close = (nr >= 2) & (np.abs(p_hat - pi) <= np.maximum(rtol * pi, scatter_factor * np.nan_to_num(se_p)))
+        at_edge = ((pi >= hi_b * (1 - 1e-9)) & (g > 0)) | ((pi <= lo_b * (1 + 1e-9)) & (g < 0))
+        done_now = bad | close | at_edge
+        reason[idx] = np.where(bad, "failed: non-finite cycle means",
+                               np.where(at_edge, "edge", np.where(close, "converged", "")))
+        active[idx] = ~done_now
+        p_eval[idx] = pi
+        p_final[idx] = np.where(nr > 0, np.clip(sum_r[idx] / np.maximum(nr, 1), lo_b, hi_b), pi)
+        p[idx] = np.where(done_now, pi, p_hat)
+        if progress is not None:
+            progress(int((~active).sum()) if k < max_iter - 1 else n, n)
     status = []
     for i in range(n):
-        if not np.isfinite(gb[i]):
-            status.append("failed: non-finite cycle means")
-        elif step[i] < rtol * pb[i] or abs(gb[i]) < 1e-3 * max(1.0, float(m["orifice"][i])):
-            status.append("converged")
+        if reason[i] == "converged" or reason[i].startswith("failed"):
+            status.append(reason[i])
+        elif reason[i] == "edge":
+            status.append(f"no stationary point in [{P_CYCLE_MIN_BAR:.0f}, {P_CYCLE_MAX_BAR:.0f}] bar: rail balance "
+                          f"{g_last[i]:.3g} g/s at {p_eval[i] / BAR:.0f} bar")
         else:
-            status.append(f"not converged: rail balance {gb[i]:.3g} g/s after {it} cycle runs "
-                          f"(last step {step[i] / BAR:.3g} bar)")
-    # the fixed-rail run at pb: flows at the final pressure (the last correction is < rtol·p)
-    flows = {k: jnp.asarray(v) for k, v in cycle_output_flows(m).items()}
-    state = jax.tree.map(lambda a: jnp.asarray(np.asarray(a)[:, -1]), r.state)
-    res = dict(state=state, rail_pressure_Pa=jnp.asarray(pb), flows=flows,
+            status.append(f"not converged: rail balance {g_last[i]:.3g} g/s at {p_eval[i] / BAR:.0f} bar after "
+                          f"{evals[i]} cycle runs (estimate {p_final[i] / BAR:.0f} ± {scatter_p[i] / BAR:.2g} bar)")
+    res = dict(state=jax.tree.map(jnp.asarray, y_start), rail_pressure_Pa=jnp.asarray(p_final),
+               flows={kk: jnp.asarray(v) for kk, v in flows.items()},
                converged=jnp.asarray(np.array([s_ == "converged" for s_ in status])),
-               iterations=jnp.full((n,), it), residual_g_s=jnp.asarray(np.abs(gb)))
+               iterations=jnp.asarray(evals), residual_g_s=jnp.asarray(np.abs(g_last)),
+               rail_pressure_scatter_Pa=jnp.asarray(scatter_p))
     if single:
         res = jax.tree.map(lambda a: a[0], res)
     return StationaryResult(status=status, model="cycle", **res)

@@ -9,7 +9,8 @@
 ``rail_pressure_bar`` (the latter only as the initial guess), keeps every column, and adds
 ``predicted_rail_pressure_bar``, ``predicted_total_injected_flow_g_s``,
 ``predicted_pilot_leakage_flow_g_s``, ``predicted_total_return_flow_g_s``,
-``predicted_total_flow_g_s`` and ``status``. Without ``--params`` the shipped calibrated set of
+``predicted_total_flow_g_s`` and ``status`` (the cycle model also ``predicted_rail_pressure_scatter_bar``:
+the standard error from its cycle-to-cycle scatter). Without ``--params`` the shipped calibrated set of
 the chosen model is used (:data:`DEFAULT_PARAMS`).
 """
 
@@ -48,6 +49,12 @@ def cmd_stationary(a) -> int:
     from cyclerail import stationary as st
     from cyclerail.operating import read_points_csv
 
+    if a.model == "cycle" and (a.revolutions < 4 or a.revolutions % 2 or a.revolutions > 400):
+        print(f"error: --revolutions: an even integer in [4, 400], got {a.revolutions}", file=sys.stderr)
+        return 2
+    if a.model == "cycle" and not 3 <= a.max_runs <= 50:
+        print(f"error: --max-runs: an integer in [3, 50], got {a.max_runs}", file=sys.stderr)
+        return 2
     ps = _load_params(a.params or DEFAULT_PARAMS[a.model])
     ops, rows = read_points_csv(a.points)
     n = len(rows)
@@ -63,19 +70,22 @@ def cmd_stationary(a) -> int:
             print(f"  HPP leakage: thesis (2.42) linear fit ({ps.linear_leakage['source']})", flush=True)
         res = st.mean_value_stationary(ps, ops, opts=opts, progress=prog)
     else:
-        res = st.cycle_stationary(ps, ops, progress=prog)
+        res = st.cycle_stationary(ps, ops, revolutions=a.revolutions, max_iter=a.max_runs, progress=prog)
     wall = time.perf_counter() - t0
+    out_cols = OUT_COLUMNS
+    if a.model == "cycle":  # the stationary pressure's standard error from the cycle-to-cycle scatter
+        out_cols = OUT_COLUMNS[:1] + ("predicted_rail_pressure_scatter_bar",) + OUT_COLUMNS[1:]
     out_rows = []
     for i, row in enumerate(rows):
         r = dict(row)
         vals = res.row(i)
-        for k in OUT_COLUMNS:
+        for k in out_cols:
             v = vals[k]
             r[k] = v if isinstance(v, str) else f"{v:.6g}"
         out_rows.append(r)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    cols = list(rows[0]) + [c for c in OUT_COLUMNS if c not in rows[0]]
+    cols = list(rows[0]) + [c for c in out_cols if c not in rows[0]]
     with open(out, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=cols)
         w.writeheader()
@@ -234,6 +244,10 @@ def add_stationary_parser(sub) -> None:
     p.add_argument("--model", choices=("mean-value", "cycle"), default="mean-value")
     p.add_argument("--params", default=None, help=f"parameter set name or TOML (default per model: {DEFAULT_PARAMS})")
     p.add_argument("--out", required=True, help="output CSV")
+    p.add_argument("--revolutions", type=int, default=4,
+                   help="--model cycle: revolutions per fixed-rail run (even, >= 4; default 4 = two 720° cycles); "
+                        "more cycles per run average the starved pump's cycle-to-cycle scatter down")
+    p.add_argument("--max-runs", type=int, default=6, help="--model cycle: fixed-rail runs per point at most (>= 3)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=cmd_stationary)
 

@@ -164,6 +164,26 @@ def test_bad_run_settings_are_rejected_before_compiling(ps):
         cr.simulate(ps, op, revolutions=3, warmup_revolutions=0)
     with pytest.raises(cr.ParameterError, match="save_step_deg"):
         cr.simulate(ps, op, save_step_deg=0.7)
+    with pytest.raises(cr.ParameterError, match="initial_state: a cycle-model state dict"):
+        cr.simulate(ps, op, initial_state={"p_rail": 1500.0})
+    y = {k: v for k, v in cycle.initial_state(ps.params, op, True).items()}
+    y["icv_x"] = jnp.zeros(3)
+    with pytest.raises(cr.ParameterError, match=r"initial_state\['icv_x'\]: shape \(2,\) expected"):
+        cr.simulate(ps, op, initial_state=y)
+
+
+def test_a_run_continues_from_a_given_state(ps, ref):
+    """``initial_state``: two revolutions started from ``ref``'s state after its first two repeat
+    ``ref``'s last two (its averaging window): cycle means to the solver tolerance, the chamber
+    pressure trace to a fraction of a bar; the cumulative masses restart at zero."""
+    i = int(round(ref.warmup_revolutions * 360 / (ref.crank_angle_deg[1] - ref.crank_angle_deg[0])))
+    y = jax.tree.map(lambda a: np.asarray(a)[i], ref.state)
+    op = cr.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
+    cont = cr.simulate(ps, op, revolutions=2, warmup_revolutions=0, fixed_rail=True, initial_state=y)
+    for k in ("hpp_inlet", "hpp_delivered", "hpp_leakage", "imv", "orifice"):
+        assert cont.means[k] == pytest.approx(ref.means[k], rel=1e-4), k
+    assert np.abs(cont.traces["p_chamber"] - ref.traces["p_chamber"][i:]).max() < 1.0  # bar, of ~1500
+    assert all(float(np.sum(np.abs(np.asarray(v)[0]))) == 0.0 for v in cont.cum.values())
 
 
 def test_tabulated_cam_law_runs_and_matches_the_harmonic_it_samples(ps, ref):

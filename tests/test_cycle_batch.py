@@ -80,7 +80,7 @@ def test_batch_agrees_with_separate_runs_and_compiles_once(ps, singles, mode):
     pts = _batch_points()
     batch = cr.simulate_batch(ps, cr.stack(pts), batch_mode=mode, **BATCH_KW)
     n_save = int(round(4 * 360 / 5.0)) + 1
-    single_fn = sim._compiled(4, n_save, True, cr.SolverOptions())
+    single_fn = sim._compiled(4, n_save, True, cr.SolverOptions(), False)
     for i, one in enumerate(singles):
         starved = one.summary["cavitation_share"].max() > 0.05
         rel = 5e-2 if starved else 2e-3
@@ -126,7 +126,7 @@ def test_threaded_batch_is_bitwise_the_one_thread_program(ps, thread_reference):
     runs the 1-point program, so every point equals its run alone bit for bit. (A 2-point program
     rounds differently: 2.7e-7 relative in the delivered flow here, see the test above.)"""
     ops, alone = thread_reference
-    fn1 = sim._compiled_batch(2, 73, True, cr.SolverOptions(), 1, "map", 1)  # the 2-rev, 10° program
+    fn1 = sim._compiled_batch(2, 73, True, cr.SolverOptions(), 1, "map", 1, False)  # the 2-rev, 10° program
     n_compiled = fn1._cache_size()
     assert n_compiled >= 1  # (the fixture compiled it)
     two = cr.simulate_batch(ps, ops, workers=2, **_THREAD_KW)

@@ -155,13 +155,20 @@ def test_cli_table_with_unseen_row_and_pass_through(tmp_path, ps, res):
     assert 500 < float(rows[2]["predicted_rail_pressure_bar"]) < 3000
 
 
-def test_bad_input_is_rejected_with_the_field_named(tmp_path):
+def test_bad_input_is_rejected_with_the_field_named(tmp_path, capsys):
     from cyclerail.cli import main
 
     src = tmp_path / "bad.csv"
     src.write_text("engine_speed_rpm,imv_current_A,injection_time_ms\n9000,1.2,1.0\n")
     rc = main(["stationary", "--points", str(src), "--out", str(tmp_path / "o.csv")])
     assert rc == 2  # ParameterError -> exit code 2, message names speed_rpm and its range
+    for opt, val, msg in (("--revolutions", "3", "--revolutions: an even integer in [4, 400]"),
+                          ("--max-runs", "2", "--max-runs: an integer in [3, 50]")):
+        rc = main(["stationary", "--points", str(src), "--model", "cycle", opt, val, "--out", str(tmp_path / "o.csv")])
+        assert rc == 2 and msg in capsys.readouterr().err
+    with pytest.raises(cr.ParameterError, match="max_iter"):
+        st.cycle_stationary(cr.load_params("xpi_default"), operating_point(speed_rpm=1500, imv_area_percent=50),
+                            max_iter=2)
 
 
 @pytest.mark.slow
@@ -172,19 +179,72 @@ def test_mean_value_stationary_whole_training_table(ps, lin):
 
 
 @pytest.mark.slow
-def test_cycle_stationary_against_free_rail_transient():
-    """Cycle model: the fixed-rail secant root find and a free-rail transient (started 5 % off)
-    reach the same rail pressure within 0.5 %."""
+@pytest.mark.parametrize("point, bound", [
+    (dict(speed_rpm=2300, imv_current_A=0.85, injection_time_ms=4.308), 0.0),  # case 41: pump repeats
+    (dict(speed_rpm=1900, imv_current_A=1.45, injection_time_ms=0.852), 2.0),  # case 25: starved, scatters
+])
+def test_cycle_stationary_against_free_rail_transient(point, bound):
+    """Cycle model: the fixed-rail root find and a free-rail transient (started 5 % off) reach
+    the same rail pressure within 0.5 % plus ``bound`` times the reported standard error. At
+    case 41 the cycles repeat (scatter below 0.2 %); at case 25 the starved pump's rail balance
+    scatters from cycle to cycle, and the answer is only as good as its stated scatter."""
     from cyclerail import simulation as sim
 
-    ps = cr.load_params("xpi_calibrated")  # physical leakage (the start of the cycle model's calibration)
-
-    op = operating_point(speed_rpm=1900, imv_current_A=1.45, injection_time_ms=0.852, rail_pressure_bar=1500)
-    r = st.cycle_stationary(ps, op, revolutions=4, warmup_revolutions=2, max_iter=4, rtol=2e-3)
+    ps = cr.load_params("xpi_calibrated_cycle")
+    r = st.cycle_stationary(ps, operating_point(**point, rail_pressure_bar=1500))
     assert r.status == ["converged"], r.status
-    p_c = float(r.rail_pressure_Pa)
-    op2 = operating_point(speed_rpm=1900, imv_current_A=1.45, injection_time_ms=0.852,
-                          rail_pressure_bar=1.05 * p_c / BAR)
-    tr = sim.simulate(ps, op2, revolutions=40, warmup_revolutions=36, save_step_deg=2.0, fixed_rail=False)
+    p_c, se = float(r.rail_pressure_Pa), float(r.rail_pressure_scatter_Pa)
+    assert 0 < se < (2e-3 if bound == 0 else 5e-2) * p_c
+    tr = sim.simulate(ps, operating_point(**point, rail_pressure_bar=1.05 * p_c / BAR), revolutions=40,
+                      warmup_revolutions=36, save_step_deg=2.0, fixed_rail=False)
     p_t = float(tr.summary["mean_p_rail_bar"]) * BAR
-    assert p_t == pytest.approx(p_c, rel=5e-3)
+    assert abs(p_t - p_c) <= 5e-3 * p_c + bound * se
+
+
+def test_per_cycle_rail_balance_from_cumulative_masses():
+    """The per-720° rail balance of a batched fixed-rail run from its cumulative masses:
+    synthetic masses that grow at a known rate in each cycle give those rates back (g/s)."""
+    from types import SimpleNamespace
+
+    revs, warm, step = 6, 2, 2.0
+    theta = np.arange(0, revs * 360 + step / 2, step)
+    omega = np.array([2 * math.pi * 25.0, 2 * math.pi * 10.0])  # 1500 and 600 rpm
+    t = theta[None, :] * (math.pi / 180) / omega[:, None]
+    rate_in = np.array([[5.0, 7.0], [3.0, 2.0]])  # g/s in cycles 1 and 2 (after the warm-up) per point
+    cyc = np.clip((theta - warm * 360) // 720, 0, 1).astype(int)
+
+    def cum(rates):  # kg: integral of a piecewise-constant rate (warm-up at the cycle-1 rate)
+        r = rates[:, cyc] * 1e-3
+        return np.concatenate([np.zeros((2, 1)), np.cumsum(r[:, :-1] * np.diff(t, axis=1), axis=1)], axis=1)
+
+    zero = np.zeros_like(t)
+    out = np.array([[1.0, 1.5], [0.5, 0.5]])
+    res = SimpleNamespace(time_s=t, crank_angle_deg=theta, warmup_revolutions=warm, cum=dict(
+        orifice=cum(rate_in), injected=cum(out)[..., None] * np.array([0.5, 0.5]), pilot=zero,
+        static_leak=zero, mdv=zero, hpv=zero))
+    np.testing.assert_allclose(st._per_cycle_balance(res), rate_in - out, rtol=1e-12)
+
+
+@pytest.mark.slow
+def test_space_mapped_step_is_the_root_of_the_shifted_mean_value_balance():
+    """The mean-value side of the cycle model's stationary solve: the pressure it proposes for a
+    cycle balance ``g`` at ``p`` is where the mean-value balance equals ``g_mv(p) − g``; with
+    ``g = g_mv(p)`` it stays at the mean-value root; its slope is negative (more rail pressure,
+    more injection and leakage)."""
+    ps = cr.load_params("xpi_calibrated_cycle")
+    fn = st._compiled_mv_map(mv._compile_key(st._mv_options(mv.MeanValueOptions())), st.StationaryOptions())
+    ops = stack([operating_point(**p) for p in POINTS[:4]] * 2)
+    n = 8
+    _, _, p_mv, ok = (np.asarray(a) for a in fn(ps.params, ops, jnp.zeros(n), jnp.zeros(n)))
+    assert ok.all()
+    at = lambda p: eqx.tree_at(lambda q: q.rail_pressure, ops, jnp.asarray(p))  # noqa: E731
+    g_mv, dg, p_same, _ = (np.asarray(a) for a in fn(ps.params, at(p_mv), jnp.zeros(n), jnp.zeros(n)))
+    np.testing.assert_allclose(g_mv, 0.0, atol=1e-6)
+    assert (dg < 0).all()
+    p_k = 1.1 * p_mv
+    g_k, _, _, _ = (np.asarray(a) for a in fn(ps.params, at(p_k), jnp.zeros(n), jnp.zeros(n)))
+    g_cycle = g_k + np.linspace(-2.0, 2.0, n)  # a cycle model that differs by up to ±2 g/s
+    _, _, p_next, ok = (np.asarray(a) for a in fn(ps.params, at(p_k), jnp.asarray(g_cycle), jnp.ones(n)))
+    assert ok.all()
+    g_next, _, _, _ = (np.asarray(a) for a in fn(ps.params, at(p_next), jnp.zeros(n), jnp.zeros(n)))
+    np.testing.assert_allclose(g_next, g_k - g_cycle, atol=1e-6)
