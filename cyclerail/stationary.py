@@ -546,7 +546,7 @@ P_CYCLE_MIN_BAR, P_CYCLE_MAX_BAR = 20.0, 3000.0  # box of the cycle model's rail
 def cycle_stationary(params, ops: OperatingPoint, *, revolutions: int = 4, warmup_revolutions: int = 2,
                      max_iter: int = 6, rtol: float = 1e-3, mv_result: StationaryResult | None = None,
                      mv_options: mv.MeanValueOptions | None = None, options=None, progress=None,
-                     save_step_deg: float = 2.0, scatter_factor: float = 2.0) -> StationaryResult:
+                     save_step_deg: float = 2.0, precision: float = 0.02) -> StationaryResult:
     """Stationary rail pressure of the cycle model: a root find on the rail pressure ``p`` of the
     cycle-averaged rail balance ``g(p) = mean ṁ_orifice − mean(ṁ_injected + ṁ_pilot + ṁ_static +
     ṁ_MDV + ṁ_HPV)`` (g/s), thesis (2.43), over the pump's periodic operation.
@@ -555,8 +555,9 @@ def cycle_stationary(params, ops: OperatingPoint, *, revolutions: int = 4, warmu
     (:func:`cyclerail.simulation.simulate_batch`) in fixed-rail mode of ``revolutions`` at the
     current ``p`` of every point not yet converged. The first starts from rest and skips
     ``warmup_revolutions``; every later one starts from the point's state at the end of its
-    previous run (``initial_state``: rail and line moved to the new pressure), which is already
-    periodic, and averages over all its revolutions. ``g`` is averaged over whole 720° injection
+    previous run (``initial_state``: rail and line moved to the new pressure; the state was
+    periodic at the old pressure, and the first cycle carries the step's short transient), and
+    averages over all its revolutions. ``g`` is averaged over whole 720° injection
     cycles.
 
     **Iteration** (space mapping on the mean-value model, which shares every kernel and
@@ -579,8 +580,11 @@ def cycle_stationary(params, ops: OperatingPoint, *, revolutions: int = 4, warmu
     neither the sign of ``g`` nor a secant of two runs can be trusted (at case 25 a secant
     slope came out 3× too steep). Hence the mean of the mapped roots, and a standard error of
     it, ``rail_pressure_scatter_Pa``, from the spread of the ``r_k`` (at least the within-run
-    estimate). A point is converged after at least two warm runs when the new mean is within
-    ``max(rtol·p, scatter_factor × standard error)`` of the pressure just run. (A root finder of
+    estimate; NaN where a point ended with fewer than two warm runs). A point is converged when
+    the 95 % confidence half-width of that mean (Student t, one degree of freedom less than its
+    warm runs) is within ``max(precision, rtol)·p`` — for a pump that repeats, after the first
+    and two warm runs; at a scattering point only with enough runs, or never within
+    ``max_iter`` (then "not converged", with the estimate and its error). (A root finder of
     optimistix would need ``∂g/∂p`` of the cycle model itself, forward mode through thousands of
     explicit steps per revolution, and ``g`` is noisy at the scale of its scatter. The loop is
     over root-finder steps, each a compiled batch solve, not a time loop.) A free-rail transient
@@ -589,7 +593,8 @@ def cycle_stationary(params, ops: OperatingPoint, *, revolutions: int = 4, warmu
     Returns a :class:`StationaryResult` (``model="cycle"``): ``state`` holds the final cycle
     state of each point's last fixed-rail run (solver units), ``flows`` its cycle means (g/s) with
     the names of :data:`OUTPUT_FLOWS`, ``iterations`` the number of cycle runs of the point,
-    ``residual_g_s`` the last run's ``|g|``.
+    ``residual_g_s`` the last run's ``|g|``. ``mv_options``: the mean-value surrogate's options
+    (its leakage is always the physical one, the cycle model's).
     """
     from cyclerail import cycle
     from cyclerail import simulation as sim
@@ -640,20 +645,28 @@ def cycle_stationary(params, ops: OperatingPoint, *, revolutions: int = 4, warmu
     active = np.ones(n, dtype=bool)
     reason = np.array([""] * n, dtype=object)
     speed = np.asarray(bops.speed).reshape(n)
+    import scipy.stats
+
+    t95 = np.r_[np.inf, np.inf, [float(scipy.stats.t.ppf(0.975, d)) for d in range(1, 64)]]  # by runs pooled
+    # only the CPU queue (one point per task) runs any number of points with one compiled program;
+    # elsewhere every run takes all points (the converged ones padded in), one shape
+    pad_all = sim.default_batch_mode() != "map" or sim.default_workers() == 1
     y_start = jax.tree.map(np.array, jax.vmap(lambda o: cycle.initial_state(P, o, True))(bops))  # numpy, per point
     for k in range(max_iter):
         idx = np.where(active)[0]
         if idx.size == 0:
             break
         idx = idx[np.argsort(speed[idx], kind="stable")]  # similar points side by side in the threads
-        o = jax.tree.map(lambda a: jnp.asarray(a)[idx], bops)
-        o = eqx.tree_at(lambda q: q.rail_pressure, o, jnp.asarray(p[idx]))
+        run_idx = np.concatenate([idx, np.full(n - idx.size, idx[-1])]) if pad_all else idx
+        o = jax.tree.map(lambda a: jnp.asarray(a)[run_idx], bops)
+        o = eqx.tree_at(lambda q: q.rail_pressure, o, jnp.asarray(p[run_idx]))
         r = sim.simulate_batch(params, o, revolutions=revolutions, warmup_revolutions=warmup_revolutions if k == 0 else 0,
                                save_step_deg=save_step_deg, fixed_rail=True, options=opts,
-                               initial_state=jax.tree.map(lambda a: a[idx], y_start))
+                               initial_state=jax.tree.map(lambda a: a[run_idx], y_start))
         g, m = _cycle_rail_balance(r)
-        gc = _per_cycle_balance(r)
-        last = jax.tree.map(lambda a: np.asarray(a)[:, -1], r.state)
+        g, m = g[:idx.size], {kk: np.asarray(v)[:idx.size] for kk, v in m.items()}
+        gc = _per_cycle_balance(r)[:idx.size]
+        last = jax.tree.map(lambda a: np.asarray(a)[:idx.size, -1], r.state)
         for full, new in zip(jax.tree.leaves(y_start), jax.tree.leaves(last)):
             full[idx] = new  # the next run of the point starts here (and it is the reported state)
         fl = cycle_output_flows(m)
@@ -693,7 +706,11 @@ def cycle_stationary(params, ops: OperatingPoint, *, revolutions: int = 4, warmu
         se_p = np.where(nr >= 2, np.sqrt(np.maximum(var_between, np.nan_to_num(within) ** 2) / np.maximum(nr, 1)),
                         np.nan)
         scatter_p[idx] = se_p
-        close = (nr >= 2) & (np.abs(p_hat - pi) <= np.maximum(rtol * pi, scatter_factor * np.nan_to_num(se_p)))
+        # converged: the 95 % confidence half-width of the mean (Student t, nr − 1 degrees of
+        # freedom) within precision·p, or below rtol·p. (A test of the step |p_hat − p| against
+        # se_p would always pass: the sample variance that includes the newest root bounds it.)
+        half = t95[np.minimum(nr, len(t95) - 1).astype(int)] * np.nan_to_num(se_p, nan=np.inf)
+        close = (nr >= 2) & (half <= np.maximum(precision, rtol) * p_hat)
         at_edge = ((pi >= hi_b * (1 - 1e-9)) & (g > 0)) | ((pi <= lo_b * (1 + 1e-9)) & (g < 0))
         done_now = bad | close | at_edge
         reason[idx] = np.where(bad, "failed: non-finite cycle means",

@@ -55,6 +55,9 @@ def cmd_stationary(a) -> int:
     if a.model == "cycle" and not 3 <= a.max_runs <= 50:
         print(f"error: --max-runs: an integer in [3, 50], got {a.max_runs}", file=sys.stderr)
         return 2
+    if a.model == "cycle" and not 0.01 <= a.precision_percent <= 50:
+        print(f"error: --precision-percent: in [0.01, 50], got {a.precision_percent}", file=sys.stderr)
+        return 2
     ps = _load_params(a.params or DEFAULT_PARAMS[a.model])
     ops, rows = read_points_csv(a.points)
     n = len(rows)
@@ -70,7 +73,8 @@ def cmd_stationary(a) -> int:
             print(f"  HPP leakage: thesis (2.42) linear fit ({ps.linear_leakage['source']})", flush=True)
         res = st.mean_value_stationary(ps, ops, opts=opts, progress=prog)
     else:
-        res = st.cycle_stationary(ps, ops, revolutions=a.revolutions, max_iter=a.max_runs, progress=prog)
+        res = st.cycle_stationary(ps, ops, revolutions=a.revolutions, max_iter=a.max_runs,
+                                  precision=a.precision_percent / 100, progress=prog)
     wall = time.perf_counter() - t0
     out_cols = OUT_COLUMNS
     if a.model == "cycle":  # the stationary pressure's standard error from the cycle-to-cycle scatter
@@ -248,6 +252,9 @@ def add_stationary_parser(sub) -> None:
                    help="--model cycle: revolutions per fixed-rail run (even, >= 4; default 4 = two 720° cycles); "
                         "more cycles per run average the starved pump's cycle-to-cycle scatter down")
     p.add_argument("--max-runs", type=int, default=6, help="--model cycle: fixed-rail runs per point at most (>= 3)")
+    p.add_argument("--precision-percent", type=float, default=2.0,
+                   help="--model cycle: converged when the 95 %% confidence half-width of the rail pressure "
+                        "(cycle-to-cycle scatter) is within this percentage (default 2)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=cmd_stationary)
 
