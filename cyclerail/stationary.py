@@ -640,14 +640,12 @@ def cycle_stationary(params, ops: OperatingPoint, *, revolutions: int = 4, warmu
     ss, dof = np.zeros(n), np.zeros(n)  # within-run sum of squares of the per-cycle balances
     sum_r, sum_r2, n_runs = np.zeros(n), np.zeros(n), np.zeros(n)  # the warm runs' mapped roots
     scatter_p = np.full(n, np.nan)
-    p_final = p.copy()  # reported: the mean of the warm runs' roots
     p_eval = p.copy()  # the pressure of the point's last run
     active = np.ones(n, dtype=bool)
     reason = np.array([""] * n, dtype=object)
     speed = np.asarray(bops.speed).reshape(n)
     import scipy.stats
 
-    t95 = np.r_[np.inf, np.inf, [float(scipy.stats.t.ppf(0.975, d)) for d in range(1, 64)]]  # by runs pooled
     # only the CPU queue (one point per task) runs any number of points with one compiled program;
     # elsewhere every run takes all points (the converged ones padded in), one shape
     pad_all = sim.default_batch_mode() != "map" or sim.default_workers() == 1
@@ -709,7 +707,7 @@ def cycle_stationary(params, ops: OperatingPoint, *, revolutions: int = 4, warmu
         # converged: the 95 % confidence half-width of the mean (Student t, nr − 1 degrees of
         # freedom) within precision·p, or below rtol·p. (A test of the step |p_hat − p| against
         # se_p would always pass: the sample variance that includes the newest root bounds it.)
-        half = t95[np.minimum(nr, len(t95) - 1).astype(int)] * np.nan_to_num(se_p, nan=np.inf)
+        half = scipy.stats.t.ppf(0.975, np.maximum(nr - 1, 1)) * np.nan_to_num(se_p, nan=np.inf)
         close = (nr >= 2) & (half <= np.maximum(precision, rtol) * p_hat)
         at_edge = ((pi >= hi_b * (1 - 1e-9)) & (g > 0)) | ((pi <= lo_b * (1 + 1e-9)) & (g < 0))
         done_now = bad | close | at_edge
@@ -717,10 +715,11 @@ def cycle_stationary(params, ops: OperatingPoint, *, revolutions: int = 4, warmu
                                np.where(at_edge, "edge", np.where(close, "converged", "")))
         active[idx] = ~done_now
         p_eval[idx] = pi
-        p_final[idx] = np.where(nr > 0, np.clip(sum_r[idx] / np.maximum(nr, 1), lo_b, hi_b), pi)
         p[idx] = np.where(done_now, pi, p_hat)
         if progress is not None:
             progress(int((~active).sum()) if k < max_iter - 1 else n, n)
+    # reported: the mean of the warm runs' roots (the last run's pressure where there is none)
+    p_final = np.where(n_runs > 0, np.clip(sum_r / np.maximum(n_runs, 1), lo_b, hi_b), p_eval)
     status = []
     for i in range(n):
         if reason[i] == "converged" or reason[i].startswith("failed"):
