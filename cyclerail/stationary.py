@@ -199,6 +199,21 @@ def mean_value_residual(x: dict, params, op: OperatingPoint, opts: mv.MeanValueO
     return r
 
 
+def held_rail_balance(params, op: OperatingPoint, *, opts: mv.MeanValueOptions | None = None,
+                      sopts: StationaryOptions = StationaryOptions(), lin: mv.LinearLeakage | None = None,
+                      linear=None):
+    """The mean-value model's rail balance with the rail held at ``op.rail_pressure``:
+    ``(balance, e, code)``. The stationary solve of LP1, LP2 and line
+    (:func:`mean_value_stationary_core` with ``fixed_rail=1``), then the rail's net inflow
+    ``_balances(e)["p_rail"]`` (g/s) there, thesis (2.43); ``e``: :func:`meanvalue.evaluate` at that
+    point, ``code``: 0 when Newton succeeded (the balance is not masked where it failed). The
+    calibration's equation error (:mod:`cyclerail.fitting.consistency`) and the mean-value side of
+    :func:`cycle_stationary`. jit/vmap/grad-able like the core."""
+    _, e, code, _, _ = mean_value_stationary_core(params, op, opts=opts, sopts=sopts, lin=lin, linear=linear,
+                                                  fixed_rail=1.0)
+    return _balances(e)["p_rail"], e, code
+
+
 def flows_from_evaluation(e: dict) -> dict:
     """Output flows (g/s) of a stationary point from a :func:`meanvalue.evaluate` dict."""
     g = lambda k: e[k] / GRAM  # noqa: E731
@@ -520,16 +535,16 @@ def _compiled_mv_map(opts: mv.MeanValueOptions, sopts: StationaryOptions):
     difference at the current pressure, balances; with ``shift = 0`` the plain mean-value answer.
     ``ok``: both Newton solves succeeded."""
     def held(P, op, p):
-        o = eqx.tree_at(lambda q: q.rail_pressure, op, p)
-        x, e, code, _, _ = mean_value_stationary_core(P, o, opts=opts, sopts=sopts, linear=False, fixed_rail=1.0)
-        return _balances(e)["p_rail"], (x, code)
+        g, _, code = held_rail_balance(P, eqx.tree_at(lambda q: q.rail_pressure, op, p), opts=opts, sopts=sopts,
+                                       linear=False)
+        return g, code
 
     def one(P, op, g_cycle, shift):
         p = jnp.asarray(op.rail_pressure, dtype=jnp.float64)
         # (the slope by a forward difference over 0.1 %, both pressures in one vmap: forward mode
         # through the implicit function theorem would hand lineax the NaN Jacobian of a point
         # whose held solve failed, and lineax raises on it)
-        gs, (_, codes) = jax.vmap(lambda q: held(P, op, q))(jnp.stack([p, 1.001 * p]))
+        gs, codes = jax.vmap(lambda q: held(P, op, q))(jnp.stack([p, 1.001 * p]))
         g_mv, dg = gs[0], (gs[1] - gs[0]) / (1e-3 * p)
         code_h = jnp.maximum(codes[0], codes[1])
         x, _, code, _, _ = mean_value_stationary_core(P, op, opts=opts, sopts=sopts, linear=False,

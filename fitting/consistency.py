@@ -112,7 +112,7 @@ def injector_law_bound(data, min_flow_g_s: float = 0.0, n_injectors: int = 5) ->
 @functools.lru_cache(maxsize=8)
 def _mv_balance_fn(so, linear: bool):
     """Compiled rail balance (g/s) of the mean-value model with the rail held at each point's
-    ``rail_pressure`` (the stationary solve of LP1, LP2 and line; NaN where it fails), vmapped;
+    ``rail_pressure`` (:func:`cyclerail.stationary.held_rail_balance`; NaN where it fails), vmapped;
     ``fn(P, ops, lin) -> (balance, flows)``, flows (g/s) by the names of
     :func:`cyclerail.stationary.flows_from_evaluation`. One compilation per options."""
     import jax
@@ -123,8 +123,8 @@ def _mv_balance_fn(so, linear: bool):
     @jax.jit
     def balance(P, ops, lin):
         def one(op):
-            _, e, code, _, _ = st.mean_value_stationary_core(P, op, opts=so, lin=lin, linear=linear, fixed_rail=1.0)
-            return jnp.where(code == 0, st._balances(e)["p_rail"], jnp.nan), st.flows_from_evaluation(e)
+            g, e, code = st.held_rail_balance(P, op, opts=so, lin=lin, linear=linear)
+            return jnp.where(code == 0, g, jnp.nan), st.flows_from_evaluation(e)
         return jax.vmap(one)(ops)
 
     return balance

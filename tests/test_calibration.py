@@ -242,8 +242,9 @@ def test_prior_weights_add_to_the_data_loss_and_weight_zero_is_the_old_loss(setu
     args = (data.ops, tg, sg, jnp.ones(data.n), jnp.ones(data.n))
     import cyclerail.stationary as st
 
-    c0 = cal.with_priors(imv_smoothness=0.0, scalar_prior=0.0)
-    v0, a0 = jax.jit(C.make_loss(c0), compiler_options=st.FAST_COMPILE)(th, *args)
+    # weight 0 is the setup's calibration: the compiled loss the other tests share
+    assert cal.imv_smoothness == 0.0 and cal.scalar_prior == 0.0
+    v0, a0, _ = _loss(cal, data, th, 1.0)
     assert "penalty" not in a0 and np.all(np.asarray(a0["ok"]))
     assert float(v0) == pytest.approx(float(np.mean(np.asarray(a0["per_point"]))), rel=1e-12)
     w = 7.0

@@ -1,7 +1,8 @@
 """Physics of the assembled cycle model (issue: crank-angle-resolved cycle model).
 
 Runs are short (a few revolutions) and shared between tests through module-scoped fixtures;
-each run compiles once per static configuration.
+each run compiles once per static configuration (revolutions, saved points, rail mode, parameter
+structure), so the 4-revolution fixed-rail tests keep the default 0.5° grid: one program for all.
 """
 
 import math
@@ -112,7 +113,7 @@ def test_unthrottled_delivery_matches_geometric_flow(ps):
     """IMV fully open, low speed (pump not ICV-limited): inlet flow ≈ geometric flow (2.31), 2 %."""
     P = ps.params
     op = cr.operating_point(speed_rpm=700, imv_area_percent=100, rail_pressure_bar=1500)
-    res = cr.simulate(ps, op, revolutions=4, warmup_revolutions=2, fixed_rail=True, save_step_deg=1.0)
+    res = cr.simulate(ps, op, revolutions=4, warmup_revolutions=2, fixed_rail=True)
     T0 = op.fuel_temperature
     fl, hp = P.fluid, P.hpp
     from cyclerail.kernels import ocv
@@ -130,7 +131,7 @@ def test_unthrottled_delivery_matches_geometric_flow(ps):
 
 def test_nearly_closed_imv_cavitates_during_intake(ps):
     op = cr.operating_point(speed_rpm=1500, imv_area_percent=3, rail_pressure_bar=1500)
-    res = cr.simulate(ps, op, revolutions=4, warmup_revolutions=2, fixed_rail=True, save_step_deg=1.0)
+    res = cr.simulate(ps, op, revolutions=4, warmup_revolutions=2, fixed_rail=True)
     assert res.summary["cavitation_share"].min() > 0.15
     sel = _periodic(res)
     pv = float(ps.params.fluid.vapor_pressure(op.fuel_temperature)) / 1e5

@@ -57,7 +57,7 @@ def test_vmapped_vector_field_equals_unbatched_to_1e12(ps):
                                        rtol=1e-12, atol=1e-12)
 
 
-BATCH_KW = dict(revolutions=4, warmup_revolutions=2, save_step_deg=5.0, fixed_rail=True)
+BATCH_KW = dict(revolutions=2, warmup_revolutions=0, save_step_deg=5.0, fixed_rail=True)  # batch = singles: no need of a periodic state
 
 
 @pytest.fixture(scope="module")
@@ -79,8 +79,8 @@ def test_batch_agrees_with_separate_runs_and_compiles_once(ps, singles, mode):
     """
     pts = _batch_points()
     batch = cr.simulate_batch(ps, cr.stack(pts), batch_mode=mode, **BATCH_KW)
-    n_save = int(round(4 * 360 / 5.0)) + 1
-    single_fn = sim._compiled(4, n_save, True, cr.SolverOptions(), False)
+    n_save = int(round(2 * 360 / 5.0)) + 1
+    single_fn = sim._compiled(2, n_save, True, cr.SolverOptions(), False)
     for i, one in enumerate(singles):
         starved = one.summary["cavitation_share"].max() > 0.05
         rel = 5e-2 if starved else 2e-3
