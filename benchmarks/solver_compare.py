@@ -122,7 +122,13 @@ def main(argv=None):
                     help="instead: the production driver (cyclerail.simulation, as cr.simulate: crank-angle "
                          "grid of 0.5 deg, every trace saved) with SolverOptions(unroll_stages=False / True) "
                          "and solver='tsit5'; trace, lower and XLA-compile seconds separately")
+    ap.add_argument("--training-cases", default=None, metavar="N,N,...",
+                    help="instead: FastTsit5 (1e-6) against Ros34PW2 (1e-4, J every 4 steps) through the production "
+                         "driver at these cases of the training table (xpi_calibrated_cycle, rail held at the "
+                         "measured pressure; --revolutions, means over all but the first 2)")
     a = ap.parse_args(argv)
+    if a.training_cases:
+        return training_cases([int(c) for c in a.training_cases.split(",")], a.revolutions)
     if a.driver:
         return driver(a.revolutions, a.repeats)
 
@@ -219,6 +225,50 @@ def driver(revolutions: int, repeats: int):
     for r in rows:
         print(f"{r['name']:32s} {r['steps']:7d} {r['best'] / r['steps'] * 1e6:8.1f} {r['best'] / t1:11.1f} "
               f"{r['trace']:8.2f} {r['lower']:8.2f} {r['compile']:7.2f} {r['delivered']:13.9f}")
+
+
+def training_cases(cases, revolutions: int):
+    """FastTsit5 against the linearly implicit Ros34PW2 through ``simulation._compiled`` at
+    training points (fixed rail at the measured pressure, ``xpi_calibrated_cycle``): steps, µs per
+    step, wall seconds, and the cycle means (delivered, inlet, rail balance, g/s) over the last
+    ``revolutions − 2`` revolutions, which the two solvers must give alike within the point's
+    cycle-to-cycle scatter. One timed call after the compiling one."""
+    import cyclerail as cr
+    from cyclerail import simulation as sim
+
+    if revolutions < 4 or revolutions % 2:
+        raise SystemExit("--training-cases needs an even --revolutions >= 4 (2 warm-up + whole 720° cycles)")
+    ps = cr.load_params("xpi_calibrated_cycle")
+    ops, rows = operating.read_points_csv(operating.TRAINING_POINTS_CSV)
+    names = [r["case"] for r in rows]
+    variants = [("FastTsit5 1e-6", sim.SolverOptions()),
+                ("Ros34PW2 1e-4 J/4", sim.SolverOptions(solver="ros34pw2", rtol=1e-4, atol=1e-4, jacobian_every=4))]
+    per_deg = 1  # saved points per crank degree / 2: one every 2°
+    n_save = revolutions * 180 * per_deg + 1
+    i0 = 2 * 180 * per_deg
+    print(f"production driver, fixed rail at the measured pressure, {revolutions} revolutions, means over the last "
+          f"{revolutions - 2}; xpi_calibrated_cycle")
+    hdr = f"{'case':>4s} {'rpm':>5s} {'A':>5s} {'solver':18s} {'steps':>9s} {'us/step':>8s} {'wall s':>7s} " \
+          f"{'delivered':>10s} {'inlet':>9s} {'rail bal.':>9s}"
+    print(hdr)
+    print("-" * len(hdr))
+    for c in cases:
+        i = names.index(str(c))
+        op = jax.tree.map(lambda x: x[i], ops)
+        dt = (revolutions - 2) * 2 * np.pi / float(op.speed)
+        for name, o in variants:
+            f = sim._compiled(revolutions, n_save, True, o)
+            jax.block_until_ready(f(ps.params, op))
+            t = time.perf_counter()
+            ys, res, acc, rej = jax.block_until_ready(f(ps.params, op))
+            wall = time.perf_counter() - t
+            cum = ys["cum"]
+            g = lambda k: float(np.sum(np.asarray(cum[k])[-1] - np.asarray(cum[k])[i0]) / dt)  # noqa: E731
+            bal = g("orifice") - g("injected") - g("pilot") - g("static_leak")
+            n = int(acc) + int(rej)
+            print(f"{c:>4d} {rows[i]['engine_speed_rpm']:>5s} {rows[i]['imv_current_A']:>5s} {name:18s} {n:9d} "
+                  f"{wall / n * 1e6:8.1f} {wall:7.2f} {g('ocv'):10.4f} {g('icv'):9.4f} {bal:9.4f}"
+                  + ("" if int(res) == 0 else f"  result {int(res)}"), flush=True)
 
 
 if __name__ == "__main__":

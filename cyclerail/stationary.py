@@ -555,6 +555,27 @@ def _compiled_mv_map(opts: mv.MeanValueOptions, sopts: StationaryOptions):
     return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)), compiler_options=FAST_COMPILE)
 
 
+def cycle_stationary_solver():
+    """The solver settings of :func:`cycle_stationary`'s fixed-rail runs: the linearly implicit
+    Rosenbrock-W method ``SolverOptions(solver="ros34pw2", rtol=atol=1e-4, jacobian_every=4)``
+    (:class:`cyclerail.solver.Ros34PW2`, the stiff chamber/ICV and contact modes in its per-plunger
+    Jacobian block), not the explicit FastTsit5 at 1e-6 of :func:`cyclerail.simulate`.
+
+    Measured 2026-12-13 (``python -m benchmarks.solver_compare --training-cases 1,8,15,25,41
+    --revolutions 4``, 2-core Xeon, one process, xpi_calibrated_cycle, rail held at the measured
+    pressure; cycle means over the last 720°): wall time FastTsit5 / Ros34PW2 = 15.8 / 10.2 s
+    (case 1, 500 rpm), 69.6 / 17.6 s (case 8, 700 rpm), 34.1 / 9.3 s (case 15, 1200 rpm), 8.5 /
+    4.1 s (case 25, 1900 rpm), 3.3 / 2.9 s (case 41, 2300 rpm): 1.1–3.9×, most where the pump is
+    starved, which are the points that dominate a pass over the table. Ros34PW2 takes 4–10×
+    fewer steps at ~2.5× the cost per step. Delivered flow and rail balance agree to 0.03 % /
+    0.001 g/s (case 8), 0.1 % (41), 0.8 % / 0.06 g/s (15); at case 25 by 5 % / 0.42 g/s, within
+    that point's single-cycle scatter (σ ≈ 0.35 g/s, the same with 100× tighter tolerances:
+    docstring of :func:`cycle_stationary`)."""
+    from cyclerail import simulation as sim
+
+    return sim.SolverOptions(solver="ros34pw2", rtol=1e-4, atol=1e-4, jacobian_every=4)
+
+
 P_CYCLE_MIN_BAR, P_CYCLE_MAX_BAR = 20.0, 3000.0  # box of the cycle model's rail-pressure iterates
 
 
@@ -609,7 +630,8 @@ def cycle_stationary(params, ops: OperatingPoint, *, revolutions: int = 4, warmu
     state of each point's last fixed-rail run (solver units), ``flows`` its cycle means (g/s) with
     the names of :data:`OUTPUT_FLOWS`, ``iterations`` the number of cycle runs of the point,
     ``residual_g_s`` the last run's ``|g|``. ``mv_options``: the mean-value surrogate's options
-    (its leakage is always the physical one, the cycle model's).
+    (its leakage is always the physical one, the cycle model's). ``options``: the cycle model's
+    :class:`~cyclerail.simulation.SolverOptions` (default :func:`cycle_stationary_solver`).
     """
     from cyclerail import cycle
     from cyclerail import simulation as sim
@@ -627,7 +649,7 @@ def cycle_stationary(params, ops: OperatingPoint, *, revolutions: int = 4, warmu
     if not isinstance(max_iter, int) or max_iter < 3:
         raise ParameterError(f"max_iter: an integer >= 3 (a converged point needs a first run and two warm ones), "
                              f"got {max_iter!r}")
-    opts = sim.SolverOptions() if options is None else options
+    opts = cycle_stationary_solver() if options is None else options
     mvo = _mv_options(mv.MeanValueOptions() if mv_options is None else mv_options)
     mv_fn = _compiled_mv_map(mv._compile_key(mvo), StationaryOptions())
     nb = _bucket(n)

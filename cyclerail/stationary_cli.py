@@ -73,8 +73,12 @@ def cmd_stationary(a) -> int:
             print(f"  HPP leakage: thesis (2.42) linear fit ({ps.linear_leakage['source']})", flush=True)
         res = st.mean_value_stationary(ps, ops, opts=opts, progress=prog)
     else:
+        from cyclerail import simulation as sim
+
+        solver = st.cycle_stationary_solver() if a.solver == "ros34pw2" else sim.SolverOptions()
+        print(f"  cycle-model solver: {solver.solver}, rtol = atol = {solver.rtol:g}", flush=True)
         res = st.cycle_stationary(ps, ops, revolutions=a.revolutions, max_iter=a.max_runs,
-                                  precision=a.precision_percent / 100, progress=prog)
+                                  precision=a.precision_percent / 100, progress=prog, options=solver)
     wall = time.perf_counter() - t0
     out_cols = OUT_COLUMNS
     if a.model == "cycle":  # the stationary pressure's standard error from the cycle-to-cycle scatter
@@ -255,6 +259,10 @@ def add_stationary_parser(sub) -> None:
     p.add_argument("--precision-percent", type=float, default=2.0,
                    help="--model cycle: converged when the 95 %% confidence half-width of the rail pressure "
                         "(cycle-to-cycle scatter) is within this percentage (default 2)")
+    p.add_argument("--solver", choices=("ros34pw2", "fast_tsit5"), default="ros34pw2",
+                   help="--model cycle: the fixed-rail runs' ODE solver: the linearly implicit Ros34PW2 at 1e-4 "
+                        "(default; 1.1-3.9x faster at the same cycle means) or the explicit FastTsit5 at 1e-6 "
+                        "(the simulate default)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=cmd_stationary)
 

@@ -189,8 +189,10 @@ def test_cycle_stationary_against_free_rail_transient(point, precision, bound):
     the same rail pressure within 0.5 % plus ``bound`` times the reported standard error. At
     case 41 the cycles repeat (scatter below 0.2 %); at case 25 the starved pump's rail balance
     scatters from cycle to cycle, and the answer is only as good as its stated scatter (at the
-    default 2 % precision it ends "not converged" after 6 runs, 1535 ± 31 bar; at 10 % it
-    converges)."""
+    default 2 % precision it ends "not converged" after 6 runs: 1535 ± 31 bar with FastTsit5,
+    1556 ± 28 bar with the default Ros34PW2 since session 10; at 10 % it converges). The
+    transient runs the explicit FastTsit5 of ``simulate``, so this also checks the stationary
+    solve's implicit solver against it."""
     from cyclerail import simulation as sim
 
     ps = cr.load_params("xpi_calibrated_cycle")
