@@ -1,6 +1,25 @@
 """diffrax.Tsit5 vs cyclerail.solver.FastTsit5 on the cycle model: µs per step, s per simulated s.
 
     python -m benchmarks.solver_compare [--revolutions 2] [--repeats 3]
+    python -m benchmarks.solver_compare --training-cases 1,8,15,25,41 --revolutions 4
+
+The second form compares FastTsit5 with the cycle stationary solve's Ros34PW2 at training points
+(function ``training_cases``). Measured 2026-12-13 (session 10, one process, other core idle)::
+
+    case   rpm     A solver                 steps  us/step  wall s  delivered     inlet rail bal.
+       1   500 1.610 FastTsit5 1e-6        326718     48.4   15.81     0.8217    2.1142    0.4909
+       1   500 1.610 Ros34PW2 1e-4 J/4      79203    128.9   10.21     0.8139    2.1194    0.4820
+       8   700 1.450 FastTsit5 1e-6       1452877     47.9   69.64     6.0937    7.4914   -0.4000
+       8   700 1.450 Ros34PW2 1e-4 J/4     140343    125.7   17.64     6.0920    7.4740   -0.4011
+      15  1200 1.450 FastTsit5 1e-6        742834     46.0   34.13     7.6135    8.4620    1.0967
+      15  1200 1.450 Ros34PW2 1e-4 J/4      79611    116.7    9.29     7.6734    8.5072    1.1589
+      25  1900 1.450 FastTsit5 1e-6        183340     46.4    8.50     7.9724    9.2511   -0.3398
+      25  1900 1.450 Ros34PW2 1e-4 J/4      37329    110.9    4.14     8.3828    9.3469    0.0802
+      41  2300 0.850 FastTsit5 1e-6         67519     48.3    3.26    54.4078   56.0634    1.9075
+      41  2300 0.850 Ros34PW2 1e-4 J/4      25063    116.8    2.93    54.4033   56.0524    1.9060
+
+(taken through ``simulation._compiled`` directly, before the function went through
+``cr.simulate``: the same compiled program).
 
 Case: 1500 rpm, 50 % IMV area, rail fixed at 1500 bar (``fixed_rail=True``), 2 revolutions from
 ``cycle.initial_state``; the flat 39-state right-hand side as in ``cyclerail.simulation``; PID
@@ -228,25 +247,25 @@ def driver(revolutions: int, repeats: int):
 
 
 def training_cases(cases, revolutions: int):
-    """FastTsit5 against the linearly implicit Ros34PW2 through ``simulation._compiled`` at
-    training points (fixed rail at the measured pressure, ``xpi_calibrated_cycle``): steps, µs per
-    step, wall seconds, and the cycle means (delivered, inlet, rail balance, g/s) over the last
-    ``revolutions − 2`` revolutions, which the two solvers must give alike within the point's
-    cycle-to-cycle scatter. One timed call after the compiling one."""
+    """FastTsit5 (the ``simulate`` default) against :func:`cyclerail.stationary.cycle_stationary_solver`
+    (Ros34PW2) through ``cr.simulate`` at training points (fixed rail at the measured pressure,
+    ``xpi_calibrated_cycle``, 2 warm-up revolutions): steps, µs per step, wall seconds of one call
+    after the compiling one, and the cycle means (delivered, inlet, rail balance as the
+    stationary solve takes it, g/s), which the two solvers must give alike within the point's
+    cycle-to-cycle scatter."""
     import cyclerail as cr
     from cyclerail import simulation as sim
+    from cyclerail import stationary as st
 
     if revolutions < 4 or revolutions % 2:
         raise SystemExit("--training-cases needs an even --revolutions >= 4 (2 warm-up + whole 720° cycles)")
     ps = cr.load_params("xpi_calibrated_cycle")
     ops, rows = operating.read_points_csv(operating.TRAINING_POINTS_CSV)
     names = [r["case"] for r in rows]
-    variants = [("FastTsit5 1e-6", sim.SolverOptions()),
-                ("Ros34PW2 1e-4 J/4", sim.SolverOptions(solver="ros34pw2", rtol=1e-4, atol=1e-4, jacobian_every=4))]
-    per_deg = 1  # saved points per crank degree / 2: one every 2°
-    n_save = revolutions * 180 * per_deg + 1
-    i0 = 2 * 180 * per_deg
-    print(f"production driver, fixed rail at the measured pressure, {revolutions} revolutions, means over the last "
+    ros = st.cycle_stationary_solver()
+    variants = [(f"FastTsit5 {sim.SolverOptions().rtol:g}", sim.SolverOptions()),
+                (f"Ros34PW2 {ros.rtol:g} J/{ros.jacobian_every}", ros)]
+    print(f"cr.simulate, fixed rail at the measured pressure, {revolutions} revolutions, means over the last "
           f"{revolutions - 2}; xpi_calibrated_cycle")
     hdr = f"{'case':>4s} {'rpm':>5s} {'A':>5s} {'solver':18s} {'steps':>9s} {'us/step':>8s} {'wall s':>7s} " \
           f"{'delivered':>10s} {'inlet':>9s} {'rail bal.':>9s}"
@@ -255,21 +274,17 @@ def training_cases(cases, revolutions: int):
     for c in cases:
         i = names.index(str(c))
         op = jax.tree.map(lambda x: x[i], ops)
-        dt = (revolutions - 2) * 2 * np.pi / float(op.speed)
         for name, o in variants:
-            f = sim._compiled(revolutions, n_save, True, o)
-            jax.block_until_ready(f(ps.params, op))
+            kw = dict(revolutions=revolutions, warmup_revolutions=2, fixed_rail=True, save_step_deg=2.0, options=o)
+            cr.simulate(ps, op, **kw)
             t = time.perf_counter()
-            ys, res, acc, rej = jax.block_until_ready(f(ps.params, op))
+            res = cr.simulate(ps, op, **kw)
             wall = time.perf_counter() - t
-            cum = ys["cum"]
-            g = lambda k: float(np.sum(np.asarray(cum[k])[-1] - np.asarray(cum[k])[i0]) / dt)  # noqa: E731
-            bal = g("orifice") - g("injected") - g("pilot") - g("static_leak")
-            n = int(acc) + int(rej)
+            bal, m = st._cycle_rail_balance(res)
+            n = int(res.stats["accepted_steps"]) + int(res.stats["rejected_steps"])
             print(f"{c:>4d} {rows[i]['engine_speed_rpm']:>5s} {rows[i]['imv_current_A']:>5s} {name:18s} {n:9d} "
-                  f"{wall / n * 1e6:8.1f} {wall:7.2f} {g('ocv'):10.4f} {g('icv'):9.4f} {bal:9.4f}"
-                  + ("" if int(res) == 0 else f"  result {int(res)}"), flush=True)
-
+                  f"{wall / n * 1e6:8.1f} {wall:7.2f} {m['hpp_delivered']:10.4f} {m['hpp_inlet']:9.4f} "
+                  f"{float(bal):9.4f}", flush=True)
 
 if __name__ == "__main__":
     main()

@@ -60,9 +60,21 @@ def test_vmapped_vector_field_equals_unbatched_to_1e12(ps):
 BATCH_KW = dict(revolutions=2, warmup_revolutions=0, save_step_deg=5.0, fixed_rail=True)  # batch = singles: no need of a periodic state
 
 
+N_SAVE_BATCH = int(round(BATCH_KW["revolutions"] * 360 / BATCH_KW["save_step_deg"])) + 1
+
+
+def _single_fn():
+    return sim._compiled(BATCH_KW["revolutions"], N_SAVE_BATCH, True, cr.SolverOptions(), False)
+
+
 @pytest.fixture(scope="module")
 def singles(ps):
-    return [cr.simulate(ps, op, **BATCH_KW) for op in _batch_points()]
+    """The 8 points one by one, and how many traces they added to the single-point program (the
+    lru-cached program is process-wide: another test file on this worker with the same settings
+    may have traced it already, with other parameter structures)."""
+    before = _single_fn()._cache_size()
+    runs = [cr.simulate(ps, op, **BATCH_KW) for op in _batch_points()]
+    return runs, _single_fn()._cache_size() - before
 
 
 @pytest.mark.parametrize("mode", ["map", pytest.param("vmap", marks=pytest.mark.slow)])
@@ -79,15 +91,14 @@ def test_batch_agrees_with_separate_runs_and_compiles_once(ps, singles, mode):
     """
     pts = _batch_points()
     batch = cr.simulate_batch(ps, cr.stack(pts), batch_mode=mode, **BATCH_KW)
-    n_save = int(round(2 * 360 / 5.0)) + 1
-    single_fn = sim._compiled(2, n_save, True, cr.SolverOptions(), False)
+    singles, added = singles
     for i, one in enumerate(singles):
         starved = one.summary["cavitation_share"].max() > 0.05
         rel = 5e-2 if starved else 2e-3
         assert one.means["hpp_delivered"] == pytest.approx(batch.means["hpp_delivered"][i], rel=rel), i
         assert one.means["injected"] == pytest.approx(batch.means["injected"][i], rel=rel, abs=1e-9), i
     assert sum(s.summary["cavitation_share"].max() <= 0.05 for s in singles) >= 4  # most are regular
-    assert single_fn._cache_size() == 1  # 8 different points through the single-point path: one trace
+    assert added <= 1  # 8 different points through the single-point path: at most one new trace
 
 
 def test_failed_solve_names_the_operating_point(ps):
