@@ -115,7 +115,7 @@ def test_flow_number_and_cd_hand_values():
 def test_mass_flow_fixed_cd():
     cd, area = 0.6, 1e-6
     dp = 10 * BAR
-    ref = 0.6 * 1e-6 * math.sqrt(2 * 830.0 * 1e6)  # (2.6): ≈ 2.4445e-2 kg/s
+    ref = cd * area * math.sqrt(2 * 830.0 * dp)  # (2.6): ≈ 2.4445e-2 kg/s
     m = float(orifice.mass_flow(cd, area, RHO, 11 * BAR, 1 * BAR))
     assert m == pytest.approx(ref, rel=1e-6)  # laminar core 1e3 Pa: rel. error ~ w²/4Δp² = 2.5e-7
     # exact zero, odd symmetry, finite slope at Δp = 0

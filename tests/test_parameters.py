@@ -7,7 +7,6 @@ import jax
 import numpy as np
 import pytest
 
-import cyclerail as cr
 from cyclerail import parameters as P
 from cyclerail.parameters.schema import SCHEMA, Static
 
