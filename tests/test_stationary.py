@@ -170,6 +170,26 @@ def test_bad_input_is_rejected_with_the_field_named(tmp_path, capsys):
     with pytest.raises(cr.ParameterError, match="max_iter"):
         st.cycle_stationary(cr.load_params("xpi_default"), operating_point(speed_rpm=1500, imv_area_percent=50),
                             max_iter=2)
+    with pytest.raises(SystemExit):  # argparse: the solver must be one of the two measured ones
+        main(["stationary", "--points", str(src), "--model", "cycle", "--solver", "dopri8", "--out", "o.csv"])
+    assert "invalid choice: 'dopri8'" in capsys.readouterr().err
+
+
+def test_cycle_stationary_default_solver_is_the_measured_rosenbrock_w():
+    """The fixed-rail runs of the cycle stationary solve: Ros34PW2 at 1e-4, J every 4 steps (the
+    settings measured against FastTsit5 in ``stationary.cycle_stationary_solver``), and a
+    valid ``simulate`` option set (it builds the solver with the cycle model's Jacobian blocks)."""
+    from cyclerail import cycle, simulation as sim
+    from cyclerail.solver import Ros34PW2
+
+    o = st.cycle_stationary_solver()
+    assert (o.solver, o.rtol, o.atol, o.jacobian_every) == ("ros34pw2", 1e-4, 1e-4, 4)
+    ps = cr.load_params("xpi_default")
+    op = operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
+    solver = o.make_solver(cycle.stiff_jacobian(cycle.initial_state(ps.params, op, True)))
+    assert isinstance(solver, Ros34PW2) and solver.jacobian_every == 4
+    assert len(solver.jacobian.blocks) == int(ps.params.structure.n_plungers)
+    assert sim.SolverOptions().solver == "fast_tsit5"  # simulate's default is unchanged
 
 
 @pytest.mark.slow
