@@ -286,5 +286,6 @@ def training_cases(cases, revolutions: int):
                   f"{wall / n * 1e6:8.1f} {wall:7.2f} {m['hpp_delivered']:10.4f} {m['hpp_inlet']:9.4f} "
                   f"{float(bal):9.4f}", flush=True)
 
+
 if __name__ == "__main__":
     main()
