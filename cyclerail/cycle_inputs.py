@@ -42,7 +42,8 @@ from cyclerail import cycle
 from cyclerail.inputs import InputSchedule, read_inputs_csv
 from cyclerail.kernels import injector
 from cyclerail.parameters import ParameterError
-from cyclerail.simulation import MEANS, SimulationError, SolverOptions, result_message, write_columns_csv
+from cyclerail.simulation import (MEANS, SimulationError, SolverOptions, result_message, strong_float64,
+                                  write_columns_csv)
 
 __all__ = ["simulate_cycle_inputs", "TransientResult", "crank_angle"]
 
@@ -239,7 +240,11 @@ def simulate_cycle_inputs(params, inputs, *, options: SolverOptions = SolverOpti
     rpm_max = float(np.max(np.asarray(sched.speed))) * 60 / (2 * math.pi)
     n_inj = len(p.structure.active_cylinders)
     events = math.ceil((rpm_max / 60 / 2) * (span + 1.0)) + 4
+    events = 2 ** math.ceil(math.log2(events))  # bucketed: schedules of similar length share a program
     n_edges = 8 * n_inj * events
+    # strongly typed float64 leaves: a weakly typed one (a schedule built from Python floats)
+    # would compile the chunk solve again for an otherwise identical call
+    p, sched = strong_float64((p, sched))
     step_ts = jax.jit(_edge_times, static_argnums=2)(p, sched, n_edges)
     chunk_len = span / n_chunks
     rev_s = 2 * math.pi / (float(np.min(np.asarray(sched.speed))))
@@ -252,7 +257,8 @@ def simulate_cycle_inputs(params, inputs, *, options: SolverOptions = SolverOpti
     y = y0
     for k in range(n_chunks):
         ta, tb = t_a + k * chunk_len, t_a + (k + 1) * chunk_len
-        ys, y_end, code, na, nr = fn(p, sched, y, jnp.asarray(ta), jnp.asarray(tb), step_ts)
+        ys, y_end, code, na, nr = fn(p, sched, y, jnp.asarray(ta, dtype=jnp.float64),
+                                     jnp.asarray(tb, dtype=jnp.float64), step_ts)
         code = int(code)
         if code != 0:
             raise SimulationError(f"cycle model over {sched.describe()}: solve failed in [{ta:.4g}, {tb:.4g}] s — "

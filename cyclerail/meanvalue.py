@@ -1102,7 +1102,9 @@ def _build(ys, codes, nacc, nrej, sched, name, fixed_rail, opts, lin, points, ba
 
 
 def _as_params(p):
-    return getattr(p, "params", p), getattr(p, "name", "custom")
+    from cyclerail.simulation import strong_float64
+
+    return strong_float64(getattr(p, "params", p)), getattr(p, "name", "custom")
 
 
 def _as_schedule(inputs, duration_s):

@@ -370,9 +370,24 @@ def _check(result_codes, points, ys):
         raise SimulationError("cycle-model solve failed:\n  " + "\n  ".join(bad))
 
 
+def strong_float64(tree):
+    """``tree`` with every floating leaf a strongly typed float64 array (other leaves unchanged).
+
+    A Python float put into a parameter or operating-point pytree (``eqx.tree_at(…, P, 0.5)``)
+    is a *weakly* typed leaf, and JAX compiles a program again for a call that differs from an
+    earlier one only in that (measured: a 13-s recompilation of the mean-value batch in a
+    finite-difference test). The drivers pass their inputs through this, so a sweep over
+    edited parameter sets reuses one compilation."""
+    def one(a):
+        if isinstance(a, (float, np.floating)) or (hasattr(a, "dtype") and jnp.issubdtype(a.dtype, jnp.floating)):
+            return jnp.asarray(a, dtype=jnp.float64)
+        return a
+    return jax.tree.map(one, tree)
+
+
 def _as_params(params_or_set):
     name = getattr(params_or_set, "name", "custom")
-    return getattr(params_or_set, "params", params_or_set), name
+    return strong_float64(getattr(params_or_set, "params", params_or_set)), name
 
 
 def _display(name, v):
@@ -453,6 +468,7 @@ def simulate(params, op, revolutions: int = 6, warmup_revolutions: int = 2, save
     """
     _validate_run(revolutions, warmup_revolutions, save_step_deg)
     p, name = _as_params(params)
+    op = strong_float64(op)
     n_save = int(round(revolutions * 360 / save_step_deg)) + 1
     warm = initial_state is not None
     fn = _compiled(revolutions, n_save, bool(fixed_rail), options, warm)
@@ -645,6 +661,7 @@ def simulate_batch(params, ops, revolutions: int = 6, warmup_revolutions: int = 
     """
     _validate_run(revolutions, warmup_revolutions, save_step_deg)
     p, name = _as_params(params)
+    ops = strong_float64(ops)
     n = ops.batch_shape[0]
     warm = initial_state is not None
     args = (ops, _check_initial_state(p, ops, initial_state, n)) if warm else ops

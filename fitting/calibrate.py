@@ -100,6 +100,7 @@ from cyclerail.kernels import imv as imv_kernel
 from cyclerail.kernels import smooth
 from cyclerail.operating import read_points_csv
 from cyclerail.parameters import leakage_sidecar  # NAME.leakage.json next to a TOML (re-exported)
+from cyclerail.simulation import strong_float64
 from cyclerail.units import UNITS
 
 __all__ = ["FIT_PARAMS", "IMV_GRID_A", "SIGMA", "IMV_SMOOTHNESS_DEFAULT", "IMV_SLOPE_SIGMA", "imv_smoothness_penalty",
@@ -256,7 +257,9 @@ class Calibration:
         self.a_max_si = a_max * 1e-6
         self.base = self.base_set.params
         self._lin0 = getattr(base, "linear_leakage", None)
-        # prior weights (module docstring); 0 leaves the term out of the compiled loss
+        # prior weights (module docstring); 0 leaves the term out of the loss. They do not enter
+        # the compiled physics: copies made by with_priors share it (the token below)
+        self._physics = object()
         self.imv_smoothness = float(imv_smoothness)
         self.scalar_prior = float(scalar_prior)
         if self.imv_smoothness < 0 or self.scalar_prior < 0:
@@ -419,6 +422,29 @@ def make_loss(cal: Calibration, opts: mv.MeanValueOptions | None = None):
     taken with its equation error at the next one (so it keeps pulling the parameters back into
     the range where it has a stationary point). ``imv_scale`` (per point, optional): each point's
     IMV area is that factor times the curve's (:func:`scaled_imv_op`, space mapping; None: 1)."""
+    data_loss = _data_loss(cal, opts)
+
+    def loss(theta, ops, targets, sigma, weights, fixed, imv_scale=None):
+        val, aux = data_loss(theta, ops, targets, sigma, weights, fixed, imv_scale)
+        if _has_priors(cal):  # static: weight 0 is the data loss alone
+            pen = cal.penalty(theta) / _n_points(weights)
+            aux = {**aux, "penalty": pen}
+            val = val + pen
+        return val, aux
+
+    return loss
+
+
+def _has_priors(cal: Calibration) -> bool:
+    return cal.imv_smoothness > 0 or cal.scalar_prior > 0
+
+
+def _n_points(weights):
+    return jnp.maximum(jnp.sum(weights), 1.0)
+
+
+def _data_loss(cal: Calibration, opts: mv.MeanValueOptions | None = None):
+    """The data part of :func:`make_loss` (no priors): what :func:`value_and_grad_fn` compiles."""
     o = st._mv_options(opts if opts is not None else cal.options)
 
     def loss(theta, ops, targets, sigma, weights, fixed, imv_scale=None):
@@ -430,13 +456,8 @@ def make_loss(cal: Calibration, opts: mv.MeanValueOptions | None = None):
             ops, targets, sigma, fx, c)
         per = sum(jnp.where(ok, v, 0.0) ** 2 for v in err.values())
         w = weights * ok
-        npts = jnp.maximum(jnp.sum(weights), 1.0)
-        val = jnp.sum(w * per) / npts
+        val = jnp.sum(w * per) / _n_points(weights)
         aux = dict(per_point=per, ok=ok, pred=pred, n_failed=jnp.sum(weights * (1 - ok)), steps=steps)
-        if cal.imv_smoothness > 0 or cal.scalar_prior > 0:  # static: weight 0 compiles the old loss
-            pen = cal.penalty(theta) / npts
-            aux["penalty"] = pen
-            val = val + pen
         return val, aux
 
     return loss
@@ -453,18 +474,40 @@ def value_and_grad_fn(cal: Calibration, opts=None, fast_compile: bool = False):
 
     The returned function takes ``imv_scale`` (per-point IMV area factors of the space-mapped
     surrogate, :func:`scaled_imv_op`) as an optional keyword; without it every factor is 1, so
-    the plain and the space-mapped calibration share one compiled program."""
-    key = (id(cal), opts, fast_compile, cal.imv_smoothness, cal.scalar_prior)
+    the plain and the space-mapped calibration share one compiled program.
+
+    The priors (:meth:`Calibration.penalty`) are added outside that program, by a small compiled
+    function of ``theta`` alone: a calibration and its copies with other prior weights
+    (:meth:`Calibration.with_priors`, e.g. a sweep of the weights) share the compiled physics."""
+    key = (cal._physics, opts, fast_compile)
     if key not in _VG_CACHE:
-        jitted = jax.jit(jax.value_and_grad(make_loss(cal, opts), has_aux=True),
+        jitted = jax.jit(jax.value_and_grad(_data_loss(cal, opts), has_aux=True),
                          compiler_options=st.FAST_COMPILE if fast_compile else None)
 
-        def vg(theta, ops, targets, sigma, weights, fixed, imv_scale=None):
-            s = jnp.ones(weights.shape) if imv_scale is None else jnp.asarray(imv_scale, dtype=jnp.float64)
-            return jitted(theta, ops, targets, sigma, weights, fixed, imv_scale=s)
+        def data_vg(theta, ops, targets, sigma, weights, fixed, imv_scale=None):
+            # every float argument strongly typed float64: a weakly typed array (e.g. the
+            # `jnp.where(…, 0.0, …)` of the failed-point mask) would compile the program again
+            # (measured: a second 27-s compilation at the first output-error step)
+            f64 = strong_float64
+            s = jnp.ones(jnp.shape(weights)) if imv_scale is None else imv_scale
+            return jitted(f64(theta), ops, f64(targets), f64(sigma), f64(weights), f64(fixed), imv_scale=f64(s))
 
-        _VG_CACHE[key] = vg
-    return _VG_CACHE[key]
+        _VG_CACHE[key] = data_vg
+    data_vg = _VG_CACHE[key]
+    if not _has_priors(cal):
+        return data_vg
+    pkey = (cal._physics, "priors", cal.imv_smoothness, cal.scalar_prior)
+    if pkey not in _VG_CACHE:
+        _VG_CACHE[pkey] = jax.jit(jax.value_and_grad(cal.penalty))
+    pen_vg = _VG_CACHE[pkey]
+
+    def vg(theta, ops, targets, sigma, weights, fixed, imv_scale=None):
+        (val, aux), g = data_vg(theta, ops, targets, sigma, weights, fixed, imv_scale)
+        n = _n_points(jnp.asarray(weights, dtype=jnp.float64))
+        pen, gp = pen_vg(theta)
+        return (val + pen / n, {**aux, "penalty": pen / n}), jax.tree.map(lambda a, b: a + b / n, g, gp)
+
+    return vg
 
 
 def _arrays(data: CalibrationData):

@@ -120,6 +120,8 @@ def _mv_balance_fn(so, linear: bool):
 
     from cyclerail import stationary as st
 
+    from cyclerail import meanvalue as mv
+
     @jax.jit
     def balance(P, ops, lin):
         def one(op):
@@ -127,7 +129,18 @@ def _mv_balance_fn(so, linear: bool):
             return jnp.where(code == 0, g, jnp.nan), st.flows_from_evaluation(e)
         return jax.vmap(one)(ops)
 
-    return balance
+    def call(P, ops, lin):
+        # one pytree structure per options: the physical law never reads ``lin`` (None), the
+        # linear one reads the default coefficients when given None, as held_rail_balance does;
+        # a set that carries coefficients and one that does not would otherwise compile twice
+        # (measured: a second 16-s compilation in the space-mapping test)
+        if not linear:
+            lin = None
+        elif lin is None:
+            lin = mv.LinearLeakage()
+        return balance(P, ops, lin)
+
+    return call
 
 
 def required_imv_area(params, data, *, model: str = "mean-value", opts=None, max_iter: int = 8,

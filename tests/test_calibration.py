@@ -234,26 +234,51 @@ def test_imv_smoothness_prior_zero_for_linear_log_area_positive_for_kink():
 
 def test_prior_weights_add_to_the_data_loss_and_weight_zero_is_the_old_loss(setup):
     """Weight 0 (the old loss: mean of the per-point squared scaled errors, no extra term) and a
-    positive weight: the loss grows by exactly weight·R/n."""
+    positive weight: the loss grows by exactly weight·R/n, its gradient by weight·∇R/n, and the
+    copy with the prior shares the compiled physics (no second compilation of the loss)."""
     base, cal, data = setup
-    tg, sg = C._arrays(data)
     th = cal.theta0()
     th["imv_raw"] = th["imv_raw"].at[7].add(1.0)  # a kink at 1.35/1.45 A
-    args = (data.ops, tg, sg, jnp.ones(data.n), jnp.ones(data.n))
-    import cyclerail.stationary as st
 
     # weight 0 is the setup's calibration: the compiled loss the other tests share
     assert cal.imv_smoothness == 0.0 and cal.scalar_prior == 0.0
-    v0, a0, _ = _loss(cal, data, th, 1.0)
+    v0, a0, g0 = _loss(cal, data, th, 1.0)
     assert "penalty" not in a0 and np.all(np.asarray(a0["ok"]))
     assert float(v0) == pytest.approx(float(np.mean(np.asarray(a0["per_point"]))), rel=1e-12)
     w = 7.0
     cw = cal.with_priors(imv_smoothness=w)
-    vw, aw = jax.jit(C.make_loss(cw), compiler_options=st.FAST_COMPILE)(th, *args)
+    compiled = C.value_and_grad_fn(cal, None, True)  # (the wrapper of the one compiled program)
+    cache_before = len(C._VG_CACHE)
+    vw, aw, gw = _loss(cw, data, th, 1.0)
+    assert len(C._VG_CACHE) == cache_before + 1  # only the priors' own small function was added
+    assert C.value_and_grad_fn(cal, None, True) is compiled
     r = float(C.imv_smoothness_penalty(th["imv_raw"]))
     assert r > 0
     assert float(aw["penalty"]) == pytest.approx(w * r / data.n, rel=1e-10)
     assert float(vw) == pytest.approx(float(v0) + w * r / data.n, rel=1e-10)
+    g_r = jax.grad(C.imv_smoothness_penalty)(th["imv_raw"])
+    np.testing.assert_allclose(np.asarray(gw["imv_raw"]), np.asarray(g0["imv_raw"]) + w * np.asarray(g_r) / data.n,
+                               rtol=1e-10, atol=1e-14)
+    for k in C.FIT_PARAMS:
+        if k in gw:
+            assert float(gw[k]) == pytest.approx(float(g0[k]), rel=1e-12, abs=1e-300), k
+
+
+
+def test_make_loss_adds_the_priors_to_the_data_loss(setup, monkeypatch):
+    """``make_loss`` (the uncompiled loss a user may transform themselves) is the data loss plus
+    penalty/n, the same sum ``value_and_grad_fn`` forms outside its compiled program (the data
+    loss stubbed here: the physics is tested above)."""
+    base, cal, data = setup
+    monkeypatch.setattr(C, "_data_loss", lambda c, o=None: lambda th, ops, t, s, w, f, sc=None: (jnp.asarray(2.0), {}))
+    th = cal.theta0()
+    th["imv_raw"] = th["imv_raw"].at[7].add(1.0)
+    w = jnp.ones(data.n)
+    v, aux = C.make_loss(cal.with_priors(imv_smoothness=7.0))(th, None, None, None, w, None)
+    pen = 7.0 * float(C.imv_smoothness_penalty(th["imv_raw"])) / data.n
+    assert float(aux["penalty"]) == pytest.approx(pen, rel=1e-12) and float(v) == pytest.approx(2.0 + pen, rel=1e-12)
+    v, aux = C.make_loss(cal)(th, None, None, None, w, None)
+    assert float(v) == 2.0 and "penalty" not in aux
     # the scalar prior is zero at the base values and positive away from them
     assert float(C.scalar_prior_penalty(cal, cal.theta0())) == pytest.approx(0.0, abs=1e-18)
     th2 = dict(cal.theta0())

@@ -4,8 +4,10 @@
 suite; the same module-scoped parameter set.)
 """
 
+import equinox as eqx
 import jax
 import jax.flatten_util
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -18,11 +20,17 @@ def ps():
     return cr.load_params("xpi_default")
 
 
+# batch = singles: no need of a periodic state. One grid for every run of this file, so that the
+# runs share their compiled programs (the single-point one and the one-point batch task)
+BATCH_KW = dict(revolutions=2, warmup_revolutions=0, save_step_deg=5.0, fixed_rail=True)
+
+
 def test_convergence_under_1000x_tighter_tolerance(ps):
+    """Cycle means (from the integrated flows, not the saved grid) at the production tolerance
+    and at 1e-9 (the production run shares the single-point program of the batch tests below)."""
     op = cr.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
-    kw = dict(revolutions=2, warmup_revolutions=0, save_step_deg=2.0, fixed_rail=True)
-    base = cr.simulate(ps, op, **kw)
-    tight = cr.simulate(ps, op, options=cr.SolverOptions(rtol=1e-9, atol=1e-9), **kw)
+    base = cr.simulate(ps, op, **BATCH_KW)
+    tight = cr.simulate(ps, op, options=cr.SolverOptions(rtol=1e-9, atol=1e-9), **BATCH_KW)
     for k in ("hpp_delivered", "hpp_inlet", "hpp_leakage"):
         assert base.means[k] == pytest.approx(tight.means[k], rel=1e-3), k
 
@@ -57,7 +65,6 @@ def test_vmapped_vector_field_equals_unbatched_to_1e12(ps):
                                        rtol=1e-12, atol=1e-12)
 
 
-BATCH_KW = dict(revolutions=2, warmup_revolutions=0, save_step_deg=5.0, fixed_rail=True)  # batch = singles: no need of a periodic state
 
 
 N_SAVE_BATCH = int(round(BATCH_KW["revolutions"] * 360 / BATCH_KW["save_step_deg"])) + 1
@@ -101,6 +108,21 @@ def test_batch_agrees_with_separate_runs_and_compiles_once(ps, singles, mode):
     assert added <= 1  # 8 different points through the single-point path: at most one new trace
 
 
+def test_python_float_edits_reuse_the_compiled_program(ps):
+    """A parameter edited with a Python float (a weakly typed leaf) runs the program compiled for
+    the set itself (``simulation.strong_float64`` at the entry): no second compilation."""
+    op = cr.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
+    fn = _single_fn()
+    cr.simulate(ps, op, **BATCH_KW)  # (compiled by the tests above)
+    n = fn._cache_size()
+    edited = eqx.tree_at(lambda p: p.rail.volume, ps.params, 3.0e-5)
+    cr.simulate(edited, op, **BATCH_KW)
+    assert fn._cache_size() == n
+    t = sim.strong_float64({"a": 0.5, "b": jnp.where(True, 0.0, 1.0), "n": 3, "k": jnp.arange(2)})
+    assert all(not t[k].weak_type and t[k].dtype == jnp.float64 for k in ("a", "b"))
+    assert t["n"] == 3 and t["k"].dtype == jnp.arange(2).dtype
+
+
 def test_failed_solve_names_the_operating_point(ps):
     op = cr.operating_point(speed_rpm=1234, imv_area_percent=50, rail_pressure_bar=1500)
     with pytest.raises(cr.SimulationError, match="1234 rpm"):
@@ -108,7 +130,7 @@ def test_failed_solve_names_the_operating_point(ps):
                     options=cr.SolverOptions(max_steps_per_revolution=50))
 
 
-_THREAD_KW = dict(revolutions=2, warmup_revolutions=0, save_step_deg=10.0, fixed_rail=True, batch_mode="map")
+_THREAD_KW = dict(BATCH_KW, batch_mode="map")  # (the batch test above compiled this one-point program)
 _THREAD_PTS = [(1500, 50, 1.0), (1900, 80, 2.0)]
 
 _SUBPROCESS = """
@@ -137,7 +159,7 @@ def test_threaded_batch_is_bitwise_the_one_thread_program(ps, thread_reference):
     runs the 1-point program, so every point equals its run alone bit for bit. (A 2-point program
     rounds differently: 2.7e-7 relative in the delivered flow here, see the test above.)"""
     ops, alone = thread_reference
-    fn1 = sim._compiled_batch(2, 73, True, cr.SolverOptions(), 1, "map", 1, False)  # the 2-rev, 10° program
+    fn1 = sim._compiled_batch(2, N_SAVE_BATCH, True, cr.SolverOptions(), 1, "map", 1, False)  # the 2-rev, 5° program
     n_compiled = fn1._cache_size()
     assert n_compiled >= 1  # (the fixture compiled it)
     two = cr.simulate_batch(ps, ops, workers=2, **_THREAD_KW)
