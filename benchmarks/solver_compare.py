@@ -176,12 +176,10 @@ def main(argv=None):
                                                              a.repeats)[0]))
 
     ref = float(out["diffrax.Tsit5"][0][-1])
-    print(f"cycle model, 1500 rpm, fixed rail 1500 bar, {a.revolutions} rev = {t1 * 1e3:.1f} ms simulated; "
-          f"PID rtol=atol=1e-6; {jax.devices()[0].platform}, best of {a.repeats}")
-    hdr = f"{'solver':29s} {'acc/rej':>12s} {'us/step':>8s} {'s per sim s':>11s} {'compile s':>9s} " \
-          f"{'delivered g':>14s} {'rel. dev.':>9s} result"
-    print(hdr)
-    print("-" * len(hdr))
+    _table_head(f"cycle model, 1500 rpm, fixed rail 1500 bar, {a.revolutions} rev = {t1 * 1e3:.1f} ms simulated; "
+                f"PID rtol=atol=1e-6; {jax.devices()[0].platform}, best of {a.repeats}",
+                f"{'solver':29s} {'acc/rej':>12s} {'us/step':>8s} {'s per sim s':>11s} {'compile s':>9s} "
+                f"{'delivered g':>14s} {'rel. dev.':>9s} result")
     for name, _, _ in cases:
         ys, acc, rej, res = out[name]
         n = int(acc) + int(rej)
@@ -191,6 +189,13 @@ def main(argv=None):
               f"{first:9.1f} {m:14.9f} {abs(m - ref) / abs(ref):9.1e} {int(res)}")
     print(f"speed-up FastTsit5 vs diffrax.Tsit5 (wall per simulated s): "
           f"{best['diffrax.Tsit5'] / best['FastTsit5']:.2f}x")
+
+
+def _table_head(title: str, header: str) -> None:
+    """Print a result table's title, column header and rule (the three tables of this module)."""
+    print(title)
+    print(header)
+    print("-" * len(header))
 
 
 def _interleaved_best(calls, repeats: int):
@@ -235,12 +240,10 @@ def driver(revolutions: int, repeats: int):
         r["best"] = b
         r["steps"] = int(out[2]) + int(out[3])
         r["delivered"] = float(jnp.sum(out[0]["cum"]["ocv"][-1]))
-    print(f"production driver, 1500 rpm, fixed rail 1500 bar, {revolutions} rev, {n_save} saved points; "
-          f"best of {repeats}")
-    hdr = f"{'variant':32s} {'steps':>7s} {'us/step':>8s} {'s per sim s':>11s} {'trace s':>8s} {'lower s':>8s} " \
-          f"{'XLA s':>7s} {'delivered g':>13s}"
-    print(hdr)
-    print("-" * len(hdr))
+    _table_head(f"production driver, 1500 rpm, fixed rail 1500 bar, {revolutions} rev, {n_save} saved points; "
+                f"best of {repeats}",
+                f"{'variant':32s} {'steps':>7s} {'us/step':>8s} {'s per sim s':>11s} {'trace s':>8s} {'lower s':>8s} "
+                f"{'XLA s':>7s} {'delivered g':>13s}")
     for r in rows:
         print(f"{r['name']:32s} {r['steps']:7d} {r['best'] / r['steps'] * 1e6:8.1f} {r['best'] / t1:11.1f} "
               f"{r['trace']:8.2f} {r['lower']:8.2f} {r['compile']:7.2f} {r['delivered']:13.9f}")
@@ -265,12 +268,10 @@ def training_cases(cases, revolutions: int):
     ros = st.cycle_stationary_solver()
     variants = [(f"FastTsit5 {sim.SolverOptions().rtol:g}", sim.SolverOptions()),
                 (f"Ros34PW2 {ros.rtol:g} J/{ros.jacobian_every}", ros)]
-    print(f"cr.simulate, fixed rail at the measured pressure, {revolutions} revolutions, means over the last "
-          f"{revolutions - 2}; xpi_calibrated_cycle")
-    hdr = f"{'case':>4s} {'rpm':>5s} {'A':>5s} {'solver':18s} {'steps':>9s} {'us/step':>8s} {'wall s':>7s} " \
-          f"{'delivered':>10s} {'inlet':>9s} {'rail bal.':>9s}"
-    print(hdr)
-    print("-" * len(hdr))
+    _table_head(f"cr.simulate, fixed rail at the measured pressure, {revolutions} revolutions, means over the last "
+                f"{revolutions - 2}; xpi_calibrated_cycle",
+                f"{'case':>4s} {'rpm':>5s} {'A':>5s} {'solver':18s} {'steps':>9s} {'us/step':>8s} {'wall s':>7s} "
+                f"{'delivered':>10s} {'inlet':>9s} {'rail bal.':>9s}")
     for c in cases:
         i = names.index(str(c))
         op = jax.tree.map(lambda x: x[i], ops)

@@ -42,8 +42,8 @@ from cyclerail import cycle
 from cyclerail.inputs import InputSchedule, read_inputs_csv
 from cyclerail.kernels import injector
 from cyclerail.parameters import ParameterError
-from cyclerail.simulation import (MEANS, SimulationError, SolverOptions, result_message, strong_float64,
-                                  write_columns_csv)
+from cyclerail.simulation import (MEANS, SimulationError, SolverOptions, _as_params, result_message,
+                                  strong_float64, write_columns_csv)
 
 __all__ = ["simulate_cycle_inputs", "TransientResult", "crank_angle"]
 
@@ -217,11 +217,13 @@ def simulate_cycle_inputs(params, inputs, *, options: SolverOptions = SolverOpti
         rail_pressure_bar: initial line/rail pressure (default the schedule's first row).
         progress: ``callable(done_s, total_s)`` after each chunk (the CLI prints a line).
     """
-    p = getattr(params, "params", params)
-    name = getattr(params, "name", "custom")
+    p, name = _as_params(params)
     sched = read_inputs_csv(inputs) if isinstance(inputs, (str, Path)) else inputs
     if not isinstance(sched, InputSchedule) or sched.batch_shape:
         raise TypeError("inputs: one (unbatched) InputSchedule or a CSV path")
+    # strongly typed float64 leaves: a weakly typed one (a schedule built from Python floats)
+    # would compile the chunk solve again for an otherwise identical call
+    sched = strong_float64(sched)
     if not (1e-4 <= save_dt_s <= 10.0):
         raise ParameterError(f"save_dt_s: in [1e-4, 10] s, got {save_dt_s!r}")
     t_a, t_b = float(sched.time[0]), float(sched.time[-1])
@@ -242,9 +244,6 @@ def simulate_cycle_inputs(params, inputs, *, options: SolverOptions = SolverOpti
     events = math.ceil((rpm_max / 60 / 2) * (span + 1.0)) + 4
     events = 2 ** math.ceil(math.log2(events))  # bucketed: schedules of similar length share a program
     n_edges = 8 * n_inj * events
-    # strongly typed float64 leaves: a weakly typed one (a schedule built from Python floats)
-    # would compile the chunk solve again for an otherwise identical call
-    p, sched = strong_float64((p, sched))
     step_ts = jax.jit(_edge_times, static_argnums=2)(p, sched, n_edges)
     chunk_len = span / n_chunks
     rev_s = 2 * math.pi / (float(np.min(np.asarray(sched.speed))))

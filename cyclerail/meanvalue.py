@@ -94,7 +94,7 @@ from cyclerail.cycle import BAR, GRAM, MM
 from cyclerail.inputs import InputSchedule, constant_schedule, read_inputs_csv
 from cyclerail.kernels import contact, hpv, icv, imv, injector, leakage, mdv, ocv, orifice, smooth
 from cyclerail.operating import OperatingPoint
-from cyclerail.simulation import write_columns_csv
+from cyclerail.simulation import _as_params, write_columns_csv
 
 __all__ = [
     "MeanValueOptions", "LinearLeakage", "linear_leakage_of", "preferred_leakage", "MeanValueResult", "simulate_mean_value", "simulate_mean_value_batch", "solve",
@@ -1099,12 +1099,6 @@ def _build(ys, codes, nacc, nrej, sched, name, fixed_rail, opts, lin, points, ba
         stats={"accepted_steps": np.asarray(nacc), "rejected_steps": np.asarray(nrej)}, points=points,
         params_name=name, fixed_rail=fixed_rail, averaging_start_s=avg, meta=meta,
     )
-
-
-def _as_params(p):
-    from cyclerail.simulation import strong_float64
-
-    return strong_float64(getattr(p, "params", p)), getattr(p, "name", "custom")
 
 
 def _as_schedule(inputs, duration_s):

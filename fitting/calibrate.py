@@ -488,9 +488,8 @@ def value_and_grad_fn(cal: Calibration, opts=None, fast_compile: bool = False):
             # every float argument strongly typed float64: a weakly typed array (e.g. the
             # `jnp.where(…, 0.0, …)` of the failed-point mask) would compile the program again
             # (measured: a second 27-s compilation at the first output-error step)
-            f64 = strong_float64
             s = jnp.ones(jnp.shape(weights)) if imv_scale is None else imv_scale
-            return jitted(f64(theta), ops, f64(targets), f64(sigma), f64(weights), f64(fixed), imv_scale=f64(s))
+            return jitted(*strong_float64((theta, ops, targets, sigma, weights, fixed)), imv_scale=strong_float64(s))
 
         _VG_CACHE[key] = data_vg
     data_vg = _VG_CACHE[key]
@@ -503,7 +502,7 @@ def value_and_grad_fn(cal: Calibration, opts=None, fast_compile: bool = False):
 
     def vg(theta, ops, targets, sigma, weights, fixed, imv_scale=None):
         (val, aux), g = data_vg(theta, ops, targets, sigma, weights, fixed, imv_scale)
-        n = _n_points(jnp.asarray(weights, dtype=jnp.float64))
+        n = _n_points(weights)
         pen, gp = pen_vg(theta)
         return (val + pen / n, {**aux, "penalty": pen / n}), jax.tree.map(lambda a, b: a + b / n, g, gp)
 
