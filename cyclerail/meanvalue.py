@@ -68,8 +68,9 @@ stability-bound (Tsit5: ~20 000 steps per simulated second). The default solver 
 :class:`Rodas3` (L-stable Rosenbrock, one finite-difference Jacobian and one LU per step, the
 right-hand side traced once per step), with a PID controller and the input row times as
 ``step_ts``: 8–12 steps per simulated second on the 20-minute drive cycle at rtol 1e-6; compile
-~6 s, the 20-minute run ~3 s. diffrax's Kvaerno5 (ESDIRK + Newton, same right-hand side) needed
-~30 s to compile and did not finish the 20-minute run in 14 minutes.
+~6 s, the 20-minute run ~3 s (session 4; since session 12 each step runs in XLA:CPU's sequential
+mode, see :class:`Rodas3`: 0.8–1.6 s in a one-thread XLA pool, machine-dependent). diffrax's
+Kvaerno5 (ESDIRK + Newton, same right-hand side) needed ~30 s to compile and did not finish the 20-minute run in 14 minutes.
 """
 
 from __future__ import annotations
@@ -80,7 +81,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import ClassVar
+from typing import Callable, ClassVar
 
 import diffrax
 import equinox as eqx
@@ -91,6 +92,7 @@ import numpy as np
 
 from cyclerail import cycle
 from cyclerail.cycle import BAR, GRAM, MM
+from cyclerail.inputs import _CHANNELS as _SCHEDULE_CHANNELS
 from cyclerail.inputs import InputSchedule, constant_schedule, read_inputs_csv
 from cyclerail.kernels import contact, hpv, icv, imv, injector, leakage, mdv, ocv, orifice, smooth
 from cyclerail.operating import OperatingPoint
@@ -161,13 +163,20 @@ class MeanValueOptions:
       300–2200 bar, intake 0.03–6 bar, fill 5–100 %, leakages above 0.01 g/s), as relative
       error, median / worst:
 
-      | points (flat, ramp) | error | leakage cost per evaluation |
+      | points (flat, ramp) | error | leakage cost per evaluation (2026-12-12) |
       |---|---|---|
       | 8, 8 | 1.1e-4 / 8.3e-3 | 4.3 µs |
       | **8, 4 (default)** | 1.8e-4 / 8.3e-3 | 3.5 µs |
       | 4, 4 | 6.4e-4 / 4.8e-2 | 2.6 µs |
 
       Before the flat pieces' fluid properties were evaluated once per pressure, 8/8 cost 5.1 µs.
+      Session 12 (2026-12-13, slower minutes of the machine: compare within the session only):
+      every node quantity one elementwise expression over all nodes (no gathers; one
+      concatenation of ramp and flat nodes), the density law only on the ramp nodes, and the
+      eccentricity factor's cube root by Newton steps (:func:`kernels.leakage._cbrt_1_to_2p5`);
+      the same values to 3e-15. (8, 4) in a plain loop, old and new tree in turn
+      (``python -m benchmarks.ab_trees``): 7.9 / 7.7 → 5.7 / 4.7 µs. In one later process
+      8/8 : 8/4 : 4/4 = 7.2–7.7 : 5.5 : 3.7–4.1 µs.
     - ``solver``: ``"rodas3"`` (default, :class:`Rodas3`), ``"kvaerno5"``, ``"kvaerno4"``,
       ``"kvaerno3"``, or explicit ``"tsit5"`` (stability-bound on this stiff system: for
       comparison only)
@@ -210,9 +219,9 @@ class MeanValueOptions:
         if self.solver not in _SOLVERS:
             raise ParameterError(f"solver: one of {sorted(_SOLVERS)}, got {self.solver!r}")
 
-    def make_solver(self, dynamic: tuple = ()):
+    def make_solver(self, dynamic: tuple = (), localize=None):
         if self.solver == "rodas3":
-            return Rodas3(dynamic=tuple(dynamic))
+            return Rodas3(dynamic=tuple(dynamic), localize=localize)
         return _SOLVERS[self.solver]()
 
 
@@ -232,10 +241,31 @@ class Rodas3(diffrax.AbstractAdaptiveSolver):
     Stage equations (KPP form): ``(I/(hγ) − J) K_i = f(t + α_i h, y + Σ_j a_ij K_j) +
     Σ_j (c_ij/h) K_j + γ_i h f_t``; ``y1 = y + Σ m_i K_i``, error ``= Σ e_i K_i`` (= K_4).
     Works on a flat (1-D) state. Checked by its convergence order in the tests.
+
+    **XLA:CPU's sequential mode** (session 12, 2026-12-13; the mechanism is cause 1 of
+    :mod:`cyclerail.solver`). The step runs as a conditional branch (predicate: the step size is
+    finite) that touches only small buffers: every phase value (``f0``, the ``∂f/∂t`` point, each
+    Jacobian column, each stage) is its own ``(n,)`` vector in the carry of one loop over the
+    phases, and the ``nd × nd`` block of ``I/(hγ) − J`` is inverted (``nd`` = 5 by default:
+    25 numbers). ``localize`` shrinks what the branch reads: the mean-value driver passes the input
+    schedule's two rows around the step's start (:meth:`InputSchedule.segment`; the steps end at
+    the row times), not the whole table. The first version (``isolate=False``, kept for
+    measurements) stacked the phases into ``(nb, n)`` and ``(4, n)`` buffers of 600–1100 bytes,
+    which put the whole step into XLA's dependency-graph mode. Measured side by side, alternating
+    processes on a slow minute of the 2-core development machine (``xpi_default``): one point held
+    0.5 s (101 + 7 steps) 43.9 → 21.0 ms for the jit-compiled solve; the 20-minute drive cycle
+    in a one-thread XLA pool 2.59–2.64 → 1.50–1.90 s (physical leakage) and 1.58 → 0.82 s
+    (linear leakage); a 41-point ``vmap`` batch 0.60 → 0.54 s (there the buffers are
+    ``(batch, n)`` anyway). The steps agree to rounding (same step counts within 0.3 %).
     """
 
     dynamic: tuple = ()  # indices of the states the right-hand side depends on (empty: all)
     bound: float = 1e6  # |dynamic states| are clipped to this inside the stages (solver units)
+    isolate: bool = True  # the step in a conditional branch with small buffers (False: the stacked scan)
+    # ``localize(args, t0) -> args`` for the step from t0: the arguments the stages need (the
+    # mean-value driver: the input schedule's two rows around t0, InputSchedule.segment), so the
+    # branch touches no large buffer; None: args as given
+    localize: Callable | None = None
     term_structure: ClassVar = diffrax.AbstractTerm
     interpolation_cls: ClassVar = diffrax.ThirdOrderHermitePolynomialInterpolation
 
@@ -258,6 +288,103 @@ class Rodas3(diffrax.AbstractAdaptiveSolver):
         return terms.vf(t0, y0, args)
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        h = t1 - t0
+        n = y0.shape[0]
+        nan = jnp.full((n,), jnp.nan, y0.dtype)
+        if not self.isolate:
+            y1, y_err, f0, f1 = self._step_scan(terms, t0, t1, y0, args)
+            return y1, y_err, dict(y0=y0, y1=y1, k0=h * f0, k1=h * f1), None, diffrax.RESULTS.successful
+        # the whole step as a conditional branch: XLA:CPU gives a branch its own thunk sequence, and
+        # with every buffer in it <= 512 bytes that sequence runs in the cheap sequential mode
+        # (cyclerail/solver.py, cause 1) instead of the dependency-graph mode of the integration
+        # loop, whose body carries the SaveAt buffers
+        if self.localize is not None:
+            args = self.localize(args, t0)
+        y1, y_err, f0, f1 = jax.lax.cond(jnp.isfinite(h), lambda _: self._step_small(terms, t0, t1, y0, args),
+                                         lambda _: (nan, nan, nan, nan), None)
+        dense_info = dict(y0=y0, y1=y1, k0=h * f0, k1=h * f1)
+        return y1, y_err, dense_info, None, diffrax.RESULTS.successful
+
+    def _step_small(self, terms, t0, t1, y0, args):
+        """One step with small buffers only: every stage, Jacobian column and right-hand side is
+        its own ``(n,)`` vector in the carry of one loop over the phases (no ``(stages, n)``
+        stack), the Jacobian's dynamic block is inverted (``nd × nd``), and the right-hand side is
+        traced once (the phases of :meth:`_step_scan`)."""
+        h = t1 - t0
+        f = jax.checkpoint(lambda t, y: terms.vf(t, y, args))
+        n, dtype = y0.shape[0], y0.dtype
+        idx = np.arange(n) if not self.dynamic else np.asarray(self.dynamic)
+        nd = idx.size
+        nb = nd + 2
+        eps = jnp.sqrt(jnp.finfo(dtype).eps)
+        dt_ = jnp.minimum(eps * jnp.maximum(jnp.abs(t0), 1.0), 0.5 * h)
+        dt_ = (t0 + dt_) - t0
+        yd0 = y0[idx]
+        dy = eps * jnp.maximum(jnp.abs(yd0), 1.0)
+        dy = (yd0 + dy) - yd0
+        hg = h * self.gamma
+        a_rows = jnp.array([list(self.a[2]) + [0.0, 0.0], list(self.a[3]) + [0.0], list(self.m)], dtype=dtype)
+        c_rows = jnp.array([list(self.c[2]) + [0.0, 0.0], list(self.c[3]) + [0.0], [0.0] * 4], dtype=dtype)
+        g_rows = jnp.array([self.gammas[2], self.gammas[3], 0.0], dtype=dtype)
+        eye_d = jnp.eye(nd, dtype=dtype)
+
+        def solve(winv, cols, r):
+            # (I/(hγ) − J) k = r with J = cols in the dynamic columns, 0 elsewhere: the nd × nd
+            # block first, then every row from it (k = hγ (r + J k), no n × n factorization)
+            kd = winv @ r[idx]
+            jk = cols[0] * kd[0]
+            for i in range(1, nd):
+                jk = jk + cols[i] * kd[i]
+            return (hg * (r + jk)).at[idx].set(kd)
+
+        def combine(w, ks):
+            out = y0 + w[0] * ks[0]
+            for i in range(1, 4):
+                out = out + w[i] * ks[i]
+            return out
+
+        def phase(k, carry):
+            f0, f_t, cols, ks, winv, f1 = carry
+            j = jnp.clip(k - nb, 0, 2)
+            is_fd = k < nb
+            t_k = jnp.where(is_fd, jnp.where(k == 1, t0 + dt_, t0), t1)
+            y_fd = y0.at[idx].add(jnp.where(jnp.arange(nd) == k - 2, dy, 0.0))
+            y_k = jnp.where(is_fd, y_fd, combine(a_rows[j], ks))
+            # keep the rhs inside a box of finite states (see _step_scan)
+            y_k = y_k.at[idx].set(jnp.clip(y_k[idx], -self.bound, self.bound))
+            f_k = f(t_k, y_k)
+            f0 = jnp.where(k == 0, f_k, f0)
+            f_t = jnp.where(k == 1, f_k, f_t)
+            cols = tuple(jnp.where(k == 2 + i, f_k, c) for i, c in enumerate(cols))
+
+            def factor(_):
+                ft_ = (f_t - f0) / dt_
+                jc = tuple((c - f0) / dy[i] for i, c in enumerate(cols))  # the nonzero columns of J
+                jdd = jnp.stack([c[idx] for c in jc], axis=1)
+                winv_ = jnp.linalg.inv(eye_d / hg - jdd)
+                k0 = solve(winv_, jc, f0 + (self.gammas[0] * h) * ft_)
+                k1 = solve(winv_, jc, f0 + (self.c[1][0] / h) * k0 + (self.gammas[1] * h) * ft_)
+                return ft_, jc, (k0, k1, ks[2], ks[3]), winv_
+
+            f_t, cols, ks, winv = jax.lax.cond(k == nb - 1, factor, lambda _: (f_t, cols, ks, winv), None)
+            r = f_k + (c_rows[j, 0] * ks[0] + c_rows[j, 1] * ks[1] + c_rows[j, 2] * ks[2]) / h + (g_rows[j] * h) * f_t
+            k_new = solve(winv, cols, r)
+            write = (~is_fd) & (j < 2)
+            ks = (ks[0], ks[1], jnp.where(write & (j == 0), k_new, ks[2]), jnp.where(write & (j == 1), k_new, ks[3]))
+            f1 = jnp.where(k == nb + 2, f_k, f1)
+            return f0, f_t, cols, ks, winv, f1
+
+        z = jnp.zeros((n,), dtype=dtype)
+        # (identity inverse before the factorization phase: the masked early solves stay finite, so
+        # no NaN reaches the gradient through the `where`s)
+        carry0 = (z, z, (z,) * nd, (z,) * 4, eye_d, z)
+        f0, _, _, ks, _, f1 = jax.lax.fori_loop(0, nb + 3, phase, carry0)
+        y1 = combine(self.m, ks)
+        return y1, ks[3], f0, f1  # error estimate Σ e_i K_i = K_4
+
+    def _step_scan(self, terms, t0, t1, y0, args):
+        """The step as first written (``isolate=False``): stacked ``(nb, n)`` and ``(4, n)`` buffers
+        in a scan, LU of the dynamic block; kept for measurements."""
         h = t1 - t0
         f = jax.checkpoint(lambda t, y: terms.vf(t, y, args))
         n, dtype = y0.shape[0], y0.dtype
@@ -328,8 +455,7 @@ class Rodas3(diffrax.AbstractAdaptiveSolver):
         f0 = fbuf[0]
         y1 = y0 + jnp.asarray(self.m, dtype=dtype) @ ks
         y_err = jnp.asarray(self.e, dtype=dtype) @ ks
-        dense_info = dict(y0=y0, y1=y1, k0=h * f0, k1=h * f1)
-        return y1, y_err, dense_info, None, diffrax.RESULTS.successful
+        return y1, y_err, f0, f1
 
 
 _SOLVERS = {"rodas3": Rodas3, "kvaerno5": diffrax.Kvaerno5, "kvaerno4": diffrax.Kvaerno4,
@@ -473,12 +599,13 @@ def icv_limit_flow(params, p_gallery, p_vapor, rho_lp, mu_lp, p_chamber=None):
     return 0.5 * S.n_plungers * one
 
 
-def _gauss_nodes(lo, hi, n: int):
-    """``n``-point Gauss–Legendre nodes and weights on each interval ``[lo[k], hi[k]]`` (flat, piece-major)."""
-    gx, gw = (jnp.asarray(v) for v in _GL[n])
-    half = 0.5 * (hi - lo)
-    return ((lo[:, None] + half[:, None] * (gx[None, :] + 1.0)).reshape(-1),
-            (half[:, None] * gw[None, :]).reshape(-1))
+@functools.lru_cache(maxsize=16)
+def _leakage_nodes(ramp_points: int, quad_points: int):
+    """Static node layout of :func:`mean_plunger_leakage`: piece index (0, 1 the ramps, 2, 3, 4 the
+    flat pieces), Gauss–Legendre abscissae on [-1, 1] and weights of every node."""
+    (xr, wr), (xf, wf) = _GL[ramp_points], _GL[quad_points]
+    piece = np.repeat(np.arange(5), [ramp_points, ramp_points, quad_points, quad_points, quad_points])
+    return piece, np.concatenate([xr, xr, xf, xf, xf]), np.concatenate([wr, wr, wf, wf, wf])
 
 
 def mean_plunger_leakage(params, speed, T0, p_hp, p_in, m_stroke, rho_lp, mu_lp, quad_points: int = 8,
@@ -504,8 +631,8 @@ def mean_plunger_leakage(params, speed, T0, p_hp, p_in, m_stroke, rho_lp, mu_lp,
     right-hand side; within ~0.3 % of the exact inverse in pressure, tested).
     Each flat piece (2, 3 and 5) is integrated by ``quad_points``-point Gauss–Legendre in φ, each
     ramp (1 and 4) by ``ramp_points``. The piece ends move with the state,
-    so the quadrature follows the kinks. On a flat piece the pressure is constant, so its fluid
-    properties are evaluated once per pressure, not per node. Mass is not reduced by the leakage
+    so the quadrature follows the kinks. On a flat piece the pressure is constant, so its density
+    is that of ``p_in`` or ``p_hp``, not evaluated per node. Mass is not reduced by the leakage
     itself (second order). Plungers are identical: the result is ``n_plungers ×`` one plunger.
 
     Args:
@@ -553,27 +680,32 @@ def mean_plunger_leakage(params, speed, T0, p_hp, p_in, m_stroke, rho_lp, mu_lp,
         l2 = (r - rho_in) * (r - rho_mid) / ((rho_hp - rho_in) * (rho_hp - rho_mid))
         return l0 * p_in + l1 * p_mid + l2 * p_hp
 
-    nr, nf = ramp_points, quad_points
-    # Gauss nodes: the two ramps (pieces 1, 4) with ``ramp_points`` nodes each, then the three
-    # flat pieces (2, 3, 5) with ``quad_points`` each. On a flat piece the pressure is constant,
-    # so the fluid properties are evaluated once per pressure (p_in, p_hp), not per node.
-    phi_r, w_r = _gauss_nodes(jnp.stack([jnp.zeros(()), phi_fill]), jnp.stack([phi_dec, phi_open]), nr)
-    phi_f, w_f = _gauss_nodes(jnp.stack([phi_dec, jnp.full((), jnp.pi), phi_open]),
-                              jnp.stack([jnp.full((), jnp.pi), phi_fill, jnp.full((), 2.0 * jnp.pi)]), nf)
-    ramp_m = jnp.repeat(jnp.stack([m_c, m_b]), nr)
-    x_r = 0.5 * h * (1.0 + jnp.cos(phi_r))
-    p_r = ramp_pressure(ramp_m / (v_c + a_pl * (h - x_r)))
-    p_two = jnp.stack([p_in, p_hp])  # the flat pieces' pressures
-    p_props = jnp.concatenate([p_r, p_two])
-    rho_all = fl.compressed_density(p_props, T0)
-    T_all = T0 + fl.temperature_rise(p_props)
-    mu_all = fl.viscosity(p_props, T_all)
-    flat_idx = p_r.shape[0] + jnp.repeat(jnp.array([0, 0, 1]), nf)  # pieces 2, 3 at p_in, 5 at p_hp
-    take = lambda a: jnp.concatenate([a[: p_r.shape[0]], a[flat_idx]])  # noqa: E731
-    phi = jnp.concatenate([phi_r, phi_f])
-    w = jnp.concatenate([w_r, w_f])
-    pc, rho_c, T_c, mu_c = take(p_props), take(rho_all), take(T_all), take(mu_all)
-    x = jnp.concatenate([x_r, 0.5 * h * (1.0 + jnp.cos(phi_f))])
+    # Gauss nodes, piece-major: the two ramps (pieces 1, 4) with ``ramp_points`` nodes each, then
+    # the three flat pieces (2, 3, 5) with ``quad_points`` each. Every node quantity is one
+    # elementwise expression over all nodes (the piece of a node is a constant mask), so XLA
+    # fuses the quadrature into a few kernels: no stacking, gathering or concatenating of pieces.
+    piece, gx, gw = _leakage_nodes(ramp_points, quad_points)
+
+    def by_piece(*vals):  # the value of each node's piece
+        out = vals[-1]
+        for k in range(len(vals) - 2, -1, -1):
+            out = jnp.where(piece == k, vals[k], out)
+        return out
+
+    lo = by_piece(0.0, phi_fill, phi_dec, jnp.pi, phi_open)
+    half = 0.5 * (by_piece(phi_dec, phi_open, jnp.pi, phi_fill, 2.0 * jnp.pi) - lo)
+    phi = lo + half * (gx + 1.0)
+    w = half * gw
+    x = 0.5 * h * (1.0 + jnp.cos(phi))
+    # pressure and density: on the ramps from the trapped mass, on the flat pieces those of p_in
+    # (pieces 2, 3) and p_hp (5), whose densities are known (the density law is the costly part)
+    nr2 = 2 * ramp_points
+    p_r = ramp_pressure(jnp.where(piece[:nr2] == 0, m_c, m_b) / (v_c + a_pl * (h - x[:nr2])))
+    flat_hp = piece[nr2:] == 4
+    pc = jnp.concatenate([p_r, jnp.where(flat_hp, p_hp, p_in)])
+    rho_c = jnp.concatenate([fl.compressed_density(p_r, T0), jnp.where(flat_hp, rho_hp, rho_in)])
+    T_c = T0 + fl.temperature_rise(pc)
+    mu_c = fl.viscosity(pc, T_c)
     v_up = -0.5 * h * jnp.sin(phi) * omega_lobe
     m = leakage.plunger_leakage(
         pc, env.cambox_pressure, -v_up, x, 0.5 * (rho_c + rho_lp), 0.5 * (mu_c + mu_lp), hp.plunger_diameter,
@@ -833,6 +965,13 @@ def _flat_field(t, yflat, args):
     return jax.flatten_util.ravel_pytree(d)[0]
 
 
+def _segment_args(args, t0):
+    """:class:`Rodas3`'s ``localize`` for :func:`_flat_field`: the schedule's rows around ``t0``
+    (the driver's steps end at the row times, ``step_ts``)."""
+    params, sched, *rest = args
+    return (params, sched.segment(t0), *rest)
+
+
 def _save_fn(t, yflat, args):
     params, sched, lin, sw, opts, unravel = args
     y = unravel(yflat)
@@ -866,7 +1005,7 @@ def _solve_one(params, sched, lin, rail0, sw, *, n_save: int, opts: MeanValueOpt
     ctrl = diffrax.ClipStepSizeController(ctrl, step_ts=sched.time)
     args = (params, sched, lin, sw, opts, unravel)
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(_flat_field), opts.make_solver(_dynamic_indices(y0tree)), t0=t0, t1=t1, dt0=opts.dt0, y0=y0,
+        diffrax.ODETerm(_flat_field), opts.make_solver(_dynamic_indices(y0tree), _segment_args), t0=t0, t1=t1, dt0=opts.dt0, y0=y0,
         args=args, saveat=(diffrax.SaveAt(t0=True, t1=True) if n_save == 2 else diffrax.SaveAt(ts=ts)),
         stepsize_controller=ctrl, max_steps=opts.max_steps, throw=False,
         adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=opts.checkpoints),
@@ -908,13 +1047,16 @@ def _pad(sched: InputSchedule, n_rows: int) -> InputSchedule:
     k = n_rows - sched.n_rows
     if k <= 0:
         return sched
-    last = sched.time[..., -1:]
-    extra = last + jnp.arange(1, k + 1, dtype=jnp.float64)
-    rep = lambda v: jnp.concatenate([v, jnp.repeat(v[..., -1:], k, axis=-1)], axis=-1)  # noqa: E731
-    return InputSchedule(time=jnp.concatenate([sched.time, extra], axis=-1), imv_by_area=sched.imv_by_area,
-                         **{f: rep(getattr(sched, f)) for f in ("speed", "imv_current", "imv_area_fraction",
-                                                                "injection_time", "fuel_temperature",
-                                                                "rail_pressure", "hpv_voltage")})
+    try:  # on the host when the schedule is concrete (a driver's call: no dispatch per channel)
+        rows = {f: np.asarray(getattr(sched, f), dtype=np.float64) for f in ("time",) + _SCHEDULE_CHANNELS}
+        xp = np
+    except jax.errors.TracerArrayConversionError:  # traced (``solve`` under jit/grad)
+        rows, xp = {f: getattr(sched, f) for f in ("time",) + _SCHEDULE_CHANNELS}, jnp
+    last = rows["time"][..., -1:]
+    extra = last + xp.arange(1, k + 1, dtype=np.float64)
+    rep = lambda v: xp.concatenate([v, xp.repeat(v[..., -1:], k, axis=-1)], axis=-1)  # noqa: E731
+    return InputSchedule(time=xp.concatenate([rows["time"], extra], axis=-1), imv_by_area=sched.imv_by_area,
+                         **{f: rep(rows[f]) for f in _SCHEDULE_CHANNELS})
 
 
 def _switches(sched, fixed_rail, linear, batch=None):
@@ -1183,8 +1325,10 @@ def solve(params, sched: InputSchedule, *, n_save: int, fixed_rail: bool = False
 
 
 def _describe_op(sched, i=None):
-    s = sched if i is None else jax.tree.map(lambda a: a[i], sched)
-    return s.first().describe() + f", {float(s.time[-1] - s.time[0]):g} s"
+    """Description of a constant schedule (of point ``i`` of a batch): its first row, on the host."""
+    s = jax.tree.map(lambda a: np.asarray(a) if i is None else np.asarray(a)[i], sched)
+    op = OperatingPoint(imv_by_area=s.imv_by_area, **{k: getattr(s, k)[0] for k in _SCHEDULE_CHANNELS})
+    return op.describe() + f", {float(s.time[-1] - s.time[0]):g} s"
 
 
 def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *, fixed_rail=False,

@@ -379,6 +379,8 @@ def strong_float64(tree):
     finite-difference test). The drivers pass their inputs through this, so a sweep over
     edited parameter sets reuses one compilation."""
     def one(a):
+        if isinstance(a, jax.Array) and a.dtype == jnp.float64 and not a.weak_type:
+            return a  # already strong (most leaves of a loaded set): no new array, no dispatch
         if isinstance(a, (float, np.floating)) or (hasattr(a, "dtype") and jnp.issubdtype(a.dtype, jnp.floating)):
             return jnp.asarray(a, dtype=jnp.float64)
         return a

@@ -194,6 +194,20 @@ def clearance_factor(eps):
     return jnp.cbrt(1.0 + 1.5 * eps * eps)
 
 
+def _cbrt_1_to_2p5(x):
+    """Cube root of ``x`` ∈ [1, 2.5] (the eccentricity factor f³ = 1 + 1.5ε² of (2.40)) to
+    rounding, without the transcendental: a quadratic first guess (a Chebyshev fit, relative
+    error < 3.2e-3 on the interval) and three Newton steps ``g ← (2g + x/g²)/3`` (the error
+    squares each step: 1e-5, 1e-10, 2.2e-16). Multiply-adds and divisions only: XLA:CPU's float64
+    ``cbrt`` costs ~20 ns per element, as much as the rest of a quadrature node of the
+    mean-value model's leakage. Not accurate outside [1, 2.5] (three fixed steps); the argument
+    never leaves it, because ε² is clipped to [0, 1] (:func:`eccentricity_ratio_squared`)."""
+    g = 0.65229907 + x * (0.39737239 - 0.04651992 * x)
+    for _ in range(3):
+        g = (2.0 * g + x / (g * g)) * (1.0 / 3.0)
+    return g
+
+
 def _clearance_at(p, dT, r_plunger, clearance_nominal, r_cyl_o, e_cyl, nu_cyl, e_plunger,
                   nu_plunger, alpha_cyl, alpha_plunger, clearance_width):
     """Local radial clearance δ0 + Δδ(p) + Δδ(T), smoothly kept > 0 (``smooth.ramp``, m)."""
@@ -229,7 +243,7 @@ def plunger_leakage_terms(
     # Eccentricity (2.41) at the chamber pressure and plunger speed; only ε² is needed (2.40).
     eps2 = eccentricity_ratio_squared(v_down, p_chamber, v2_width)
     f3 = 1.0 + 1.5 * eps2          # f(ε)³
-    f = jnp.cbrt(f3)
+    f = _cbrt_1_to_2p5(f3)
 
     p_mean = 0.5 * (p_chamber + p_low)
     if lame_pressure == "chamber":

@@ -148,6 +148,20 @@ def test_clearance_factor_limits_and_numeric_integration():
     assert float(jax.grad(leakage.clearance_factor)(0.0)) == 0.0
 
 
+def test_newton_cube_root_is_the_cube_root_to_rounding_on_its_interval():
+    """The leakage kernel's cube root of f³ = 1 + 1.5ε² ∈ [1, 2.5] (no transcendental): equal to
+    numpy's cbrt to a few ulp on the whole interval, and the same as clearance_factor, with the
+    same derivative."""
+    x = np.linspace(1.0, 2.5, 200_001)
+    got = np.asarray(jax.jit(leakage._cbrt_1_to_2p5)(jnp.asarray(x)))
+    assert np.max(np.abs(got / np.cbrt(x) - 1.0)) < 1e-15
+    for eps in (0.0, 0.4, 1.0):
+        assert float(leakage._cbrt_1_to_2p5(1.0 + 1.5 * eps**2)) == pytest.approx(float(leakage.clearance_factor(eps)),
+                                                                                 rel=1e-15)
+    d = float(jax.grad(leakage._cbrt_1_to_2p5)(1.7))
+    assert d == pytest.approx(1.0 / (3.0 * 1.7 ** (2.0 / 3.0)), rel=1e-13)
+
+
 def test_plunger_leakage_hand_value_chamber_and_mean_modes():
     p_ch, p_low, v, pos, dT = 1.5e8, 3e5, -1.2, 4e-3, 15.0
     eps2 = np_eps2(v, p_ch)

@@ -429,6 +429,47 @@ def test_rodas3_converges_with_order_three():
     assert err[0] / err[1] > 6.5 and err[1] / err[2] > 7.0
 
 
+def test_rodas3_small_buffer_step_is_the_stacked_step():
+    """The sequential-mode step (default, ``isolate=True``: one ``(n,)`` vector per phase, the
+    Jacobian block inverted) and the first, stacked version (``isolate=False``: ``(nb, n)``
+    buffers, LU) are the same method: same steps, same solution to rounding, and the same
+    reverse-mode gradient."""
+    import diffrax
+
+    def f(t, y, args):
+        return jnp.array([-args * t * y[0] ** 2, -y[1] + t, y[0]])
+
+    def run(solver, k):
+        sol = diffrax.diffeqsolve(diffrax.ODETerm(f), solver, 0.0, 2.0, 0.01, jnp.array([1.0, 0.5, 0.0]), args=k,
+                                  stepsize_controller=diffrax.PIDController(rtol=1e-8, atol=1e-8), max_steps=4096)
+        return sol.ys[-1], sol.stats["num_steps"]
+
+    new = jax.jit(lambda k: run(mv.Rodas3(dynamic=(0, 1)), k))
+    old = jax.jit(lambda k: run(mv.Rodas3(dynamic=(0, 1), isolate=False), k))
+    (y_new, n_new), (y_old, n_old) = new(2.0), old(2.0)
+    assert int(n_new) == int(n_old) > 20
+    np.testing.assert_allclose(np.asarray(y_new), np.asarray(y_old), rtol=1e-12, atol=1e-14)
+    g = [jax.grad(lambda k, r=r: r(k)[0][0])(2.0) for r in (lambda k: run(mv.Rodas3(dynamic=(0, 1)), k),
+                                                            lambda k: run(mv.Rodas3(dynamic=(0, 1), isolate=False), k))]
+    assert float(g[0]) == pytest.approx(float(g[1]), rel=1e-9) and float(g[0]) == pytest.approx(-2 / 25, rel=1e-5)
+
+
+def test_schedule_segment_interpolates_as_the_whole_table():
+    """``InputSchedule.segment(t)``: the two rows around t; ``at`` on it equals ``at`` on the whole
+    schedule anywhere between those rows (what Rodas3's ``localize`` relies on), also at a row
+    time and past the ends (clamped)."""
+    s = inputs.read_inputs_csv(inputs.DRIVE_CYCLE_20MIN)
+    t = np.asarray(s.time)
+    probe = np.concatenate([t[[0, 1, 7, -2]], 0.5 * (t[3:9] + t[4:10]), [t[-1], t[-1] + 5.0, -1.0]])
+    seg_at = jax.jit(lambda tt: s.segment(tt).at(tt))
+    for tt in probe:
+        a, b = s.at(tt), seg_at(tt)
+        for k in ("speed", "imv_current", "injection_time", "fuel_temperature", "rail_pressure"):
+            assert float(getattr(b, k)) == pytest.approx(float(getattr(a, k)), rel=1e-14, abs=1e-300), (tt, k)
+    seg = s.segment(0.5 * (t[4] + t[5]))
+    assert np.asarray(seg.time).tolist() == [t[4], t[5]]
+
+
 def _write(tmp_path, text):
     p = tmp_path / "in.csv"
     p.write_text(text)

@@ -1,0 +1,122 @@
+"""Two source trees of cyclerail side by side: the same mean-value calls, alternating processes.
+
+    git worktree add /tmp/old <REV>
+    python -m benchmarks.ab_trees /tmp/old . [--cases single batch drive leak] [--rounds 2]
+
+The machine is shared and its speed drifts from minute to minute, so a change is judged by runs
+of the old and the new tree taken in turn, each in a fresh process: round 1 old, new; round 2
+old, new; … Each process imports ``cyclerail`` (and ``cyclerail.kernels`` / ``cyclerail.fitting``)
+from its tree, whatever the editable install points to. Cases (``xpi_default``):
+
+* ``single``: ``simulate_mean_value`` at 1500 rpm, 50 % IMV, rail fixed at 1500 bar, 0.5 s,
+  11 saved times; median of 9 calls after the first;
+* ``batch``: ``simulate_mean_value_batch`` of the 41 benchmark points, 0.5 s each; median of 3;
+* ``drive``: the shipped 20-minute drive cycle, physical and linear leakage, in a process with a
+  one-thread XLA pool (as the CLI); median of 3;
+* ``leak``: one ``mean_plunger_leakage`` (8, 4) evaluation in a compiled loop of 20 000; best of 5.
+
+Used for README "Numerics", the mean-value step in XLA:CPU's sequential mode (session 12).
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from pathlib import Path
+
+CASES = ("leak", "single", "batch", "drive")
+
+_CHILD = r'''
+import importlib.util, sys, time
+import numpy as np
+root, mode = sys.argv[1], sys.argv[2]
+sys.path.insert(0, root)
+
+
+class _Map:  # cyclerail.kernels / cyclerail.fitting from this tree too (an editable install maps them elsewhere)
+    def find_spec(self, name, path=None, target=None):
+        if name in ("cyclerail.kernels", "cyclerail.fitting"):
+            d = root + "/" + name.split(".")[1]
+            return importlib.util.spec_from_file_location(name, d + "/__init__.py", submodule_search_locations=[d])
+        return None
+
+
+sys.meta_path.insert(0, _Map())
+import cyclerail as cr
+import cyclerail.kernels.leakage as _lk
+assert cr.__file__.startswith(root) and _lk.__file__.startswith(root), (cr.__file__, _lk.__file__)
+if mode == "drive":
+    cr.runtime.serial_cpu_runtime()
+from cyclerail import meanvalue as mv
+
+ps = cr.load_params("xpi_default")
+
+
+def med(f, n):
+    f()
+    ts = []
+    for _ in range(n):
+        t = time.perf_counter()
+        r = f()
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts)), min(ts), r
+
+
+if mode == "drive":
+    for leak in ("physical", "linear"):
+        o = mv.MeanValueOptions(leakage=leak)
+        m, mn, r = med(lambda: mv.simulate_mean_value(ps, cr.inputs.DRIVE_CYCLE_20MIN, options=o), 3)
+        print(f"drive cycle, {leak} leakage: median {m:.3f} s (min {mn:.3f}) = {m / 1200:.3e} s/s, steps "
+              f"{int(r.stats['accepted_steps'])}+{int(r.stats['rejected_steps'])}, final rail "
+              f"{r.traces['p_rail'][-1]:.4f} bar")
+elif mode == "single":
+    op = cr.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
+    m, mn, r = med(lambda: mv.simulate_mean_value(ps, op, duration_s=0.5, fixed_rail=True, n_save=11), 9)
+    print(f"one point 0.5 s: median {m * 1e3:.2f} ms (min {mn * 1e3:.2f}) = {m / 0.5:.4f} s/s, steps "
+          f"{int(r.stats['accepted_steps'])}+{int(r.stats['rejected_steps'])}, delivered "
+          f"{float(r.means['hpp_delivered']):.9f} g/s")
+elif mode == "batch":
+    sys.path.insert(0, str(__import__("pathlib").Path(root)))
+    from benchmarks.cycle_speed import batch_points
+    ops, _ = batch_points(None)
+    m, mn, r = med(lambda: mv.simulate_mean_value_batch(ps, ops, 0.5, fixed_rail=True, n_save=11), 3)
+    print(f"41 points 0.5 s: median {m:.3f} s (min {mn:.3f}) = {m / (41 * 0.5):.4f} s per op-point-s, delivered "
+          f"sum {np.sum(r.means['hpp_delivered']):.9f} g/s")
+else:
+    import jax
+    import jax.numpy as jnp
+    P, N = ps.params, 20000
+
+    @jax.jit
+    def loop(x, P):
+        def body(i, x):
+            return x + 1e-27 * mv.mean_plunger_leakage(P, 157.0, 313.15, 1.5e8 * x, 2e5, 1e-4, 830.0, 2e-3, 8,
+                                                       ramp_points=4)
+        return jax.lax.fori_loop(0, N, body, x)
+
+    m, mn, r = med(lambda: jax.block_until_ready(loop(jnp.asarray(1.0), P)), 5)
+    print(f"leakage quadrature (8, 4): {1e6 * mn / N:.2f} us per evaluation (best of 5 loops of {N})")
+'''
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("old", type=Path, help="root of the first tree (e.g. a git worktree of the old revision)")
+    ap.add_argument("new", type=Path, help="root of the second tree")
+    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
+    ap.add_argument("--rounds", type=int, default=2)
+    a = ap.parse_args(argv)
+    for case in a.cases:
+        for k in range(a.rounds):
+            for tag, root in (("old", a.old.resolve()), ("new", a.new.resolve())):
+                p = subprocess.run([sys.executable, "-c", _CHILD, str(root), case], cwd=root, capture_output=True,
+                                   text=True)
+                lines = p.stdout.strip().splitlines() or [f"failed (exit {p.returncode}): {p.stderr.strip()[-400:]}"]
+                for line in lines:
+                    print(f"round {k + 1} {tag:3s} {line}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
