@@ -545,7 +545,11 @@ def solve_closed_loop(params, ctrl: Controller, scen: Scenario, plant0: dict, *,
     ctrl_ = diffrax.ClipStepSizeController(diffrax.PIDController(rtol=opts.rtol, atol=opts.atol, pcoeff=0.3,
                                                                  icoeff=0.4), step_ts=scen.time)
     adjoint = diffrax.ForwardMode() if opts.adjoint == "forward" else diffrax.RecursiveCheckpointAdjoint()
-    sol = diffrax.diffeqsolve(diffrax.ODETerm(f), mv.Rodas3(dynamic=mv._dynamic_indices(y0tree, skip="cost")), t0=t0, t1=t1,
+    # the stacked Rosenbrock step (isolate=False): the closed loop reads its whole scenario table in
+    # every stage, which would keep the small-buffer branch in XLA's graph mode anyway (measured on
+    # the mean-value drive cycle before ``localize``: slower); not re-measured for the closed loop
+    sol = diffrax.diffeqsolve(diffrax.ODETerm(f), mv.Rodas3(dynamic=mv._dynamic_indices(y0tree, skip="cost"),
+                                                                    isolate=False), t0=t0, t1=t1,
                               dt0=opts.dt0, y0=y0, args=args, saveat=diffrax.SaveAt(ts=ts), stepsize_controller=ctrl_,
                               max_steps=opts.max_steps, throw=False, adjoint=adjoint)
     saved = jax.vmap(lambda t, yf: _save(t, unravel(yf), args))(ts, sol.ys)

@@ -65,7 +65,8 @@ Numerics (measured on the 2-core development CPU): the MV ODE is small (≈ 20 s
 the LP volumes behind the choked ICV and the relief valve, and the line behind the orifice, have
 eigenvalues of 1e3–1e6 1/s against input time scales of seconds — so an explicit solver is
 stability-bound (Tsit5: ~20 000 steps per simulated second). The default solver is
-:class:`Rodas3` (L-stable Rosenbrock, one finite-difference Jacobian and one LU per step, the
+:class:`Rodas3` (L-stable Rosenbrock, one finite-difference Jacobian and one inverse of its
+dynamic block per step, the
 right-hand side traced once per step), with a PID controller and the input row times as
 ``step_ts``: 8–12 steps per simulated second on the 20-minute drive cycle at rtol 1e-6; compile
 ~6 s, the 20-minute run ~3 s (session 4; since session 12 each step runs in XLA:CPU's sequential
@@ -232,7 +233,8 @@ class Rodas3(diffrax.AbstractAdaptiveSolver):
     Why (measured): the mean-value ODE is small (≈ 20 states) and stiff, so the cost is per step,
     not per state; a Rosenbrock step is one Jacobian (forward differences, only over the ``dynamic``
     state indices: the cumulative-flow states do not feed back, their Jacobian columns are exactly
-    0), one LU of the dynamic block of ``I/(hγ) − J`` and three right-hand sides — no Newton
+    0), one inverse of the dynamic block of ``I/(hγ) − J`` (an LU with ``isolate=False``) and three
+    right-hand sides — no Newton
     iterations, nothing to fail to converge, and far less to compile than diffrax's ESDIRK +
     root-finder stack (see the module docstring). Non-autonomous terms are included (``∂f/∂t``
     by a forward difference), so the order holds on input ramps. Dense output: cubic Hermite
@@ -248,7 +250,7 @@ class Rodas3(diffrax.AbstractAdaptiveSolver):
     Jacobian column, each stage) is its own ``(n,)`` vector in the carry of one loop over the
     phases, and the ``nd × nd`` block of ``I/(hγ) − J`` is inverted (``nd`` = 5 by default:
     25 numbers). ``localize`` shrinks what the branch reads: the mean-value driver passes the input
-    schedule's two rows around the step's start (:meth:`InputSchedule.segment`; the steps end at
+    schedule's two rows around the step's midpoint (:meth:`InputSchedule.segment`; the steps end at
     the row times), not the whole table. The first version (``isolate=False``, kept for
     measurements) stacked the phases into ``(nb, n)`` and ``(4, n)`` buffers of 600–1100 bytes,
     which put the whole step into XLA's dependency-graph mode. Measured side by side, alternating
@@ -262,9 +264,10 @@ class Rodas3(diffrax.AbstractAdaptiveSolver):
     dynamic: tuple = ()  # indices of the states the right-hand side depends on (empty: all)
     bound: float = 1e6  # |dynamic states| are clipped to this inside the stages (solver units)
     isolate: bool = True  # the step in a conditional branch with small buffers (False: the stacked scan)
-    # ``localize(args, t0) -> args`` for the step from t0: the arguments the stages need (the
-    # mean-value driver: the input schedule's two rows around t0, InputSchedule.segment), so the
-    # branch touches no large buffer; None: args as given
+    # ``localize(args, t0, t1) -> args`` for the step [t0, t1]: the arguments its stages need (the
+    # mean-value driver: the input schedule's two rows around the step's midpoint,
+    # InputSchedule.segment), so the branch touches no large buffer. Only valid where the step-size
+    # controller ends steps at the rows (``step_ts`` = the row times); None: args as given
     localize: Callable | None = None
     term_structure: ClassVar = diffrax.AbstractTerm
     interpolation_cls: ClassVar = diffrax.ThirdOrderHermitePolynomialInterpolation
@@ -299,7 +302,7 @@ class Rodas3(diffrax.AbstractAdaptiveSolver):
         # (cyclerail/solver.py, cause 1) instead of the dependency-graph mode of the integration
         # loop, whose body carries the SaveAt buffers
         if self.localize is not None:
-            args = self.localize(args, t0)
+            args = self.localize(args, t0, t1)
         y1, y_err, f0, f1 = jax.lax.cond(jnp.isfinite(h), lambda _: self._step_small(terms, t0, t1, y0, args),
                                          lambda _: (nan, nan, nan, nan), None)
         dense_info = dict(y0=y0, y1=y1, k0=h * f0, k1=h * f1)
@@ -681,9 +684,9 @@ def mean_plunger_leakage(params, speed, T0, p_hp, p_in, m_stroke, rho_lp, mu_lp,
         return l0 * p_in + l1 * p_mid + l2 * p_hp
 
     # Gauss nodes, piece-major: the two ramps (pieces 1, 4) with ``ramp_points`` nodes each, then
-    # the three flat pieces (2, 3, 5) with ``quad_points`` each. Every node quantity is one
-    # elementwise expression over all nodes (the piece of a node is a constant mask), so XLA
-    # fuses the quadrature into a few kernels: no stacking, gathering or concatenating of pieces.
+    # the three flat pieces (2, 3, 5) with ``quad_points`` each. The node quantities are
+    # elementwise expressions over all nodes (the piece of a node is a constant mask), so XLA
+    # fuses the quadrature into a few kernels: no gathers, one concatenation of ramp and flat nodes.
     piece, gx, gw = _leakage_nodes(ramp_points, quad_points)
 
     def by_piece(*vals):  # the value of each node's piece
@@ -965,11 +968,12 @@ def _flat_field(t, yflat, args):
     return jax.flatten_util.ravel_pytree(d)[0]
 
 
-def _segment_args(args, t0):
-    """:class:`Rodas3`'s ``localize`` for :func:`_flat_field`: the schedule's rows around ``t0``
-    (the driver's steps end at the row times, ``step_ts``)."""
+def _segment_args(args, t0, t1):
+    """:class:`Rodas3`'s ``localize`` for :func:`_flat_field`: the schedule's two rows around the
+    step's midpoint. The driver's steps end at the row times (``step_ts``), so the step lies in one
+    segment; the midpoint also picks it when diffrax starts a step one ulp before a row time."""
     params, sched, *rest = args
-    return (params, sched.segment(t0), *rest)
+    return (params, sched.segment(0.5 * (t0 + t1)), *rest)
 
 
 def _save_fn(t, yflat, args):
