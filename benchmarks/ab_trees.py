@@ -77,8 +77,7 @@ elif mode == "single":
           f"{int(r.stats['accepted_steps'])}+{int(r.stats['rejected_steps'])}, delivered "
           f"{float(r.means['hpp_delivered']):.9f} g/s")
 elif mode == "batch":
-    sys.path.insert(0, str(__import__("pathlib").Path(root)))
-    from benchmarks.cycle_speed import batch_points
+    from benchmarks.cycle_speed import batch_points  # this tree's (its root is on sys.path)
     ops, _ = batch_points(None)
     m, mn, r = med(lambda: mv.simulate_mean_value_batch(ps, ops, 0.5, fixed_rail=True, n_save=11), 3)
     print(f"41 points 0.5 s: median {m:.3f} s (min {mn:.3f}) = {m / (41 * 0.5):.4f} s per op-point-s, delivered "

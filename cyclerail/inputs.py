@@ -119,7 +119,7 @@ class InputSchedule(eqx.Module):
         """The two rows around time ``t`` (scalar ``t``, unbatched schedule; clamped to the first
         and last pair): :meth:`at` of the segment equals :meth:`at` of the whole schedule for
         every time between those two rows. A solver whose steps end at the row times
-        (``step_ts``) evaluates its stages on the segment of the step's start, so the step
+        (``step_ts``) evaluates its stages on the segment of the step's midpoint, so the step
         touches two rows, not the whole table (the mean-value model's :class:`Rodas3`)."""
         i = jnp.clip(jnp.searchsorted(self.time, t, side="right") - 1, 0, self.n_rows - 2)
         take = lambda v: jax.lax.dynamic_slice_in_dim(v, i, 2)  # noqa: E731

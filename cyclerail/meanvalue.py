@@ -66,12 +66,12 @@ the LP volumes behind the choked ICV and the relief valve, and the line behind t
 eigenvalues of 1e3–1e6 1/s against input time scales of seconds — so an explicit solver is
 stability-bound (Tsit5: ~20 000 steps per simulated second). The default solver is
 :class:`Rodas3` (L-stable Rosenbrock, one finite-difference Jacobian and one inverse of its
-dynamic block per step, the
-right-hand side traced once per step), with a PID controller and the input row times as
+dynamic block per step, the right-hand side traced once per step), with a PID controller and the input row times as
 ``step_ts``: 8–12 steps per simulated second on the 20-minute drive cycle at rtol 1e-6; compile
 ~6 s, the 20-minute run ~3 s (session 4; since session 12 each step runs in XLA:CPU's sequential
 mode, see :class:`Rodas3`: 0.8–1.6 s in a one-thread XLA pool, machine-dependent). diffrax's
-Kvaerno5 (ESDIRK + Newton, same right-hand side) needed ~30 s to compile and did not finish the 20-minute run in 14 minutes.
+Kvaerno5 (ESDIRK + Newton, same right-hand side) needed ~30 s to compile and did not finish the
+20-minute run in 14 minutes.
 """
 
 from __future__ import annotations
@@ -234,8 +234,7 @@ class Rodas3(diffrax.AbstractAdaptiveSolver):
     not per state; a Rosenbrock step is one Jacobian (forward differences, only over the ``dynamic``
     state indices: the cumulative-flow states do not feed back, their Jacobian columns are exactly
     0), one inverse of the dynamic block of ``I/(hγ) − J`` (an LU with ``isolate=False``) and three
-    right-hand sides — no Newton
-    iterations, nothing to fail to converge, and far less to compile than diffrax's ESDIRK +
+    right-hand sides — no Newton iterations, nothing to fail to converge, and far less to compile than diffrax's ESDIRK +
     root-finder stack (see the module docstring). Non-autonomous terms are included (``∂f/∂t``
     by a forward difference), so the order holds on input ramps. Dense output: cubic Hermite
     from ``f(t0, y0)``, ``f(t1, y1)``.
