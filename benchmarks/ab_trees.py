@@ -6,13 +6,14 @@
 The machine is shared and its speed drifts from minute to minute, so a change is judged by runs
 of the old and the new tree taken in turn, each in a fresh process: round 1 old, new; round 2
 old, new; … Each process imports ``cyclerail`` (and ``cyclerail.kernels`` / ``cyclerail.fitting``)
-from its tree, whatever the editable install points to. Cases (``xpi_default``):
+from its tree, whatever the editable install points to. Cases (``xpi_default`` unless said):
 
 * ``single``: ``simulate_mean_value`` at 1500 rpm, 50 % IMV, rail fixed at 1500 bar, 0.5 s,
   11 saved times; median of 9 calls after the first;
 * ``batch``: ``simulate_mean_value_batch`` of the 41 benchmark points, 0.5 s each; median of 3;
-* ``drive``: the shipped 20-minute drive cycle, physical and linear leakage, in a process with a
-  one-thread XLA pool (as the CLI); median of 3;
+* ``drive``: the shipped 20-minute drive cycle, physical leakage with ``xpi_calibrated`` and
+  linear leakage with ``xpi_calibrated_linear`` (session 12 ran ``xpi_default``, whose MDV trips
+  at 0.19 s), in a process with a one-thread XLA pool (as the CLI); median of 3;
 * ``leak``: one ``mean_plunger_leakage`` (8, 4) evaluation in a compiled loop of 20 000; best of 5.
 
 Used for README "Numerics", the mean-value step in XLA:CPU's sequential mode (session 12).
@@ -64,10 +65,12 @@ def med(f, n):
 
 
 if mode == "drive":
-    for leak in ("physical", "linear"):
-        o = mv.MeanValueOptions(leakage=leak)
-        m, mn, r = med(lambda: mv.simulate_mean_value(ps, cr.inputs.DRIVE_CYCLE_20MIN, options=o), 3)
-        print(f"drive cycle, {leak} leakage: median {m:.3f} s (min {mn:.3f}) = {m / 1200:.3e} s/s, steps "
+    # the shipped calibration of each leakage law (benchmarks.meanvalue_speed.DRIVE_CYCLE_PARAMS:
+    # with xpi_default the drive cycle is the MDV's limp-home regulation after t = 0.19 s)
+    for leak, name in (("physical", "xpi_calibrated"), ("linear", "xpi_calibrated_linear")):
+        o, pd = mv.MeanValueOptions(leakage=leak), cr.load_params(name)
+        m, mn, r = med(lambda: mv.simulate_mean_value(pd, cr.inputs.DRIVE_CYCLE_20MIN, options=o), 3)
+        print(f"drive cycle, {name}, {leak} leakage: median {m:.3f} s (min {mn:.3f}) = {m / 1200:.3e} s/s, steps "
               f"{int(r.stats['accepted_steps'])}+{int(r.stats['rejected_steps'])}, final rail "
               f"{r.traces['p_rail'][-1]:.4f} bar")
 elif mode == "single":

@@ -12,14 +12,19 @@
   thread, ``simulation._Threaded``, composed here: the public batch function runs one ``vmap``),
   ``block_until_ready``; and the
   20-minute drive cycle shipped with the package (free rail, time-varying inputs: the model's
-  purpose, where wall s per simulated s is not dominated by the start-up transient), in this
-  process and once more in a fresh process with a one-thread XLA pool
-  (:func:`cyclerail.runtime.serial_cpu_runtime`, how ``cyclerail simulate --model mean-value``
-  runs one sequential run; row ``mv_drive_cycle_serial``, the drive-cycle goal row).
+  purpose, where wall s per simulated s is not dominated by the start-up transient) with the
+  shipped mean-value calibrations (:data:`DRIVE_CYCLE_PARAMS`: its IMV currents need a
+  calibrated IMV curve; each row records the rail-pressure range, and a run whose MDV tripped
+  is marked invalid), in this process and once more in a fresh process with a one-thread XLA
+  pool (:func:`cyclerail.runtime.serial_cpu_runtime`, how ``cyclerail simulate --model
+  mean-value`` runs one sequential run; row ``mv_drive_cycle_serial``, the drive-cycle goal row).
 
-Note for reading the figures: a held operating point settles within ≈ 0.1 s and the adaptive
-Rosenbrock steps then grow without bound, so wall s per simulated s of a held point falls
-roughly as 1/duration; 0.5 s is the thesis' choice and is kept for the ratio to Table 3.1.
+Note for reading the figures: nearly all steps of a held operating point go into the start-up
+transient of the low-pressure volumes (LP1 starts at the relief valve's cracking pressure, LP2
+half-way to tank): at the one-point case 96 + 7 steps in the first 2 ms, 101 + 7 in 0.5 s,
+103 + 7 in 50 s (2026-12-13). The adaptive Rosenbrock steps then grow without bound, so wall s
+per simulated s of a held point falls roughly as 1/duration; 0.5 s is the thesis' choice and
+is kept for the ratio to Table 3.1.
 """
 
 from __future__ import annotations
@@ -146,10 +151,32 @@ t = time.perf_counter(); res = run(); first = time.perf_counter() - t
 times = []
 for _ in range(int(sys.argv[2])):
     t = time.perf_counter(); res = run(); times.append(time.perf_counter() - t)
+p = np.asarray(res.traces["p_rail"]); trip = np.asarray(res.traces["mdv_latch"]) > 0.5
 print("SERIAL_JSON " + json.dumps(dict(serial=serial, first_s=first, times_s=times, wall_s=statistics.median(times),
       accepted=int(np.sum(res.stats["accepted_steps"])), rejected=int(np.sum(res.stats["rejected_steps"])),
-      sim_s=float(res.time_s[-1] - res.time_s[0]))))
+      sim_s=float(res.time_s[-1] - res.time_s[0]), rail_min_bar=float(p.min()), rail_median_bar=float(np.median(p)),
+      rail_max_bar=float(p.max()), mdv_trip_s=float(res.time_s[np.argmax(trip)]) if trip.any() else None)))
 """
+
+# The drive cycle's rows are the measured (current, injection time) combinations at 1500 bar
+# (cyclerail.inputs.drive_cycle_20min_rows), so only a set calibrated to those points runs it in
+# normal operation: the shipped mean-value calibration of each leakage law. With the uncalibrated
+# xpi_default the pump over-delivers at these currents, the rail reaches the MDV trigger (3100 bar)
+# at t = 0.19 s and the remaining 20 minutes are the MDV's limp-home regulation at ~1000 bar, which
+# is what the drive-cycle rows of runs A-G (before 2026-12-13 16:00) measured.
+DRIVE_CYCLE_PARAMS = {"physical": "xpi_calibrated", "linear": "xpi_calibrated_linear"}
+
+
+def _rail_record(p_rail_bar, trip_s) -> dict:
+    """Rail-pressure range of a drive-cycle run (at its saved times) and, if the MDV tripped, the
+    row's status (the MDV latch holds once tripped, so a saved time after the trip shows it)."""
+    p = np.asarray(p_rail_bar)
+    rec = dict(rail_min_bar=float(p.min()), rail_median_bar=float(np.median(p)), rail_max_bar=float(p.max()),
+               mdv_trip_s=trip_s)
+    if trip_s is not None:
+        rec["status"] = (f"invalid: the MDV tripped at t = {trip_s:.2f} s, so the run is the MDV's limp-home "
+                         "regulation, not the drive cycle")
+    return rec
 
 
 def _drive_cycle_serial(ctx) -> dict:
@@ -157,10 +184,11 @@ def _drive_cycle_serial(ctx) -> dict:
     import subprocess
     import sys
 
-    label = ("mean-value model, 20-minute drive cycle, physical leakage, fresh process with a one-thread XLA pool "
-             "(cyclerail.runtime.serial_cpu_runtime, as the CLI runs one sequential run)")
+    name = DRIVE_CYCLE_PARAMS["physical"]
+    label = (f"mean-value model, 20-minute drive cycle, {name}, physical leakage, fresh process with a one-thread "
+             "XLA pool (cyclerail.runtime.serial_cpu_runtime, as the CLI runs one sequential run)")
     ctx.progress(f"  {label}")
-    p = subprocess.run([sys.executable, "-c", _SERIAL_SNIPPET, ctx.params_arg, str(ctx.repeats), str(N_SAVE)],
+    p = subprocess.run([sys.executable, "-c", _SERIAL_SNIPPET, name, str(ctx.repeats), str(N_SAVE)],
                        capture_output=True, text=True, timeout=1800)
     line = [ln for ln in p.stdout.splitlines() if ln.startswith("SERIAL_JSON ")]
     if p.returncode != 0 or not line:
@@ -171,26 +199,33 @@ def _drive_cycle_serial(ctx) -> dict:
                            "(one usable core, or not Linux)")
     m = {"first_s": d["first_s"], "wall_s": d["wall_s"], "times_s": d["times_s"], "repeats": len(d["times_s"]),
          "compile_s": max(d["first_s"] - d["wall_s"], 0.0)}
+    rec = _rail_record([d["rail_min_bar"], d["rail_median_bar"], d["rail_max_bar"]], d["mdv_trip_s"])
     return _mv_row("mv_drive_cycle_serial", label, m, d["sim_s"], d["accepted"], d["rejected"], points=1,
-                   leakage="physical", xla_pool="one thread")
+                   leakage="physical", params=name, xla_pool="one thread", **rec)
 
 
 def case_drive_cycle(ctx) -> list[dict]:
-    """The shipped 20-minute drive cycle, free rail, with each leakage law of the mean-value model:
-    the physical cycle-average (default, a Gauss quadrature in every right-hand side) and the
-    thesis's linear fit (2.42) (the law of the shipped mean-value calibration); then the physical
-    one again in a fresh process with a one-thread XLA pool (:mod:`cyclerail.runtime`: how the CLI
-    runs a single sequential run; this process keeps the default pool for the batches)."""
+    """The shipped 20-minute drive cycle, free rail, with each leakage law of the mean-value model
+    and the shipped calibration of that law (:data:`DRIVE_CYCLE_PARAMS`, not the suite's
+    ``--params``: the run must stay below the MDV trigger, and a row whose MDV trips is marked
+    invalid): the physical cycle-average (default, a Gauss quadrature in every right-hand side)
+    with ``xpi_calibrated`` and the thesis's linear fit (2.42) with ``xpi_calibrated_linear``; then
+    the physical one again in a fresh process with a one-thread XLA pool (:mod:`cyclerail.runtime`:
+    how the CLI runs a single sequential run; this process keeps the default pool for the
+    batches). Each row records the rail-pressure range of the run."""
+    import cyclerail as cr
     from cyclerail import meanvalue as mv
     from cyclerail.inputs import DRIVE_CYCLE_20MIN
 
     out = []
     for leak, cid in (("physical", "mv_drive_cycle"), ("linear", "mv_drive_cycle_linear")):
+        name = DRIVE_CYCLE_PARAMS[leak]
         label = (f"mean-value model, 20-minute drive cycle (cyclerail/data/drive_cycle_20min.csv), free rail, "
-                 f"{leak} leakage")
+                 f"{name}, {leak} leakage")
         opts = mv.MeanValueOptions(leakage=leak)
         try:
-            m = measure(lambda: mv.simulate_mean_value(ctx.params, DRIVE_CYCLE_20MIN, n_save=N_SAVE, options=opts),
+            ps = cr.load_params(name)
+            m = measure(lambda: mv.simulate_mean_value(ps, DRIVE_CYCLE_20MIN, n_save=N_SAVE, options=opts),
                         ctx.repeats)
         except Exception as exc:
             out.append(failed(cid, 3, label, exc))
@@ -199,6 +234,8 @@ def case_drive_cycle(ctx) -> list[dict]:
         block(res.means)
         acc, rej = _steps(res.stats)
         sim_s = float(res.time_s[-1] - res.time_s[0])
-        out.append(_mv_row(cid, label, m, sim_s, acc, rej, points=1, leakage=leak))
+        trip = np.asarray(res.traces["mdv_latch"]) > 0.5
+        rec = _rail_record(res.traces["p_rail"], float(res.time_s[np.argmax(trip)]) if trip.any() else None)
+        out.append(_mv_row(cid, label, m, sim_s, acc, rej, points=1, leakage=leak, params=name, **rec))
     out.append(_drive_cycle_serial(ctx))
     return out

@@ -159,12 +159,16 @@ _CHANNELS = ("speed", "imv_current", "imv_area_fraction", "injection_time", "fue
 
 def constant_schedule(op: OperatingPoint, duration_s, t0: float = 0.0) -> InputSchedule:
     """A two-row schedule holding ``op`` constant over ``[t0, t0 + duration_s]`` (batched ``op`` →
-    batched schedule)."""
-    op = jax.tree.map(jnp.asarray, op)
-    bshape = jnp.shape(op.speed)
-    dur = jnp.broadcast_to(jnp.asarray(duration_s, dtype=jnp.float64), bshape)
-    two = lambda v: jnp.stack([v, v], axis=-1)  # noqa: E731
-    time = jnp.stack([jnp.full(bshape, t0, dtype=jnp.float64), t0 + dur], axis=-1)
+    batched schedule). Concrete inputs give numpy leaves (built on the host: no JAX dispatch per
+    channel, ~2 ms of a 0.5-s mean-value call before), traced ones JAX arrays."""
+    try:  # on the host when the inputs are concrete (a driver's call: no JAX dispatch per channel)
+        op, dur, xp = jax.tree.map(np.asarray, op), np.asarray(duration_s, dtype=np.float64), np
+    except jax.errors.TracerArrayConversionError:  # traced (under jit/grad)
+        op, dur, xp = jax.tree.map(jnp.asarray, op), jnp.asarray(duration_s, dtype=jnp.float64), jnp
+    bshape = np.shape(op.speed)
+    dur = xp.broadcast_to(dur, bshape)
+    two = lambda v: xp.stack([v, v], axis=-1)  # noqa: E731
+    time = xp.stack([xp.full(bshape, t0, dtype=np.float64), t0 + dur], axis=-1)
     return InputSchedule(time=time, imv_by_area=op.imv_by_area, **{k: two(getattr(op, k)) for k in _CHANNELS})
 
 
@@ -323,7 +327,10 @@ def drive_cycle_20min_rows(duration_s: float = 1200.0, seed: int = 4, fuel_tempe
     Deterministic (``numpy.random.default_rng(seed)``). Every row lies inside the measured envelope
     (500–2300 rpm, 0.85–1.67 A, 0.2–6.1 ms); each (speed, current, injection time) is a blend of
     the measured combinations at 1500 bar (``_ANCHORS``), so a model calibrated to those points is
-    asked for ~1500 bar throughout (open loop: the rail is not regulated). Segments: holds of 4–40 s, ramps of 1–12 s, and steps (0.2 s ramps). Returns a
+    asked for ~1500 bar throughout (open loop: the rail is not regulated). Run it with a
+    calibrated set: the mean-value model with ``xpi_calibrated`` holds 890–1620 bar (median
+    1395 bar); with the uncalibrated ``xpi_default`` the pump over-delivers at these currents and
+    the rail reaches the MDV trigger (3100 bar) at t = 0.19 s (measured 2026-12-13). Segments: holds of 4–40 s, ramps of 1–12 s, and steps (0.2 s ramps). Returns a
     list of dicts with the CSV columns (values rounded for the file).
     """
     rng = np.random.default_rng(seed)

@@ -480,10 +480,11 @@ class LinearLeakage(eqx.Module):
     hardware — the physical default needs none — and belong with the data they are fitted to.
     """
 
-    a1_g_s_per_A: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(-1.012))
-    a2_g_s_per_rpm: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(-3.602e-4))
-    a3_g_s_per_bar: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(9.356e-4))
-    a4_g_s: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(1.110))
+    # (numpy float64 scalars: strong float64 leaves without a JAX dispatch per run)
+    a1_g_s_per_A: jax.Array = eqx.field(default_factory=lambda: np.asarray(-1.012))
+    a2_g_s_per_rpm: jax.Array = eqx.field(default_factory=lambda: np.asarray(-3.602e-4))
+    a3_g_s_per_bar: jax.Array = eqx.field(default_factory=lambda: np.asarray(9.356e-4))
+    a4_g_s: jax.Array = eqx.field(default_factory=lambda: np.asarray(1.110))
 
     def flow(self, current_A, speed_rpm, p_outlet_Pa):
         """Leakage (kg/s) from IMV current (A), speed (rpm), HPP outlet pressure (Pa): thesis (2.42)."""
@@ -501,7 +502,7 @@ class LinearLeakage(eqx.Module):
         """From file-unit coefficients (the keys of :meth:`as_dict`, e.g. a ``NAME.leakage.json``)."""
         from cyclerail.parameters import LINEAR_LEAKAGE_KEYS
 
-        return cls(*[jnp.asarray(float(d[k])) for k in LINEAR_LEAKAGE_KEYS])
+        return cls(*[np.asarray(float(d[k])) for k in LINEAR_LEAKAGE_KEYS])
 
 
 def linear_leakage_of(params, given: LinearLeakage | None = None) -> LinearLeakage:
@@ -1064,11 +1065,11 @@ def _pad(sched: InputSchedule, n_rows: int) -> InputSchedule:
 
 def _switches(sched, fixed_rail, linear, batch=None):
     """Dynamic switches: ``fixed_rail`` and ``linear`` are bools or (per point) sequences of bools."""
-    f = lambda v: jnp.asarray(np.asarray(v, dtype=float))  # noqa: E731
+    f = lambda v: np.asarray(v, dtype=np.float64)  # noqa: E731  (host arrays: no dispatch)
     sw = dict(fixed_rail=f(fixed_rail), linear=f(linear), t1=sched.time[..., -1])
     if batch is not None:
-        sw["fixed_rail"] = jnp.broadcast_to(sw["fixed_rail"], (batch,))
-        sw["linear"] = jnp.broadcast_to(sw["linear"], (batch,))
+        sw["fixed_rail"] = np.broadcast_to(sw["fixed_rail"], (batch,))
+        sw["linear"] = np.broadcast_to(sw["linear"], (batch,))
     return sw
 
 
@@ -1410,7 +1411,7 @@ def fit_linear_leakage(params, ops: OperatingPoint, target_g_s=None, duration_s:
     y = np.asarray(res.final["hpp_leakage"]) if target_g_s is None else np.asarray(target_g_s, dtype=float)
     A = jnp.stack([jnp.asarray(cur), jnp.asarray(rpm), jnp.asarray(p_out), jnp.ones_like(jnp.asarray(rpm))], axis=1)
     coef = np.asarray(jnp.linalg.lstsq(A, jnp.asarray(y))[0])
-    fit = LinearLeakage(*[jnp.asarray(float(c)) for c in coef])
+    fit = LinearLeakage(*[np.asarray(float(c)) for c in coef])
     resid = np.asarray(A @ jnp.asarray(coef)) - y
     return fit, {"residual_g_s": resid, "rel_rms": float(np.sqrt(np.mean(resid**2)) / np.sqrt(np.mean(y**2)))}
 
@@ -1592,7 +1593,10 @@ def _print(res: MeanValueResult) -> None:
           f"geometric limit {100 * s['geometric_limit_share']:.0f} % of the time")
     if s["mdv_tripped"]:
         print(f"  WARNING: the MDV tripped at t = {s['mdv_trip_time_s']:.3g} s (rail above "
-              f"structure/mdv trigger pressure): the rail is in limp-home mode from then on")
+              f"structure/mdv trigger pressure): the rail is in limp-home mode from then on. In open "
+              f"loop the pump delivered more than the rail lost at these inputs; inputs given as IMV "
+              f"currents need a set whose IMV curve is calibrated (the shipped drive cycle holds "
+              f"~1400 bar with --params xpi_calibrated, not with the uncalibrated xpi_default)")
 
 
 def write_summary_json(res: MeanValueResult, path: Path, extra: dict | None = None) -> Path:

@@ -388,8 +388,11 @@ def strong_float64(tree):
 
 
 def _as_params(params_or_set):
+    """``(SI pytree with strong float64 leaves, name)``; a :class:`ParameterSet` gives its
+    :attr:`~cyclerail.parameters.ParameterSet.strong_params`, converted once per set."""
     name = getattr(params_or_set, "name", "custom")
-    return strong_float64(getattr(params_or_set, "params", params_or_set)), name
+    strong = getattr(params_or_set, "strong_params", None)
+    return (strong_float64(params_or_set) if strong is None else strong), name
 
 
 def _display(name, v):

@@ -93,16 +93,23 @@ DRIVE_WINDOWS = {
 @pytest.mark.parametrize("window", list(DRIVE_WINDOWS))
 def test_drive_cycle_cut_cycle_model_next_to_mean_value(window):
     """The issue's slow-lane run: the cycle model over a cut of the shipped drive cycle, next to
-    the mean-value model on the same inputs (progress and wall time are printed per chunk)."""
+    the mean-value model on the same inputs (progress and wall time are printed per chunk).
+
+    With the cycle model's calibrated set: the drive cycle's IMV currents need a calibrated IMV
+    curve (with the uncalibrated default the rail reaches the MDV trigger within 0.2 s of either
+    window and the rest is limp-home regulation; before 2026-12-13 this test ran that)."""
     from cyclerail.meanvalue import simulate_mean_value
 
+    ps = cr.load_params("xpi_calibrated_cycle")
     sched = read_inputs_csv(DRIVE_CYCLE_20MIN).cut(*DRIVE_WINDOWS[window])
     t_start = time.perf_counter()
-    res = simulate_cycle_inputs(PS, sched, save_dt_s=0.1, chunk_s=1.0,
+    res = simulate_cycle_inputs(ps, sched, save_dt_s=0.1, chunk_s=1.0,
                                 progress=lambda d, t: print(f"  {d:.1f}/{t:.0f} s simulated, "
                                                             f"{time.perf_counter() - t_start:.0f} s wall", flush=True))
-    mv = simulate_mean_value(PS, sched, save_dt_s=0.1)
+    print(f"cycle model: {time.perf_counter() - t_start:.0f} s wall for {float(sched.time[-1]):g} s simulated")
+    mv = simulate_mean_value(ps, sched, save_dt_s=0.1)
     assert np.all(np.isfinite(res.pressures["p_rail"]))
+    assert not mv.summary["mdv_tripped"] and np.max(res.pressures["p_rail"]) < 3000.0  # normal operation
     print("cycle:", res.summary, "\nmean-value:", mv.summary)
     print("cycle means:", res.means, "\nmean-value means:", mv.means)
     # same inputs, same injector law: the injected mass over the cut agrees with the MV model

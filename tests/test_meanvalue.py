@@ -470,6 +470,36 @@ def test_schedule_segment_interpolates_as_the_whole_table():
     assert np.asarray(seg.time).tolist() == [t[4], t[5]]
 
 
+def test_held_point_inputs_are_built_on_the_host_and_traced_alike():
+    """The per-call host work of a mean-value run: ``constant_schedule`` of a concrete point
+    builds numpy rows (no JAX dispatch per channel) and the same values as under ``jit``; a
+    ParameterSet's pytree is converted to strong float64 once and reused by identity, while an
+    edited set is converted anew (its Python float becomes a strong float64 leaf)."""
+    import dataclasses
+
+    import equinox as eqx
+
+    from cyclerail import simulation as sim
+
+    op = cr.operating_point(speed_rpm=1500, imv_current_A=1.3, injection_time_ms=2.0, rail_pressure_bar=1200)
+    host = inputs.constant_schedule(op, 0.5, t0=1.0)
+    traced = jax.jit(lambda o: inputs.constant_schedule(o, 0.5, t0=1.0))(op)
+    assert isinstance(host.speed, np.ndarray) and isinstance(traced.speed, jax.Array)
+    assert np.asarray(host.time).tolist() == [1.0, 1.5] == np.asarray(traced.time).tolist()
+    for k in ("speed", "imv_current", "injection_time", "fuel_temperature", "rail_pressure", "hpv_voltage"):
+        assert np.asarray(getattr(host, k)).tolist() == [float(getattr(op, k))] * 2 == np.asarray(getattr(traced, k)).tolist()
+    batch = inputs.constant_schedule(cr.stack([op, op]), np.array([0.5, 2.0]))
+    assert np.asarray(batch.time).tolist() == [[0.0, 0.5], [0.0, 2.0]] and np.shape(batch.speed) == (2, 2)
+
+    ps = cr.load_params("xpi_default")
+    a, name = sim._as_params(ps)
+    assert sim._as_params(ps)[0] is a and name == "xpi_default"
+    edited = dataclasses.replace(ps, params=eqx.tree_at(lambda q: q.rail.volume, ps.params, 3.0e-5))
+    b = sim._as_params(edited)[0]
+    assert b is not a and not b.rail.volume.weak_type and b.rail.volume.dtype == jnp.float64
+    assert float(b.rail.volume) == 3.0e-5 and float(a.rail.volume) == float(ps.params.rail.volume)
+
+
 def _write(tmp_path, text):
     p = tmp_path / "in.csv"
     p.write_text(text)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import json
 import math
 import tomllib
@@ -243,6 +244,17 @@ class ParameterSet:
     # (:func:`leakage_sidecar`); None for a set without one. Not hardware parameters: the physical
     # leakage (2.33)-(2.41) needs none (see :class:`cyclerail.meanvalue.LinearLeakage`).
     linear_leakage: dict | None = field(default=None, repr=False)
+
+    @functools.cached_property
+    def strong_params(self):
+        """``params`` with every floating leaf a strong float64 array
+        (:func:`cyclerail.simulation.strong_float64`), computed once per set: the drivers take this
+        instead of flattening the ~120 leaves again on every call (~1 ms of a 15-ms mean-value
+        run). A set is immutable; an edited one (``dataclasses.replace``, :meth:`replace`) is a new
+        object with its own."""
+        from cyclerail.simulation import strong_float64
+
+        return strong_float64(self.params)
 
     @classmethod
     def from_values(cls, name: str, values: dict, sources: dict) -> "ParameterSet":
