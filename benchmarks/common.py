@@ -162,7 +162,8 @@ class Progress:
 
 
 def row(case_id: str, group: int, label: str, **kw) -> dict:
-    """One table row; ``status`` is ``"ok"``, ``"not available: ..."`` or ``"failed: ..."``."""
+    """One table row; ``status`` is ``"ok"``, ``"not available: ..."``, ``"failed: ..."`` or
+    ``"invalid: ..."`` (measured, but not the run the case means: a drive cycle whose MDV tripped)."""
     r = {"id": case_id, "group": group, "case": label, "status": "ok"}
     r.update(kw)
     return r

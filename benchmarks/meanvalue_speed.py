@@ -14,8 +14,8 @@
   20-minute drive cycle shipped with the package (free rail, time-varying inputs: the model's
   purpose, where wall s per simulated s is not dominated by the start-up transient) with the
   shipped mean-value calibrations (:data:`DRIVE_CYCLE_PARAMS`: its IMV currents need a
-  calibrated IMV curve; each row records the rail-pressure range, and a run whose MDV tripped
-  is marked invalid), in this process and once more in a fresh process with a one-thread XLA
+  calibrated IMV curve; each row records the rail-pressure range of an untimed run saved every
+  second, and a run whose MDV tripped is marked invalid), in this process and once more in a fresh process with a one-thread XLA
   pool (:func:`cyclerail.runtime.serial_cpu_runtime`, how ``cyclerail simulate --model
   mean-value`` runs one sequential run; row ``mv_drive_cycle_serial``, the drive-cycle goal row).
 
@@ -151,11 +151,12 @@ t = time.perf_counter(); res = run(); first = time.perf_counter() - t
 times = []
 for _ in range(int(sys.argv[2])):
     t = time.perf_counter(); res = run(); times.append(time.perf_counter() - t)
-p = np.asarray(res.traces["p_rail"]); trip = np.asarray(res.traces["mdv_latch"]) > 0.5
+chk = mv.simulate_mean_value(ps, DRIVE_CYCLE_20MIN, save_dt_s=1.0)  # (untimed: the rail range, saved every second)
+p = np.asarray(chk.traces["p_rail"]); trip = np.asarray(chk.traces["mdv_latch"]) > 0.5
 print("SERIAL_JSON " + json.dumps(dict(serial=serial, first_s=first, times_s=times, wall_s=statistics.median(times),
       accepted=int(np.sum(res.stats["accepted_steps"])), rejected=int(np.sum(res.stats["rejected_steps"])),
       sim_s=float(res.time_s[-1] - res.time_s[0]), rail_min_bar=float(p.min()), rail_median_bar=float(np.median(p)),
-      rail_max_bar=float(p.max()), mdv_trip_s=float(res.time_s[np.argmax(trip)]) if trip.any() else None)))
+      rail_max_bar=float(p.max()), mdv_trip_s=float(chk.time_s[np.argmax(trip)]) if trip.any() else None)))
 """
 
 # The drive cycle's rows are the measured (current, injection time) combinations at 1500 bar
@@ -163,18 +164,19 @@ print("SERIAL_JSON " + json.dumps(dict(serial=serial, first_s=first, times_s=tim
 # normal operation: the shipped mean-value calibration of each leakage law. With the uncalibrated
 # xpi_default the pump over-delivers at these currents, the rail reaches the MDV trigger (3100 bar)
 # at t = 0.19 s and the remaining 20 minutes are the MDV's limp-home regulation at ~1000 bar, which
-# is what the drive-cycle rows of runs A-G (before 2026-12-13 16:00) measured.
+# is what the drive-cycle rows of runs A-G (before session 13, 2026-12-13) measured.
 DRIVE_CYCLE_PARAMS = {"physical": "xpi_calibrated", "linear": "xpi_calibrated_linear"}
 
 
 def _rail_record(p_rail_bar, trip_s) -> dict:
-    """Rail-pressure range of a drive-cycle run (at its saved times) and, if the MDV tripped, the
-    row's status (the MDV latch holds once tripped, so a saved time after the trip shows it)."""
+    """Rail-pressure range of a drive-cycle run (an untimed run of the same case saved every
+    second) and, if the MDV tripped, the row's status; ``trip_s``: the first saved second with the
+    MDV latch set (it holds once tripped)."""
     p = np.asarray(p_rail_bar)
     rec = dict(rail_min_bar=float(p.min()), rail_median_bar=float(np.median(p)), rail_max_bar=float(p.max()),
                mdv_trip_s=trip_s)
     if trip_s is not None:
-        rec["status"] = (f"invalid: the MDV tripped at t = {trip_s:.2f} s, so the run is the MDV's limp-home "
+        rec["status"] = (f"invalid: the MDV tripped by t = {trip_s:.2f} s, so the run is the MDV's limp-home "
                          "regulation, not the drive cycle")
     return rec
 
@@ -212,7 +214,8 @@ def case_drive_cycle(ctx) -> list[dict]:
     with ``xpi_calibrated`` and the thesis's linear fit (2.42) with ``xpi_calibrated_linear``; then
     the physical one again in a fresh process with a one-thread XLA pool (:mod:`cyclerail.runtime`:
     how the CLI runs a single sequential run; this process keeps the default pool for the
-    batches). Each row records the rail-pressure range of the run."""
+    batches). Each row records the rail-pressure range of the run (from an untimed run of the same
+    case saved every second)."""
     import cyclerail as cr
     from cyclerail import meanvalue as mv
     from cyclerail.inputs import DRIVE_CYCLE_20MIN
@@ -234,8 +237,9 @@ def case_drive_cycle(ctx) -> list[dict]:
         block(res.means)
         acc, rej = _steps(res.stats)
         sim_s = float(res.time_s[-1] - res.time_s[0])
-        trip = np.asarray(res.traces["mdv_latch"]) > 0.5
-        rec = _rail_record(res.traces["p_rail"], float(res.time_s[np.argmax(trip)]) if trip.any() else None)
+        chk = mv.simulate_mean_value(ps, DRIVE_CYCLE_20MIN, save_dt_s=1.0, options=opts)  # (untimed: the rail range)
+        trip = np.asarray(chk.traces["mdv_latch"]) > 0.5
+        rec = _rail_record(chk.traces["p_rail"], float(chk.time_s[np.argmax(trip)]) if trip.any() else None)
         out.append(_mv_row(cid, label, m, sim_s, acc, rej, points=1, leakage=leak, params=name, **rec))
     out.append(_drive_cycle_serial(ctx))
     return out

@@ -234,8 +234,10 @@ def goals(rows, n_workers=None) -> list[dict]:
                                                   "(different interval from case 1)"})
             continue
         if v is None:
+            raw = next((x for x in rows if x.get("id") == rid), None)  # (b holds the rows with status ok only)
+            status = "not measured in this run" if raw is None else f"not measured: {raw.get('status')}"
             out.append({"goal": key, "text": text, "limit": f"{op} {lim:g}", "value": None, "met": None,
-                        "status": "not measured in this run"})
+                        "status": status})
             continue
         met = v <= lim if op == "<=" else v >= lim
         out.append({"goal": key, "text": text, "limit": f"{op} {lim:g}", "value": v, "met": bool(met),
@@ -300,7 +302,7 @@ def notes(result) -> list[str]:
                 f"; the 20-minute drive cycle runs at {b['mv_drive_cycle']['wall_per_sim_s']:.3g} s/s"
                 if "mv_drive_cycle" in b else "") + (
                 f" ({b['mv_drive_cycle_linear']['wall_per_sim_s']:.3g} s/s with the linear leakage (2.42): the "
-                f"physical law's Gauss quadrature is most of a right-hand side)"
+                f"physical law's Gauss quadrature is about a third of the step)"
                 if "mv_drive_cycle_linear" in b else "") + (
                 f", and at {b['mv_drive_cycle_serial']['wall_per_sim_s']:.3g} s/s in a process with a one-thread "
                 f"XLA pool (cyclerail.runtime)" if b.get("mv_drive_cycle_serial", {}).get("status") == "ok" else "")

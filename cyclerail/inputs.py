@@ -163,12 +163,14 @@ def constant_schedule(op: OperatingPoint, duration_s, t0: float = 0.0) -> InputS
     channel, ~2 ms of a 0.5-s mean-value call before), traced ones JAX arrays."""
     try:  # on the host when the inputs are concrete (a driver's call: no JAX dispatch per channel)
         op, dur, xp = jax.tree.map(np.asarray, op), np.asarray(duration_s, dtype=np.float64), np
+        t0 = np.asarray(t0, dtype=np.float64)
     except jax.errors.TracerArrayConversionError:  # traced (under jit/grad)
         op, dur, xp = jax.tree.map(jnp.asarray, op), jnp.asarray(duration_s, dtype=jnp.float64), jnp
+        t0 = jnp.asarray(t0, dtype=jnp.float64)
     bshape = np.shape(op.speed)
     dur = xp.broadcast_to(dur, bshape)
     two = lambda v: xp.stack([v, v], axis=-1)  # noqa: E731
-    time = xp.stack([xp.full(bshape, t0, dtype=np.float64), t0 + dur], axis=-1)
+    time = xp.stack([xp.broadcast_to(t0, bshape), t0 + dur], axis=-1)
     return InputSchedule(time=time, imv_by_area=op.imv_by_area, **{k: two(getattr(op, k)) for k in _CHANNELS})
 
 
@@ -328,8 +330,8 @@ def drive_cycle_20min_rows(duration_s: float = 1200.0, seed: int = 4, fuel_tempe
     (500–2300 rpm, 0.85–1.67 A, 0.2–6.1 ms); each (speed, current, injection time) is a blend of
     the measured combinations at 1500 bar (``_ANCHORS``), so a model calibrated to those points is
     asked for ~1500 bar throughout (open loop: the rail is not regulated). Run it with a
-    calibrated set: the mean-value model with ``xpi_calibrated`` holds 890–1620 bar (median
-    1395 bar); with the uncalibrated ``xpi_default`` the pump over-delivers at these currents and
+    calibrated set: the mean-value model with ``xpi_calibrated`` holds 403–1767 bar (median
+    1408 bar, saved every second); with the uncalibrated ``xpi_default`` the pump over-delivers at these currents and
     the rail reaches the MDV trigger (3100 bar) at t = 0.19 s (measured 2026-12-13). Segments: holds of 4–40 s, ramps of 1–12 s, and steps (0.2 s ramps). Returns a
     list of dicts with the CSV columns (values rounded for the file).
     """

@@ -509,8 +509,10 @@ def linear_leakage_of(params, given: LinearLeakage | None = None) -> LinearLeaka
     """The (2.42) coefficients a run uses: ``given``; else those of the parameter set
     (:attr:`cyclerail.parameters.ParameterSet.linear_leakage`, from its calibration's
     ``NAME.leakage.json``); else the representative :class:`LinearLeakage` defaults."""
+    from cyclerail.simulation import strong_float64  # (one compiled program for Python-float and array coefficients)
+
     if given is not None:
-        return given
+        return strong_float64(given)
     d = getattr(params, "linear_leakage", None)
     return LinearLeakage.from_dict(d) if d else LinearLeakage()
 

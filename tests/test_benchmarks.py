@@ -148,15 +148,21 @@ def test_drive_cycle_rows_record_the_rail_range_and_reject_a_limp_home_run():
     the MDV at 0.19 s); a run whose MDV tripped is marked invalid and gives no goal verdict."""
     from benchmarks import meanvalue_speed as mvs
 
+    import cyclerail as cr
+    from cyclerail import meanvalue as mv
+
     assert set(mvs.DRIVE_CYCLE_PARAMS) == {"physical", "linear"}
+    for leak, name in mvs.DRIVE_CYCLE_PARAMS.items():  # each set calibrated with the law of its row
+        assert mv.preferred_leakage(cr.load_params(name)) == leak, name
     ok = mvs._rail_record([1200.0, 1500.0, 1400.0], None)
     assert (ok["rail_min_bar"], ok["rail_median_bar"], ok["rail_max_bar"]) == (1200.0, 1400.0, 1500.0)
     assert "status" not in ok
     bad = mvs._rail_record([1000.0, 3100.0], 0.19)
-    assert bad["status"].startswith("invalid: the MDV tripped at t = 0.19 s")
+    assert bad["status"].startswith("invalid: the MDV tripped by t = 0.19 s")
     row = mvs._mv_row("mv_drive_cycle_serial", "x", {"wall_s": 0.6}, 1200.0, 10, 1, **bad)
     g = {x["goal"]: x for x in suite.goals([row])}
     assert row["status"] == bad["status"] and g["mean_value_drive"]["met"] is None
+    assert g["mean_value_drive"]["status"] == "not measured: " + bad["status"]
 
 
 def test_cli_registers_bench():

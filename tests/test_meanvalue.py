@@ -484,10 +484,12 @@ def test_held_point_inputs_are_built_on_the_host_and_traced_alike():
     op = cr.operating_point(speed_rpm=1500, imv_current_A=1.3, injection_time_ms=2.0, rail_pressure_bar=1200)
     host = inputs.constant_schedule(op, 0.5, t0=1.0)
     traced = jax.jit(lambda o: inputs.constant_schedule(o, 0.5, t0=1.0))(op)
-    assert isinstance(host.speed, np.ndarray) and isinstance(traced.speed, jax.Array)
+    assert isinstance(host.speed, np.ndarray) and isinstance(host.time, np.ndarray)
     assert np.asarray(host.time).tolist() == [1.0, 1.5] == np.asarray(traced.time).tolist()
     for k in ("speed", "imv_current", "injection_time", "fuel_temperature", "rail_pressure", "hpv_voltage"):
         assert np.asarray(getattr(host, k)).tolist() == [float(getattr(op, k))] * 2 == np.asarray(getattr(traced, k)).tolist()
+    shifted = jax.jit(lambda t: inputs.constant_schedule(op, 0.5, t0=t).time)(2.0)  # a traced start time too
+    assert np.asarray(shifted).tolist() == [2.0, 2.5]
     batch = inputs.constant_schedule(cr.stack([op, op]), np.array([0.5, 2.0]))
     assert np.asarray(batch.time).tolist() == [[0.0, 0.5], [0.0, 2.0]] and np.shape(batch.speed) == (2, 2)
 
