@@ -3,7 +3,12 @@
 5. ``cyclerail.stationary.mean_value_stationary(params, ops)`` and
    ``cyclerail.stationary.cycle_stationary(params, ops)`` on the 41-point table
    (:func:`benchmarks.cycle_speed.batch_points`; the rows' rail pressures are initial guesses,
-   the rail is free): wall s for the table, s per point, converged count. The cycle-model solve
+   the rail is free) with the sets ``cyclerail stationary`` uses by default
+   (:data:`cyclerail.stationary_cli.DEFAULT_PARAMS`: ``xpi_calibrated_linear`` with its linear
+   leakage, ``xpi_calibrated_cycle``), not the suite's ``--params``. With the uncalibrated
+   ``xpi_default`` only 9 of the 41 points have a stationary point below 3000 bar, so the rows
+   timed mostly solves that end in "no stationary point" (until session 13, 2026-12-13). Wall s
+   for the table, s per point, converged count and the count without a stationary point. The cycle-model solve
    runs several batched multi-revolution simulations per point (minutes per point on a 2-core
    CPU); ``--cycle-stationary-points K`` takes the first K points of :data:`ORDER` instead
    (the row says how many). Timed once (first call = the figure; it includes compilation).
@@ -52,16 +57,22 @@ def case_stationary(ctx) -> list[dict]:
         ops, rows = batch_points(4 if ctx.quick else None)
     except Exception as exc:
         return [unavailable("stationary_mv", 5, "stationary solve, 41 points", str(exc))]
+    import cyclerail as cr
+    from cyclerail import meanvalue as mv
+    from cyclerail.stationary_cli import DEFAULT_PARAMS
+
     out = []
     for cid, model, attr in (("stationary_mv", "mean-value", "mean_value_stationary"),
                              ("stationary_cycle", "cycle", "cycle_stationary")):
+        ps = cr.load_params(DEFAULT_PARAMS[model])
+        kw = {"opts": mv.MeanValueOptions(leakage=mv.preferred_leakage(ps))} if model == "mean-value" else {}
         pts, sub = ops, rows
         k = ctx.cycle_stationary_points if model == "cycle" else None
         if k is not None and k < len(rows):  # first k of the mid-envelope order (costly: minutes per point)
             order = [i for i in ORDER if i < len(rows)][:k]
             pts, sub = jax.tree.map(lambda a: a[np.array(order)], ops), [rows[i] for i in order]
         n = len(sub)
-        label = f"stationary solve, {model} model, {n} points (free rail), cyclerail.stationary.{attr}"
+        label = f"stationary solve, {model} model, {n} points (free rail), {ps.name}, cyclerail.stationary.{attr}"
         ctx.progress(f"  {label}")
         fn, why = _import("cyclerail.stationary", attr)
         if fn is None:
@@ -69,7 +80,7 @@ def case_stationary(ctx) -> list[dict]:
             continue
         try:
             with ctx.progress.heartbeat(attr):
-                m = measure(lambda: fn(ctx.params, pts), ctx.batch_repeats)
+                m = measure(lambda: fn(ps, pts, **kw), ctx.batch_repeats)
         except NotImplementedError as exc:
             out.append(unavailable(cid, 5, label, f"cyclerail.stationary.{attr} raises NotImplementedError {exc}".strip()))
             continue
@@ -78,8 +89,9 @@ def case_stationary(ctx) -> list[dict]:
             continue
         res = m.pop("out")
         conv = np.asarray(getattr(res, "converged", np.ones(n, bool)))
-        out.append(row(cid, 5, label, model=model, points=n, wall_per_point_s=m["wall_s"] / n,
-                       converged=int(conv.sum()), point_rows=sub, **m))
+        none = sum(str(s_).startswith("no stationary point") for s_ in getattr(res, "status", []))
+        out.append(row(cid, 5, label, model=model, points=n, wall_per_point_s=m["wall_s"] / n, params=ps.name,
+                       converged=int(conv.sum()), no_stationary_point=int(none), point_rows=sub, **m))
     return out
 
 
