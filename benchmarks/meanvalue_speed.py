@@ -151,12 +151,9 @@ t = time.perf_counter(); res = run(); first = time.perf_counter() - t
 times = []
 for _ in range(int(sys.argv[2])):
     t = time.perf_counter(); res = run(); times.append(time.perf_counter() - t)
-chk = mv.simulate_mean_value(ps, DRIVE_CYCLE_20MIN, save_dt_s=1.0)  # (untimed: the rail range, saved every second)
-p = np.asarray(chk.traces["p_rail"]); trip = np.asarray(chk.traces["mdv_latch"]) > 0.5
 print("SERIAL_JSON " + json.dumps(dict(serial=serial, first_s=first, times_s=times, wall_s=statistics.median(times),
       accepted=int(np.sum(res.stats["accepted_steps"])), rejected=int(np.sum(res.stats["rejected_steps"])),
-      sim_s=float(res.time_s[-1] - res.time_s[0]), rail_min_bar=float(p.min()), rail_median_bar=float(np.median(p)),
-      rail_max_bar=float(p.max()), mdv_trip_s=float(chk.time_s[np.argmax(trip)]) if trip.any() else None)))
+      sim_s=float(res.time_s[-1] - res.time_s[0]))))
 """
 
 # The drive cycle's rows are the measured (current, injection time) combinations at 1500 bar
@@ -168,20 +165,25 @@ print("SERIAL_JSON " + json.dumps(dict(serial=serial, first_s=first, times_s=tim
 DRIVE_CYCLE_PARAMS = {"physical": "xpi_calibrated", "linear": "xpi_calibrated_linear"}
 
 
-def _rail_record(p_rail_bar, trip_s) -> dict:
-    """Rail-pressure range of a drive-cycle run (an untimed run of the same case saved every
-    second) and, if the MDV tripped, the row's status; ``trip_s``: the first saved second with the
-    MDV latch set (it holds once tripped)."""
-    p = np.asarray(p_rail_bar)
-    rec = dict(rail_min_bar=float(p.min()), rail_median_bar=float(np.median(p)), rail_max_bar=float(p.max()),
-               mdv_trip_s=trip_s)
+def _rail_record(res) -> dict:
+    """Rail-pressure range of a drive-cycle result (an untimed run of the case saved every
+    second; its summary window is the whole run) and, if the MDV tripped, the row's status; the
+    trip time is the result's ``mdv_trip_time_s``, the first saved second with the MDV latch set
+    (it holds once tripped)."""
+    s = res.summary
+    trip_s = float(s["mdv_trip_time_s"]) if s["mdv_tripped"] else None
+    rec = dict(rail_min_bar=float(s["min_p_rail_bar"]), rail_median_bar=float(np.median(res.traces["p_rail"])),
+               rail_max_bar=float(s["max_p_rail_bar"]), mdv_trip_s=trip_s)
     if trip_s is not None:
         rec["status"] = (f"invalid: the MDV tripped by t = {trip_s:.2f} s, so the run is the MDV's limp-home "
                          "regulation, not the drive cycle")
     return rec
 
 
-def _drive_cycle_serial(ctx) -> dict:
+def _drive_cycle_serial(ctx, rec: dict) -> dict:
+    """The physical-leakage drive cycle in the one-thread pool; ``rec``: the :func:`_rail_record`
+    of the same case from this process (same set, options and inputs: the pool changes the speed,
+    not the run)."""
     import json
     import subprocess
     import sys
@@ -201,7 +203,6 @@ def _drive_cycle_serial(ctx) -> dict:
                            "(one usable core, or not Linux)")
     m = {"first_s": d["first_s"], "wall_s": d["wall_s"], "times_s": d["times_s"], "repeats": len(d["times_s"]),
          "compile_s": max(d["first_s"] - d["wall_s"], 0.0)}
-    rec = _rail_record([d["rail_min_bar"], d["rail_median_bar"], d["rail_max_bar"]], d["mdv_trip_s"])
     return _mv_row("mv_drive_cycle_serial", label, m, d["sim_s"], d["accepted"], d["rejected"], points=1,
                    leakage="physical", params=name, xla_pool="one thread", **rec)
 
@@ -220,7 +221,7 @@ def case_drive_cycle(ctx) -> list[dict]:
     from cyclerail import meanvalue as mv
     from cyclerail.inputs import DRIVE_CYCLE_20MIN
 
-    out = []
+    out, recs = [], {}
     for leak, cid in (("physical", "mv_drive_cycle"), ("linear", "mv_drive_cycle_linear")):
         name = DRIVE_CYCLE_PARAMS[leak]
         label = (f"mean-value model, 20-minute drive cycle (cyclerail/data/drive_cycle_20min.csv), free rail, "
@@ -237,9 +238,7 @@ def case_drive_cycle(ctx) -> list[dict]:
         block(res.means)
         acc, rej = _steps(res.stats)
         sim_s = float(res.time_s[-1] - res.time_s[0])
-        chk = mv.simulate_mean_value(ps, DRIVE_CYCLE_20MIN, save_dt_s=1.0, options=opts)  # (untimed: the rail range)
-        trip = np.asarray(chk.traces["mdv_latch"]) > 0.5
-        rec = _rail_record(chk.traces["p_rail"], float(chk.time_s[np.argmax(trip)]) if trip.any() else None)
+        rec = recs[leak] = _rail_record(mv.simulate_mean_value(ps, DRIVE_CYCLE_20MIN, save_dt_s=1.0, options=opts))
         out.append(_mv_row(cid, label, m, sim_s, acc, rej, points=1, leakage=leak, params=name, **rec))
-    out.append(_drive_cycle_serial(ctx))
+    out.append(_drive_cycle_serial(ctx, recs.get("physical", {})))
     return out

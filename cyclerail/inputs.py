@@ -157,16 +157,21 @@ _CHANNELS = ("speed", "imv_current", "imv_area_fraction", "injection_time", "fue
              "hpv_voltage")
 
 
+def _host_or_traced(tree, dtype=None):
+    """``(tree, np)`` with numpy leaves when every leaf is concrete (a driver's call: built on the
+    host, no JAX dispatch per leaf), else ``(tree, jnp)`` with JAX arrays (traced under jit/grad)."""
+    try:
+        return jax.tree.map(lambda a: np.asarray(a, dtype=dtype), tree), np
+    except jax.errors.TracerArrayConversionError:
+        return jax.tree.map(lambda a: jnp.asarray(a, dtype=dtype), tree), jnp
+
+
 def constant_schedule(op: OperatingPoint, duration_s, t0: float = 0.0) -> InputSchedule:
     """A two-row schedule holding ``op`` constant over ``[t0, t0 + duration_s]`` (batched ``op`` →
     batched schedule). Concrete inputs give numpy leaves (built on the host: no JAX dispatch per
     channel, ~2 ms of a 0.5-s mean-value call before), traced ones JAX arrays."""
-    try:  # on the host when the inputs are concrete (a driver's call: no JAX dispatch per channel)
-        op, dur, xp = jax.tree.map(np.asarray, op), np.asarray(duration_s, dtype=np.float64), np
-        t0 = np.asarray(t0, dtype=np.float64)
-    except jax.errors.TracerArrayConversionError:  # traced (under jit/grad)
-        op, dur, xp = jax.tree.map(jnp.asarray, op), jnp.asarray(duration_s, dtype=jnp.float64), jnp
-        t0 = jnp.asarray(t0, dtype=jnp.float64)
+    (op, dur, t0), xp = _host_or_traced((op, duration_s, t0))
+    dur, t0 = xp.asarray(dur, dtype=np.float64), xp.asarray(t0, dtype=np.float64)
     bshape = np.shape(op.speed)
     dur = xp.broadcast_to(dur, bshape)
     two = lambda v: xp.stack([v, v], axis=-1)  # noqa: E731

@@ -94,7 +94,7 @@ import numpy as np
 from cyclerail import cycle
 from cyclerail.cycle import BAR, GRAM, MM
 from cyclerail.inputs import _CHANNELS as _SCHEDULE_CHANNELS
-from cyclerail.inputs import InputSchedule, constant_schedule, read_inputs_csv
+from cyclerail.inputs import InputSchedule, _host_or_traced, constant_schedule, read_inputs_csv
 from cyclerail.kernels import contact, hpv, icv, imv, injector, leakage, mdv, ocv, orifice, smooth
 from cyclerail.operating import OperatingPoint
 from cyclerail.simulation import _as_params, write_columns_csv
@@ -1053,11 +1053,8 @@ def _pad(sched: InputSchedule, n_rows: int) -> InputSchedule:
     k = n_rows - sched.n_rows
     if k <= 0:
         return sched
-    try:  # on the host when the schedule is concrete (a driver's call: no dispatch per channel)
-        rows = {f: np.asarray(getattr(sched, f), dtype=np.float64) for f in ("time",) + _SCHEDULE_CHANNELS}
-        xp = np
-    except jax.errors.TracerArrayConversionError:  # traced (``solve`` under jit/grad)
-        rows, xp = {f: getattr(sched, f) for f in ("time",) + _SCHEDULE_CHANNELS}, jnp
+    # (on the host when the schedule is concrete, a driver's call; traced under ``solve``'s jit/grad)
+    rows, xp = _host_or_traced({f: getattr(sched, f) for f in ("time",) + _SCHEDULE_CHANNELS}, np.float64)
     last = rows["time"][..., -1:]
     extra = last + xp.arange(1, k + 1, dtype=np.float64)
     rep = lambda v: xp.concatenate([v, xp.repeat(v[..., -1:], k, axis=-1)], axis=-1)  # noqa: E731

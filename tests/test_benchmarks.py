@@ -17,6 +17,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -154,10 +155,18 @@ def test_drive_cycle_rows_record_the_rail_range_and_reject_a_limp_home_run():
     assert set(mvs.DRIVE_CYCLE_PARAMS) == {"physical", "linear"}
     for leak, name in mvs.DRIVE_CYCLE_PARAMS.items():  # each set calibrated with the law of its row
         assert mv.preferred_leakage(cr.load_params(name)) == leak, name
-    ok = mvs._rail_record([1200.0, 1500.0, 1400.0], None)
+    from types import SimpleNamespace
+
+    def result(p_rail_bar, trip_s):  # the fields of a MeanValueResult that _rail_record reads
+        p = np.asarray(p_rail_bar)
+        return SimpleNamespace(traces={"p_rail": p}, summary={
+            "min_p_rail_bar": p.min(), "max_p_rail_bar": p.max(), "mdv_tripped": float(trip_s is not None),
+            "mdv_trip_time_s": float("nan") if trip_s is None else trip_s})
+
+    ok = mvs._rail_record(result([1200.0, 1500.0, 1400.0], None))
     assert (ok["rail_min_bar"], ok["rail_median_bar"], ok["rail_max_bar"]) == (1200.0, 1400.0, 1500.0)
     assert "status" not in ok
-    bad = mvs._rail_record([1000.0, 3100.0], 0.19)
+    bad = mvs._rail_record(result([1000.0, 3100.0], 0.19))
     assert bad["status"].startswith("invalid: the MDV tripped by t = 0.19 s")
     row = mvs._mv_row("mv_drive_cycle_serial", "x", {"wall_s": 0.6}, 1200.0, 10, 1, **bad)
     g = {x["goal"]: x for x in suite.goals([row])}
