@@ -58,7 +58,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 import cyclerail as cr
 from cyclerail.simulate_cli import cacheable_checks
-ps = cr.load_params()
+ps = cr.load_params("xpi_default")
 op = cr.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
 kw = dict(revolutions=2, warmup_revolutions=0, fixed_rail=True, save_step_deg=1.0)
 with cacheable_checks():  # as `cyclerail simulate` runs

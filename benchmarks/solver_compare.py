@@ -99,7 +99,7 @@ from cyclerail.solver import FastTsit5, Ros34PW2
 
 
 def build(revolutions: int):
-    P = parameters.load().params
+    P = parameters.load("xpi_default").params
     op = operating.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
     y0_tree = cycle.initial_state(P, op, True)
     y0, unravel = jax.flatten_util.ravel_pytree(y0_tree)
@@ -215,7 +215,7 @@ def driver(revolutions: int, repeats: int):
     """The production driver (``simulation._compiled``, what ``cr.simulate`` calls) per solver setting."""
     from cyclerail import simulation as sim
 
-    P = parameters.load().params
+    P = parameters.load("xpi_default").params
     op = operating.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
     n_save = revolutions * 720 + 1
     t1 = revolutions * 2 * np.pi / float(op.speed)

@@ -92,7 +92,7 @@ def main(argv=None):
     f_rpm, f_imv, f_et, f_bar = a.point.split(",")
     rpm = float(f_rpm)
     imv = dict(imv_area_percent=float(f_imv[:-1])) if f_imv.endswith("%") else dict(imv_current_A=float(f_imv))
-    params = cr.load_params().params
+    params = cr.load_params("xpi_default").params
     op = cr.operating_point(speed_rpm=rpm, injection_time_ms=float(f_et), rail_pressure_bar=float(f_bar), **imv)
     opts = sim.SolverOptions()
     ts, ys, code, y0t, args = trajectory(params, op, a.revolutions, opts)

@@ -25,11 +25,11 @@ jax.config.update("jax_enable_x64", True)
 __version__ = "0.1.0"
 
 from cyclerail.operating import OperatingPoint, operating_point, read_points_csv, stack  # noqa: E402
-from cyclerail.parameters import ParameterError, ParameterSet, load as load_params  # noqa: E402
+from cyclerail.parameters import ParameterError, ParameterSet, default_params, load as load_params  # noqa: E402
 from cyclerail.simulation import CycleResult, SimulationError, SolverOptions, simulate, simulate_batch  # noqa: E402
 from cyclerail import runtime  # noqa: E402
 
 __all__ = [
     "OperatingPoint", "operating_point", "read_points_csv", "stack", "ParameterError", "ParameterSet",
-    "load_params", "CycleResult", "SimulationError", "SolverOptions", "simulate", "simulate_batch", "runtime",
+    "load_params", "default_params", "CycleResult", "SimulationError", "SolverOptions", "simulate", "simulate_batch", "runtime",
 ]

@@ -90,7 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("params", help="show or check parameter sets")
     psub = p.add_subparsers(dest="params_command", metavar="ACTION")
     ps = psub.add_parser("show", help="print a parameter set with units and provenance")
-    ps.add_argument("name", nargs="?", default="xpi_default", help="built-in set name or TOML file")
+    ps.add_argument("name", nargs="?", default=None,
+                    help="built-in set name or TOML file (default: the shipped default, xpi_calibrated_cycle; "
+                         "xpi_default is the uncalibrated reference set)")
     ps.add_argument("--set", action="append", metavar="KEY=VALUE", help="override, e.g. rail.volume_cm3=40")
     ps.set_defaults(func=cmd_params_show)
     pc = psub.add_parser("check", help="validate a parameter file")

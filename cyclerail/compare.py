@@ -157,7 +157,10 @@ def write_comparison(rows: list[dict], out_dir, plots: bool = True) -> list[Path
 def add_compare_parser(sub) -> None:
     c = sub.add_parser("compare", help="cycle vs mean-value model at the thesis App. D points (Figs 3.1, 3.6)")
     c.add_argument("--points", default=None, help=f"points CSV (default {DEFAULT_POINTS})")
-    c.add_argument("--params", default="xpi_default", help="parameter set name or TOML file")
+    c.add_argument("--params", default="xpi_default",
+                   help="parameter set name or TOML file (default: the uncalibrated reference set xpi_default, "
+                        "the thesis's values: App. D compares the two models on one set, and the shipped "
+                        "calibrations differ per model)")
     c.add_argument("--set", action="append", metavar="KEY=VALUE", help="parameter override")
     c.add_argument("--revolutions", type=int, default=6)
     c.add_argument("--warmup-revolutions", type=int, default=2)

@@ -24,7 +24,10 @@ __all__ = ["add_linearize_parser", "add_closed_loop_parser", "cmd_linearize", "c
 
 
 def _common(p) -> None:
-    p.add_argument("--params", default="xpi_default", help="parameter set name or TOML file")
+    p.add_argument("--params", default="xpi_default",
+                   help="parameter set name or TOML file (default: the uncalibrated reference set xpi_default, "
+                        "the paper's system; the default point has no stationary point below the MDV trigger "
+                        "with the calibrated xpi_calibrated, whose IMV is more open at 1 A)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="parameter override, e.g. structure.hpv_enabled=true")
     p.add_argument("--speed-rpm", type=float, default=800.0)
     p.add_argument("--imv-current-A", type=float, default=1.0, help="IMV current at the point (feedforward command)")

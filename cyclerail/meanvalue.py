@@ -1595,7 +1595,8 @@ def _print(res: MeanValueResult) -> None:
               f"structure/mdv trigger pressure): the rail is in limp-home mode from then on. In open "
               f"loop the pump delivered more than the rail lost at these inputs; inputs given as IMV "
               f"currents need a set whose IMV curve is calibrated (the shipped drive cycle holds "
-              f"~1400 bar with --params xpi_calibrated, not with the uncalibrated xpi_default)")
+              f"~1400 bar with the shipped calibrations, e.g. --params xpi_calibrated, not with the "
+              f"uncalibrated reference set xpi_default)")
 
 
 def write_summary_json(res: MeanValueResult, path: Path, extra: dict | None = None) -> Path:

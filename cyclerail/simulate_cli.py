@@ -22,12 +22,17 @@ def add_simulate_parser(sub) -> None:
         help="crank-angle simulation of the cycle model (one point or --points FILE.csv)",
         description=(
             "Simulate the cycle model. Without arguments: 1500 rpm, 50 % IMV area, rail fixed at "
-            "1500 bar (the conditions of thesis Figs 2.5 and 3.2-3.5) on the built-in parameter set."
+            "1500 bar (the conditions of thesis Figs 2.5 and 3.2-3.5) on the shipped calibrated parameter "
+            "set of the model."
         ),
     )
     s.add_argument("--model", choices=("cycle", "mean-value"), default="cycle",
                    help="cycle model (crank-angle resolved, default) or mean-value model")
-    s.add_argument("--params", default="xpi_default", help="parameter set name or TOML file")
+    s.add_argument("--params", default=None,
+                   help="parameter set name or TOML file (default: the model's shipped calibration, "
+                        "cyclerail.parameters.DEFAULT_SETS: xpi_calibrated_cycle for the cycle model, "
+                        "xpi_calibrated_linear for the mean-value model; xpi_default is the uncalibrated "
+                        "reference set)")
     s.add_argument("--set", action="append", metavar="KEY=VALUE", help="parameter override, e.g. rail.volume_cm3=40")
     s.add_argument("--speed-rpm", type=float)
     g = s.add_mutually_exclusive_group()
@@ -139,7 +144,7 @@ def _simulate(a) -> int:
     # one sequential mean-value run: XLA's CPU client with a one-thread pool, before the first
     # computation (cyclerail.runtime: ~1.4x faster long runs; batches keep the default)
     serial = a.model == "mean-value" and not a.points and runtime.serial_cpu_runtime()
-    ps = parameters.load(a.params, overrides=_parse_sets(a.set) or None)
+    ps = parameters.load(a.params or parameters.default_set_name(a.model), overrides=_parse_sets(a.set) or None)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     opts = SolverOptions() if a.rtol is None else SolverOptions(rtol=a.rtol, atol=a.rtol)

@@ -1,7 +1,7 @@
 """Run the cycle model: diffrax integration, crank-angle traces, cycle means, error checking.
 
 >>> import cyclerail as cr
->>> ps = cr.load_params()                                   # built-in default set
+>>> ps = cr.load_params()                                   # shipped default: xpi_calibrated_cycle
 >>> op = cr.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
 >>> res = cr.simulate(ps, op, revolutions=6, fixed_rail=True)
 >>> res.means["hpp_inlet"], res.summary["peak_chamber_pressure_bar"]

@@ -21,12 +21,15 @@ import sys
 import time
 from pathlib import Path
 
-# shipped calibrated parameter set per model (README: one set per model where the calibrations differ).
-# The mean-value set was calibrated with the thesis' linear HPP leakage (2.42), whose coefficients
-# live in the sidecar NAME.leakage.json next to the TOML; the cycle model has the physical leakage
-# only, and uses its own calibration (fitting/cycle_calibration.py: space mapping, started from the
-# mean-value model's physical-leakage set xpi_calibrated).
-DEFAULT_PARAMS = {"mean-value": "xpi_calibrated_linear", "cycle": "xpi_calibrated_cycle"}
+from cyclerail.parameters import DEFAULT_SETS
+
+# shipped calibrated parameter set per model (README: one set per model where the calibrations differ),
+# the same for every command: cyclerail.parameters.DEFAULT_SETS. The mean-value set was calibrated with
+# the thesis' linear HPP leakage (2.42), whose coefficients live in the sidecar NAME.leakage.json next to
+# the TOML; the cycle model has the physical leakage only, and uses its own calibration
+# (fitting/cycle_calibration.py: space mapping, started from the mean-value model's physical-leakage
+# set xpi_calibrated).
+DEFAULT_PARAMS = DEFAULT_SETS
 
 OUT_COLUMNS = ("predicted_rail_pressure_bar", "predicted_total_injected_flow_g_s", "predicted_pilot_leakage_flow_g_s",
                "predicted_total_return_flow_g_s", "predicted_total_flow_g_s", "status")

@@ -30,7 +30,7 @@ phases:
    LP2 and line only): the rail's net inflow ``r`` (g/s) is turned into the pressure error it
    implies to first order, ``δp = p·r/(½(ṁ_inj + ṁ_pilot) + ṁ_static + ṁ_leak)`` (the injector
    flows grow with √p, the leakages with p) — well defined for any parameters, so it brings a
-   far-off start (the default set puts most points above 5000 bar) into range;
+   far-off start (the reference set xpi_default puts most points above 5000 bar) into range;
 2. *output error*: the free-rail stationary solve (``cyclerail.stationary``), the predicted rail
    pressure against the measured one — what the goals are stated in. Gradients by implicit
    differentiation of the root (optimistix).

@@ -19,7 +19,7 @@ def rows():
     sub = cr.stack([cr.operating_point(speed_rpm=float(all_rows[i]["engine_speed_rpm"]),
                                        imv_area_percent=float(all_rows[i]["imv_area_percent"]),
                                        rail_pressure_bar=float(all_rows[i]["rail_pressure_bar"])) for i in idx])
-    return compare_models(cr.load_params(), (sub, [all_rows[i] for i in idx]), revolutions=4,
+    return compare_models(cr.load_params("xpi_default"), (sub, [all_rows[i] for i in idx]), revolutions=4,
                           warmup_revolutions=2, save_step_deg=5.0)
 
 

@@ -30,7 +30,7 @@ PAD_ROWS = 1024  # ... with every scenario padded to the same number of rows
 
 @pytest.fixture(scope="module")
 def ps():
-    return cr.load_params().replace({"structure.hpv_enabled": True})
+    return cr.load_params("xpi_default").replace({"structure.hpv_enabled": True})
 
 
 def _op(i, et, v):
@@ -247,7 +247,7 @@ def test_scenario_spec_and_validation(tmp_path):
 
 
 def test_hpv_mode_needs_the_hpv():
-    ps0 = cr.load_params()
+    ps0 = cr.load_params("xpi_default")
     op = _op(1.55, 3.0, 0.0)
     with pytest.raises(ParameterError, match="structure.hpv_enabled"):
         L.linearize(ps0.params, op, inputs=("hpv",), stationary=object())
@@ -283,7 +283,7 @@ def test_paper_bulk_modulus_kernel_and_fit():
     assert float(g) == pytest.approx(3e8 / 2e6 + 10.0)
     from cyclerail.fluid import PaperBulkFluid, fit_paper_bulk_modulus, with_paper_bulk_modulus
 
-    P = cr.load_params().params
+    P = cr.load_params("xpi_default").params
     fl, info = fit_paper_bulk_modulus(P.fluid)
     assert info["converged"] and info["max_rel_error"] < 0.03
     assert fl.coefficients()["k1"] == pytest.approx(10.5, abs=1.5)  # dK/dp of a diesel-like fluid, 10-11

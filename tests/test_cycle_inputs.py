@@ -12,7 +12,7 @@ from cyclerail import cycle
 from cyclerail.cycle_inputs import crank_angle, simulate_cycle_inputs
 from cyclerail.inputs import DRIVE_CYCLE_20MIN, constant_schedule, read_inputs_csv, schedule_from_points
 
-PS = cr.load_params()
+PS = cr.load_params("xpi_default")
 RPM = 2 * math.pi / 60
 
 

@@ -11,7 +11,7 @@ from hypothesis import given, settings, strategies as st
 import cyclerail as cr
 from cyclerail.kernels import cam, chamber
 
-FLUID = cr.load_params().params.fluid
+FLUID = cr.load_params("xpi_default").params.fluid
 T0 = 313.15
 PV = float(FLUID.vapor_pressure(T0))
 RHO_V = float(FLUID.compressed_density(PV, T0))

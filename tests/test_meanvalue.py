@@ -36,7 +36,7 @@ def _const(op):
 
 def _tv_schedule():
     """Ramps and a step: speed 1200 -> 1800 rpm, IMV 1.30 A stepped to 1.10 A at 0.5 s, ET 4 -> 5 ms
-    (with the default parameters the rail moves between ~1460 and ~2340 bar: no MDV trip)."""
+    (with xpi_default the rail moves between ~1460 and ~2340 bar: no MDV trip)."""
     t = [0.0, 0.2, 0.5, 0.55, 0.8, 1.0]
     rpm = [1200, 1200, 1500, 1500, 1800, 1800]
     cur = [1.30, 1.30, 1.30, 1.10, 1.10, 1.10]

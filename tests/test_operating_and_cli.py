@@ -127,6 +127,7 @@ def test_console_script_runs_simulate(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["summary"]["mean_hpp_delivered_g_s"] > 10
     assert summary["run"]["versions"]["jax"]
+    assert summary["run"]["parameters"] == "xpi_calibrated_cycle"  # the shipped default of the cycle model
     r = subprocess.run([sys.executable, "-m", "cyclerail", "simulate", "--speed-rpm", "99999", "--out", str(out)],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "speed_rpm" in r.stderr

@@ -31,6 +31,31 @@ def test_builtin_sets_load_and_are_si(ps):
     assert six.values["rail.volume_cm3"] == ps.values["rail.volume_cm3"]  # inherited from base
 
 
+def test_the_shipped_defaults_are_the_calibrations_of_each_model(ps):
+    """Issue 5: the default set is the calibration's result, one per model (they differ), each
+    fitted value with its provenance; ``xpi_default`` stays the uncalibrated reference set."""
+    import cyclerail as cr
+    from cyclerail.meanvalue import preferred_leakage
+
+    cyc, mvs = P.load(), cr.default_params("mean-value")
+    assert cyc.name == P.default_set_name("cycle") == "xpi_calibrated_cycle" == cr.default_params().name
+    assert mvs.name == "xpi_calibrated_linear" and preferred_leakage(mvs) == "linear"
+    assert preferred_leakage(cyc) == "physical" and P.REFERENCE_SET == ps.name == "xpi_default"
+    for cal in (cyc, mvs):
+        fitted = [k for k in cal.values if cal.values[k] != ps.values[k]]
+        assert "imv.table_effective_area_mm2" in fitted and "injector.nozzle_effective_area_mm2" in fitted
+        assert all("calibrat" in cal.sources[k] for k in fitted), [(k, cal.sources[k]) for k in fitted]
+        # the rest is the reference set's, source and all (or fitted to where it was: xpi_calibrated_linear's
+        # clearance, unused by its linear leakage law, stayed at 2 um)
+        assert all(cal.sources[k] == ps.sources[k] or "calibrat" in cal.sources[k]
+                   for k in cal.values if "table_current" not in k)
+    from cyclerail.stationary_cli import DEFAULT_PARAMS
+
+    assert DEFAULT_PARAMS is P.DEFAULT_SETS  # one table for every command
+    with pytest.raises(P.ParameterError, match="model must be one of cycle, mean-value"):
+        P.default_params("cycel")
+
+
 def test_every_default_value_records_its_source(ps):
     for sec, fields in SCHEMA.items():
         for f in fields:

@@ -75,6 +75,9 @@ def test_cli_single_mean_value_run_uses_the_serial_runtime(tmp_path):
                         "--imv-area-percent", "50", "--rail-pressure-bar", "1500", "--duration-s", "0.05",
                         "--no-plots", "--out", str(out)], capture_output=True, text=True, timeout=600, env=env)
     assert r.returncode == 0, r.stderr[-2000:]
-    run = json.loads((out / "summary.json").read_text())["run"]
+    js = json.loads((out / "summary.json").read_text())
+    run = js["run"]
+    # without --params: the mean-value model's shipped calibration, with the leakage law it was fitted with
+    assert run["parameters"] == "xpi_calibrated_linear" and js["leakage_model"].startswith("linear")
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
     assert run["xla_cpu_pool"] == ("one thread" if cores > 1 else "default")

@@ -1,6 +1,8 @@
 """Parameter sets: TOML files with units in the key names, loaded once into an SI pytree.
 
->>> ps = load("xpi_default")                 # built-in set (or a path to a .toml file)
+>>> ps = load()                              # the shipped default: the cycle model's calibration
+>>> ps = default_params("mean-value")        # the mean-value model's calibration
+>>> ps = load("xpi_default")                 # built-in set by name (or a path to a .toml file)
 >>> ps.params.rail.volume                    # SI: m^3, a float64 jax array (differentiable leaf)
 >>> ps2 = ps.replace({"rail.volume_cm3": 40})   # new validated set, source recorded as override
 >>> print(ps.show())                          # every value with unit and provenance
@@ -9,6 +11,12 @@ File format: sections as in :data:`cyclerail.parameters.schema.SCHEMA`; each val
 number/list/string or an inline table ``{ value = ..., source = "..." }``. Only ``tomllib`` is used
 (no eval, no pickle). A user file may list only some keys and name a base set with a top-level
 ``base = "xpi_default"``; missing keys then come from the base set.
+
+Built-in sets: ``xpi_default`` is the *reference* set, every value from the thesis, the paper or
+a datasheet, nothing fitted. The shipped *defaults* (:data:`DEFAULT_SETS`) are the calibrations
+of the two models to the training data (issue 5; ``cyclerail calibrate``): they start from
+``xpi_default`` and replace the fitted values, each with its provenance. The two models need
+different sets (README, "Calibrating the cycle model"), so the default depends on the model.
 """
 
 from __future__ import annotations
@@ -30,7 +38,17 @@ import jax.numpy as jnp
 from cyclerail.parameters.schema import SCHEMA, Field, Static, all_keys
 from cyclerail.units import UNITS, to_si
 
-__all__ = ["ParameterError", "ParameterSet", "Params", "load", "builtin_names", "SCHEMA"]
+__all__ = ["ParameterError", "ParameterSet", "Params", "load", "default_params", "default_set_name", "builtin_names",
+           "DEFAULT_SETS", "REFERENCE_SET", "SCHEMA"]
+
+#: The reference set: thesis, paper and datasheet values, uncalibrated (the base of every calibration).
+REFERENCE_SET = "xpi_default"
+#: The shipped default set of each model: its calibration to ``stationary_points_train.csv``.
+#: ``xpi_calibrated_linear`` was fitted with the thesis's linear HPP leakage (2.42) and carries its
+#: coefficients (``xpi_calibrated_linear.leakage.json``); the mean-value commands then use that law
+#: (:func:`cyclerail.meanvalue.preferred_leakage`). ``xpi_calibrated_cycle`` has the physical
+#: leakage (2.33)-(2.41), as every cycle-model run.
+DEFAULT_SETS = {"cycle": "xpi_calibrated_cycle", "mean-value": "xpi_calibrated_linear"}
 
 
 class ParameterError(ValueError):
@@ -349,12 +367,34 @@ def read_linear_leakage(toml_path) -> dict | None:
     return out
 
 
-def load(name_or_path: str | Path = "xpi_default", overrides: dict | None = None) -> ParameterSet:
+def default_set_name(model: str = "cycle") -> str:
+    """Name of the shipped default set of ``model`` (``"cycle"`` or ``"mean-value"``): :data:`DEFAULT_SETS`."""
+    try:
+        return DEFAULT_SETS[model]
+    except KeyError:
+        raise ParameterError(f"model must be one of {', '.join(DEFAULT_SETS)}, got {model!r}") from None
+
+
+def default_params(model: str = "cycle", overrides: dict | None = None) -> ParameterSet:
+    """The shipped default set of ``model``, the one its commands use without ``--params``.
+
+    For the mean-value model it is ``xpi_calibrated_linear``: run it with the leakage law it was
+    fitted with, ``MeanValueOptions(leakage=cyclerail.meanvalue.preferred_leakage(ps))``
+    (``"linear"``), as ``cyclerail simulate --model mean-value`` and ``cyclerail stationary`` do."""
+    return load(default_set_name(model), overrides)
+
+
+def load(name_or_path: str | Path | None = None, overrides: dict | None = None) -> ParameterSet:
     """Load a built-in set by name or a TOML file by path; optional ``{'sec.key': value}`` overrides.
+
+    Without a name: the shipped default of the cycle model (``default_set_name("cycle")``,
+    ``xpi_calibrated_cycle``); ``load("xpi_default")`` is the uncalibrated reference set.
 
     A sidecar ``NAME.leakage.json`` next to the TOML (written by a calibration with the linear
     leakage (2.42)) is attached as :attr:`ParameterSet.linear_leakage`; a set without one inherits
     its ``base`` set's."""
+    if name_or_path is None:
+        name_or_path = default_set_name("cycle")
     p = Path(name_or_path)
     if p.suffix == ".toml" or p.exists():
         if not p.is_file():
