@@ -100,7 +100,7 @@ from cyclerail.operating import OperatingPoint
 from cyclerail.simulation import _as_params, write_columns_csv
 
 __all__ = [
-    "MeanValueOptions", "LinearLeakage", "linear_leakage_of", "preferred_leakage", "MeanValueResult", "simulate_mean_value", "simulate_mean_value_batch", "solve",
+    "MeanValueOptions", "LinearLeakage", "linear_leakage_of", "preferred_leakage", "default_options", "MeanValueResult", "simulate_mean_value", "simulate_mean_value_batch", "solve",
     "Rodas3", "system_flows",
     "hpp_mean_flows", "mean_plunger_leakage", "geometric_flow", "icv_limit_flow", "intake_chamber_pressure", "ocv_opening_pressure",
     "evaluate", "vector_field", "initial_state", "stored_masses", "fit_linear_leakage",
@@ -521,6 +521,14 @@ def preferred_leakage(params) -> str:
     """The leakage model a parameter set was calibrated with: ``"linear"`` (2.42) when it carries
     the coefficients (``xpi_calibrated_linear``), else ``"physical"`` (2.33)-(2.41)."""
     return "linear" if getattr(params, "linear_leakage", None) else "physical"
+
+
+def default_options(params) -> MeanValueOptions:
+    """:class:`MeanValueOptions` of a run given no options: the defaults, with the leakage law
+    ``params`` was calibrated with (:func:`preferred_leakage`), so that the shipped mean-value set
+    ``xpi_calibrated_linear`` runs the law (2.42) it was fitted with and every other set the
+    physical cycle-average (issue 4's default)."""
+    return MeanValueOptions(leakage=preferred_leakage(params))
 
 
 # --------------------------------------------------------------------------------------------
@@ -1271,7 +1279,7 @@ def _n_save(sched, n_save, save_dt_s):
 
 
 def simulate_mean_value(params, inputs, duration_s: float | None = None, *, fixed_rail: bool = False,
-                        options: MeanValueOptions = MeanValueOptions(), linear_leakage: LinearLeakage | None = None,
+                        options: MeanValueOptions | None = None, linear_leakage: LinearLeakage | None = None,
                         rail_pressure_bar: float | None = None, n_save: int | None = None,
                         save_dt_s: float | None = None, averaging_start_s: float | None = None) -> MeanValueResult:
     """Run the mean-value model for one operating point or one time-varying input.
@@ -1282,7 +1290,11 @@ def simulate_mean_value(params, inputs, duration_s: float | None = None, *, fixe
             :class:`~cyclerail.inputs.InputSchedule`, or the path of an inputs CSV.
         duration_s: run length (s) for a constant operating point.
         fixed_rail: rail pressure is the boundary value ``op.rail_pressure`` (as the cycle model).
-        options: :class:`MeanValueOptions` (static); linear_leakage: (2.42) coefficients.
+        options: :class:`MeanValueOptions` (static). Default (None): ``MeanValueOptions()`` with the
+            leakage law the set was calibrated with, :func:`preferred_leakage` (``"linear"`` for
+            ``xpi_calibrated_linear``, the mean-value model's shipped default; ``"physical"``, the
+            cycle-average of (2.33)–(2.41), for every set without (2.42) coefficients).
+        linear_leakage: (2.42) coefficients (default: the set's, else the representative ones).
         rail_pressure_bar: initial line/rail pressure (bar); default the first row's rail pressure.
         n_save / save_dt_s: saved time grid (default ≤ 2001 points over the run).
         averaging_start_s: start of the window of ``means`` (default: the second half of a
@@ -1290,6 +1302,7 @@ def simulate_mean_value(params, inputs, duration_s: float | None = None, *, fixe
     Returns:
         :class:`MeanValueResult`. Raises :class:`SimulationError` if the solve fails.
     """
+    options = default_options(params) if options is None else options
     p, name = _as_params(params)
     sched = _as_schedule(inputs, duration_s)
     if averaging_start_s is None and not isinstance(inputs, OperatingPoint):
@@ -1335,7 +1348,7 @@ def _describe_op(sched, i=None):
 
 
 def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *, fixed_rail=False,
-                              options: MeanValueOptions = MeanValueOptions(),
+                              options: MeanValueOptions | None = None,
                               linear_leakage: LinearLeakage | None = None, rail_pressure_bar=None,
                               n_save: int | None = None, save_dt_s: float | None = None,
                               averaging_start_s: float | None = None, leakage=None,
@@ -1352,8 +1365,9 @@ def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *
     ``rail_pressure_bar``: None, a scalar or one value per point. ``fixed_rail`` (bool) and
     ``leakage`` (None = ``options.leakage``, ``"physical"``/``"linear"``) may also be given per
     point: they are traced switches, one compilation serves every mix. Other arguments as
-    :func:`simulate_mean_value`.
+    :func:`simulate_mean_value` (``options=None``: :func:`default_options`).
     """
+    options = default_options(params) if options is None else options
     p, name = _as_params(params)
     sched = _as_schedule(inputs, duration_s)
     if not sched.batch_shape:

@@ -253,7 +253,7 @@ def add_stationary_parser(sub) -> None:
     p.add_argument("--points", required=True, help="CSV: engine_speed_rpm, imv_current_A (or imv_area_percent), "
                    "injection_time_ms[, fuel_temperature_C, rail_pressure_bar as initial guess]; other columns pass through")
     p.add_argument("--model", choices=("mean-value", "cycle"), default="mean-value")
-    p.add_argument("--params", default=None, help=f"parameter set name or TOML (default per model: {DEFAULT_PARAMS})")
+    p.add_argument("--params", default=None, help=f"parameter set name or TOML (default per model: {dict(DEFAULT_PARAMS)})")
     p.add_argument("--out", required=True, help="output CSV")
     p.add_argument("--revolutions", type=int, default=4,
                    help="--model cycle: revolutions per fixed-rail run (even, >= 4; default 4 = two 720° cycles); "

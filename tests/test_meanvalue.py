@@ -163,6 +163,29 @@ def test_floating_plunger_icv_option_holds_the_gallery_above_the_cambox_pressure
         mv.MeanValueOptions(icv_chamber="tank")
 
 
+def test_a_run_given_no_options_uses_the_leakage_law_its_set_was_fitted_with():
+    """The mean-value model's shipped default ``xpi_calibrated_linear`` was fitted with the linear
+    law (2.42): a run given no options uses that law with the set's own coefficients (by hand from
+    its ``.leakage.json``), ``xpi_default`` (no coefficients) the physical cycle-average, and
+    explicit options win."""
+    import json
+    from pathlib import Path
+
+    op = cr.operating_point(speed_rpm=2000, imv_current_A=1.3, rail_pressure_bar=1500)
+    mps = cr.default_params("mean-value")
+    lin = mv.simulate_mean_value(mps, op, 0.5, fixed_rail=True)
+    phys = mv.simulate_mean_value(mps, op, 0.5, fixed_rail=True, options=mv.MeanValueOptions())
+    ref = mv.simulate_mean_value(PS, op, 0.5, fixed_rail=True)
+    assert lin.meta["leakage_model"].startswith("linear")
+    assert phys.meta["leakage_model"] == ref.meta["leakage_model"] == mv._LEAKAGE_RECORD["physical"]
+    c = json.loads((Path(cr.parameters.__file__).parent / "xpi_calibrated_linear.leakage.json").read_text())
+    p_line = lin.summary["final_p_line_bar"]  # (2.42) takes the line pressure: the rail's + the orifice drop
+    assert 1500 < p_line < 1510
+    hand = c["a1_g_s_per_A"] * 1.3 + c["a2_g_s_per_rpm"] * 2000 + c["a3_g_s_per_bar"] * p_line + c["a4_g_s"]
+    assert lin.final["hpp_leakage"] == pytest.approx(hand, rel=1e-9)
+    assert abs(phys.final["hpp_leakage"] / hand - 1) > 0.05
+
+
 def test_linear_leakage_option_and_record(batch):
     """(2.42) with given coefficients; the physical default; the result records which is used."""
     r, g = _pt(batch, "tv"), _pt(batch, "tvp")

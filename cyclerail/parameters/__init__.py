@@ -27,6 +27,7 @@ import functools
 import json
 import math
 import tomllib
+import types
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -48,7 +49,7 @@ REFERENCE_SET = "xpi_default"
 #: coefficients (``xpi_calibrated_linear.leakage.json``); the mean-value commands then use that law
 #: (:func:`cyclerail.meanvalue.preferred_leakage`). ``xpi_calibrated_cycle`` has the physical
 #: leakage (2.33)-(2.41), as every cycle-model run.
-DEFAULT_SETS = {"cycle": "xpi_calibrated_cycle", "mean-value": "xpi_calibrated_linear"}
+DEFAULT_SETS = types.MappingProxyType({"cycle": "xpi_calibrated_cycle", "mean-value": "xpi_calibrated_linear"})  # read-only
 
 
 class ParameterError(ValueError):
@@ -378,9 +379,11 @@ def default_set_name(model: str = "cycle") -> str:
 def default_params(model: str = "cycle", overrides: dict | None = None) -> ParameterSet:
     """The shipped default set of ``model``, the one its commands use without ``--params``.
 
-    For the mean-value model it is ``xpi_calibrated_linear``: run it with the leakage law it was
-    fitted with, ``MeanValueOptions(leakage=cyclerail.meanvalue.preferred_leakage(ps))``
-    (``"linear"``), as ``cyclerail simulate --model mean-value`` and ``cyclerail stationary`` do."""
+    For the mean-value model it is ``xpi_calibrated_linear``, fitted with the leakage law (2.42):
+    ``simulate_mean_value(_batch)`` given no options run it with that law
+    (:func:`cyclerail.meanvalue.default_options`), as ``cyclerail simulate --model mean-value`` and
+    ``cyclerail stationary`` do; lower-level functions that take ``MeanValueOptions`` need
+    ``leakage=cyclerail.meanvalue.preferred_leakage(ps)``."""
     return load(default_set_name(model), overrides)
 
 
