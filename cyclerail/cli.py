@@ -29,7 +29,9 @@ def _parse_sets(items: list[str] | None) -> dict:
     out = {}
     for item in items or []:
         if "=" not in item:
-            raise SystemExit(f"error: --set expects section.key=value, got '{item}'")
+            from cyclerail.parameters import ParameterError
+
+            raise ParameterError(f"--set expects section.key=value, got '{item}'")
         k, v = item.split("=", 1)
         v = v.strip()
         low = v.lower()
@@ -69,7 +71,17 @@ def cmd_fluid(a) -> int:
     from cyclerail.fluid import load_fluid
     from cyclerail.fluid_report import fluid_report, fluid_table
 
-    fluid, _ = load_fluid(a.fluid)
+    from cyclerail.fluid import DATA_DIR
+    from cyclerail.parameters import ParameterError
+
+    try:
+        fluid, _ = load_fluid(a.fluid)
+    except FileNotFoundError:
+        names = sorted(p.stem.removeprefix("fluid_") for p in DATA_DIR.glob("fluid_*.toml"))
+        raise ParameterError(f"--fluid: no fluid data set {a.fluid!r} (built-in: {', '.join(names)}; "
+                             f"or a path to a .toml file)") from None
+    except ValueError as exc:
+        raise ParameterError(f"--fluid: {exc}") from None
     pressures = [1.0, 250.0, 500.0, 1000.0, 1500.0, 2000.0, 2500.0, 3000.0]
     temps = [20.0, 40.0, 60.0, 80.0, 100.0, 120.0]
     print(fluid_table(fluid, pressures, temps))
@@ -125,11 +137,17 @@ def main(argv: list[str] | None = None) -> int:
             ap.parse_args(["params", "--help"])
         ap.print_help()
         return 2
+    from cyclerail.meanvalue import SimulationError as MeanValueSolveError
+    from cyclerail.simulation import SimulationError
+
     try:
         return int(a.func(a) or 0)
     except ParameterError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except (SimulationError, MeanValueSolveError) as exc:  # a solver failure: the message names the point
+        print(f"error: {exc}", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":  # pragma: no cover

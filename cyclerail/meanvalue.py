@@ -78,7 +78,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -219,6 +218,9 @@ class MeanValueOptions:
             raise ParameterError(f"pump_lag_s: None or in [1e-5, 10] s, got {self.pump_lag_s!r}")
         if self.solver not in _SOLVERS:
             raise ParameterError(f"solver: one of {sorted(_SOLVERS)}, got {self.solver!r}")
+        from cyclerail.simulation import check_tolerances
+
+        check_tolerances(self.rtol, self.atol)
 
     def make_solver(self, dynamic: tuple = (), localize=None):
         if self.solver == "rodas3":
@@ -1211,8 +1213,9 @@ def _check(codes, points, ys):
     bad = []
     for i, c in enumerate(codes):
         if int(c) != 0:
-            bad.append(f"point {i} ({points[i]}): diffrax result {diffrax.RESULTS[int(c)]!s}"
-                       if hasattr(diffrax.RESULTS, "__getitem__") else f"point {i}: diffrax result {int(c)}")
+            from cyclerail.simulation import result_message
+
+            bad.append(f"point {i} ({points[i]}): diffrax result {result_message(c)}")
         elif not np.all(np.isfinite(p[i])):
             bad.append(f"point {i} ({points[i]}): non-finite values in the solution")
     if bad:
@@ -1274,6 +1277,10 @@ def _n_save(sched, n_save, save_dt_s):
     if n_save is not None:
         return int(n_save)
     span = float(np.max(np.asarray(sched.time[..., -1] - sched.time[..., 0])))
+    if save_dt_s is not None and not (math.isfinite(save_dt_s) and 0.0 < save_dt_s <= max(span, 1e-9)):
+        from cyclerail.parameters import ParameterError
+
+        raise ParameterError(f"save_dt_s: in (0, {span:g}] s (the run's span), got {save_dt_s!r}")
     dt = save_dt_s if save_dt_s is not None else max(span / 2000.0, 1e-3)
     return int(min(max(round(span / dt) + 1, 11), 200_001))
 
@@ -1517,7 +1524,7 @@ def plot_mean_value(res: MeanValueResult, out_dir: str | Path) -> list[Path]:
 # --------------------------------------------------------------------------------------------
 def add_mean_value_args(parser) -> None:
     """Add the mean-value options to the ``cyclerail simulate`` parser (``--model`` is the caller's)."""
-    g = parser.add_argument_group("mean-value model (--model mean-value)")
+    g = parser.add_argument_group("time-varying inputs (both models) and mean-value options (--model mean-value)")
     g.add_argument("--inputs", help="CSV of time-varying inputs (time_s, engine_speed_rpm, imv_current_A, "
                    "injection_time_ms[, fuel_temperature_C]); the rail is then free")
     g.add_argument("--duration-s", type=float, default=None,
@@ -1526,7 +1533,8 @@ def add_mean_value_args(parser) -> None:
                    help="HPP leakage: cycle-average of the physical plunger leakage or the linear fit (2.42); "
                         "default: the one the parameter set was calibrated with (linear when it carries "
                         "(2.42) coefficients, NAME.leakage.json), else physical")
-    g.add_argument("--save-dt-s", type=float, default=None, help="spacing of the saved time grid")
+    g.add_argument("--save-dt-s", type=float, default=None,
+                   help="spacing of the saved time grid (mean-value model, and cycle-model --inputs runs)")
     g.add_argument("--pump-lag-ms", type=float, default=None, help="paper (8) first-order pump dynamics, tau in ms")
 
 
@@ -1549,7 +1557,9 @@ def run_mean_value(a, ps, out: Path) -> tuple[MeanValueResult, list[Path], dict]
     paths: list[Path] = []
     t_start = _time.perf_counter()
     if a.inputs:
-        sched = read_inputs_csv(a.inputs, fuel_temperature_C=a.fuel_temperature_C,
+        from cyclerail.simulate_cli import fuel_temperature_default
+
+        sched = read_inputs_csv(a.inputs, fuel_temperature_C=fuel_temperature_default(a),
                                 rail_pressure_bar=None)
         fixed = False
         print(f"mean-value model, {sched.describe()} (free rail) ...", flush=True)
@@ -1601,6 +1611,9 @@ def _print(res: MeanValueResult) -> None:
     for k in ("hpp_inlet", "hpp_delivered", "hpp_leakage", "imv", "air_bleed", "venturi", "injected", "pilot",
               "total_flow", "total_return"):
         print(f"  {k:<16} {m[k]:10.4f}")
+    if res.fixed_rail is True:
+        print(f"  (into the fixed rail: total_flow - total_return - injected) "
+              f"{m['total_flow'] - m['total_return'] - m['injected']:.4f}")
     print(f"  rail pressure mean/min/max {s['mean_p_rail_bar']:.1f}/{s['min_p_rail_bar']:.1f}/{s['max_p_rail_bar']:.1f} bar, "
           f"before/after IMV {s['mean_p_lp1_bar']:.2f}/{s['mean_p_lp2_bar']:.2f} bar, "
           f"geometric limit {100 * s['geometric_limit_share']:.0f} % of the time")
@@ -1614,8 +1627,10 @@ def _print(res: MeanValueResult) -> None:
 
 
 def write_summary_json(res: MeanValueResult, path: Path, extra: dict | None = None) -> Path:
+    from cyclerail.simulation import strict_json
+
     d = res.to_json()
     if extra:
         d.update(extra)
-    path.write_text(json.dumps(d, indent=2, default=float))
+    path.write_text(strict_json(d))
     return path

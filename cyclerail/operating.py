@@ -131,8 +131,14 @@ def unstack(batch: OperatingPoint, i: int) -> OperatingPoint:
     return jax.tree.map(lambda a: a[i], batch)
 
 
-def read_points_csv(path: str | Path, rail_pressure_bar: float | None = None) -> tuple[OperatingPoint, list[dict]]:
-    """Read an operating-point table. Returns the batch and the raw rows (for pass-through)."""
+def read_points_csv(path: str | Path, rail_pressure_bar: float | None = None,
+                    required: tuple[str, ...] = ()) -> tuple[OperatingPoint, list[dict]]:
+    """Read an operating-point table. Returns the batch and the raw rows (for pass-through).
+
+    Columns (:data:`CSV_ALIASES`): a speed and an IMV command are always needed; the others take
+    their defaults where the column is missing or a cell is empty (injection time 0 ms, 40 °C, …),
+    except the columns named in ``required`` (e.g. ``("injection_time_ms",)`` for stationary
+    points, whose rail balance depends on it): those must be present and filled in every row."""
     path = Path(path)
     try:
         with open(path, newline="") as fh:
@@ -146,6 +152,13 @@ def read_points_csv(path: str | Path, rail_pressure_bar: float | None = None) ->
         raise ParameterError(f"{path}: needs a column engine_speed_rpm (or speed_rpm); has {sorted(cols)}")
     if not ({"imv_current_A", "imv_area_percent"} & cols):
         raise ParameterError(f"{path}: needs a column imv_current_A or imv_area_percent")
+    for col in required:
+        if col not in cols:
+            raise ParameterError(f"{path}: needs a column {col}; has {sorted(cols)}")
+    for n, row in enumerate(rows, start=2):
+        for col in required:
+            if row[col] in (None, "") or not row[col].strip():
+                raise ParameterError(f"{path}:{n}: {col} is empty (a number is needed in every row)")
     pts = []
     for n, row in enumerate(rows, start=2):
         kw = {}

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import json
 import os
 import platform
 import sys
@@ -21,7 +20,8 @@ def add_simulate_parser(sub) -> None:
         "simulate",
         help="crank-angle simulation of the cycle model (one point or --points FILE.csv)",
         description=(
-            "Simulate the cycle model. Without arguments: 1500 rpm, 50 % IMV area, rail fixed at "
+            "Simulate the cycle model (or the mean-value model, --model mean-value): one point, a table "
+            "(--points) or time-varying inputs (--inputs). Without arguments: 1500 rpm, 50 % IMV area, rail fixed at "
             "1500 bar (the conditions of thesis Figs 2.5 and 3.2-3.5) on the shipped calibrated parameter "
             "set of the model."
         ),
@@ -38,9 +38,10 @@ def add_simulate_parser(sub) -> None:
     g = s.add_mutually_exclusive_group()
     g.add_argument("--imv-area-percent", type=float, help="IMV effective area in %% of its maximum")
     g.add_argument("--imv-current-A", type=float, help="IMV current (uses the IMV curve)")
-    s.add_argument("--injection-time-ms", type=float, default=0.0)
+    s.add_argument("--injection-time-ms", type=float, default=None, help="energising time (default 0: no injection)")
     s.add_argument("--rail-pressure-bar", type=float, help="fixed rail pressure (or initial, with --free-rail)")
-    s.add_argument("--fuel-temperature-C", type=float, default=40.0)
+    s.add_argument("--fuel-temperature-C", type=float, default=None,
+                   help="fuel temperature (default 40; with --inputs: for a file without that column)")
     s.add_argument("--free-rail", action="store_true", help="rail pressure is a state (default: fixed boundary)")
     s.add_argument("--points", help="CSV table of operating points (shared/data column names)")
     s.add_argument("--revolutions", type=int, default=4)
@@ -69,9 +70,53 @@ def point_from_args(a):
         kw["imv_area_percent"] = a.imv_area_percent
     if a.rail_pressure_bar is not None:
         kw["rail_pressure_bar"] = a.rail_pressure_bar
-    kw["injection_time_ms"] = a.injection_time_ms
-    kw["fuel_temperature_C"] = a.fuel_temperature_C
+    kw["injection_time_ms"] = 0.0 if a.injection_time_ms is None else a.injection_time_ms
+    kw["fuel_temperature_C"] = fuel_temperature_default(a)
     return operating.operating_point(**kw)
+
+
+def fuel_temperature_default(a) -> float:
+    """``--fuel-temperature-C``, else 40 °C (the thesis's reference temperature)."""
+    return 40.0 if a.fuel_temperature_C is None else a.fuel_temperature_C
+
+
+def check_option_combinations(a) -> None:
+    """Reject ``cyclerail simulate`` options that the chosen run would ignore (before any compile):
+    mean-value-only options with the cycle model, per-point options with a table or an inputs
+    file (their columns set them; only ``--rail-pressure-bar`` overrides a table's column, and
+    ``--fuel-temperature-C`` fills in an inputs file without that column)."""
+    from cyclerail.parameters import ParameterError
+
+    given = lambda *names: [n for n in names if getattr(a, n, None) not in (None, False)]  # noqa: E731
+    flag = lambda n: "--" + n.replace("_", "-")  # noqa: E731
+    if a.points and a.inputs:
+        raise ParameterError("--points and --inputs: give one (a table of held points, or one time-varying run)")
+    if a.duration_s is not None and not (1e-3 <= a.duration_s <= 1e5):
+        raise ParameterError(f"--duration-s: in [0.001, 100000] s, got {a.duration_s!r}")
+    if a.save_dt_s is not None and not (a.save_dt_s > 0):
+        raise ParameterError(f"--save-dt-s: a positive spacing in s, got {a.save_dt_s!r}")
+    if a.rtol is not None:
+        from cyclerail.simulation import check_tolerances
+
+        check_tolerances(a.rtol, a.rtol)
+    if a.model == "cycle":
+        bad = given("leakage", "pump_lag_ms", "duration_s")
+        if bad:
+            raise ParameterError(f"{', '.join(map(flag, bad))}: mean-value model only (--model mean-value); the "
+                                 f"cycle model's run length is --revolutions, or the inputs file's time span")
+        if a.save_dt_s is not None and not a.inputs:
+            raise ParameterError("--save-dt-s: the cycle model saves on a crank-angle grid (--save-step-deg); "
+                                 "--save-dt-s applies to --inputs runs and to the mean-value model")
+    if a.points:
+        bad = given("speed_rpm", "imv_current_A", "imv_area_percent", "injection_time_ms", "fuel_temperature_C")
+        if bad:
+            raise ParameterError(f"{', '.join(map(flag, bad))} with --points: the table's columns set each point "
+                                 f"(add a column for a value all rows share); only --rail-pressure-bar overrides "
+                                 f"the table")
+    if a.inputs:
+        bad = given("speed_rpm", "imv_current_A", "imv_area_percent", "injection_time_ms", "duration_s")
+        if bad:
+            raise ParameterError(f"{', '.join(map(flag, bad))} with --inputs: the inputs file sets them over time")
 
 
 def _versions() -> dict:
@@ -143,6 +188,7 @@ def _simulate(a) -> int:
 
     # one sequential mean-value run: XLA's CPU client with a one-thread pool, before the first
     # computation (cyclerail.runtime: ~1.4x faster long runs; batches keep the default)
+    check_option_combinations(a)
     serial = a.model == "mean-value" and not a.points and runtime.serial_cpu_runtime()
     ps = parameters.load(a.params or parameters.default_set_name(a.model), overrides=_parse_sets(a.set) or None)
     out = Path(a.out)
@@ -170,7 +216,7 @@ def _simulate(a) -> int:
         from cyclerail.cycle_inputs import simulate_cycle_inputs
         from cyclerail.inputs import read_inputs_csv
 
-        sched = read_inputs_csv(a.inputs, fuel_temperature_C=a.fuel_temperature_C)
+        sched = read_inputs_csv(a.inputs, fuel_temperature_C=fuel_temperature_default(a))
         print(f"cycle model, {sched.describe()} (free rail) ...", flush=True)
         res = simulate_cycle_inputs(ps, sched, options=opts, save_dt_s=a.save_dt_s or 0.05,
                                     rail_pressure_bar=a.rail_pressure_bar,
@@ -221,7 +267,9 @@ def _simulate(a) -> int:
     js = out / "summary.json"
     d = res.to_json()
     d["run"] = record
-    js.write_text(json.dumps(d, indent=2, default=float))
+    from cyclerail.simulation import strict_json
+
+    js.write_text(strict_json(d))
     paths.append(js)
     for p in paths:
         print(f"wrote {p}")
@@ -235,9 +283,15 @@ def _print_summary(res) -> None:
     for k in ("hpp_inlet", "hpp_delivered", "hpp_leakage", "imv", "air_bleed", "venturi", "injected", "pilot",
               "total_flow", "total_return"):
         print(f"  {k:<16} {m[k]:10.4f}")
+    if res.fixed_rail:
+        print(f"  (into the fixed rail: total_flow - total_return - injected) "
+              f"{m['total_flow'] - m['total_return'] - m['injected']:.4f}")
     print(f"  peak chamber pressure {np.max(s['peak_chamber_pressure_bar']):.1f} bar, "
           f"cavitation share {np.max(s['cavitation_share']):.3f}, "
           f"mean pressure before/after IMV {s['mean_p_lp1_bar']:.2f}/{s['mean_p_lp2_bar']:.2f} bar")
+    if not res.fixed_rail:
+        print(f"  rail pressure mean {s['mean_p_rail_bar']:.1f} bar over those revolutions, final "
+              f"{s['final_p_rail_bar']:.1f} bar")
 
 
 def _write_rows(path: Path, rows: list[dict]) -> None:

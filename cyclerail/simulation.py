@@ -43,6 +43,20 @@ class SimulationError(RuntimeError):
     """The ODE solver failed; the message names the operating point and diffrax's result."""
 
 
+TOLERANCE_RANGE = (1e-13, 0.1)  # rtol and atol (solver units) an adaptive solve is meaningful in
+
+
+def check_tolerances(rtol, atol) -> None:
+    """Raise :class:`~cyclerail.parameters.ParameterError` unless both tolerances lie in
+    :data:`TOLERANCE_RANGE` (before any compile: 0 or 1e-20 would only end in max_steps_reached)."""
+    from cyclerail.parameters import ParameterError
+
+    lo, hi = TOLERANCE_RANGE
+    for name, v in (("rtol", rtol), ("atol", atol)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
+            raise ParameterError(f"{name}: solver tolerance in [{lo:g}, {hi:g}], got {v!r}")
+
+
 @dataclass(frozen=True)
 class SolverOptions:
     """Static solver settings (changing them recompiles).
@@ -70,6 +84,9 @@ class SolverOptions:
     jacobian_every: int = 4  # "ros34pw2" only: re-linearise every this many accepted steps
     unroll_stages: bool = False  # "fast_tsit5"/"fast_dopri5": stages unrolled in Python (longer compile)
     hoist: bool = True  # parameter-only part of the RHS evaluated once per solve (cyclerail.hoist)
+
+    def __post_init__(self):
+        check_tolerances(self.rtol, self.atol)
 
     def make_controller(self, step_ts):
         if self.fixed_step is not None:
@@ -432,7 +449,9 @@ def _validate_run(revolutions, warmup, save_step_deg):
     if not isinstance(revolutions, int) or revolutions < 1 or revolutions > 2000:
         raise ParameterError(f"revolutions: an integer in [1, 2000], got {revolutions!r}")
     if not isinstance(warmup, int) or not 0 <= warmup < revolutions:
-        raise ParameterError(f"warmup_revolutions: an integer in [0, revolutions-1], got {warmup!r}")
+        raise ParameterError(f"warmup_revolutions (CLI --warmup-revolutions, default 2): an integer in "
+                             f"[0, revolutions - 1] = [0, {revolutions - 1}] for revolutions = {revolutions}, "
+                             f"got {warmup!r}")
     if (revolutions - warmup) % 2:
         raise ParameterError("revolutions - warmup_revolutions must be even: cycle means need whole "
                              "720° injection cycles")
@@ -696,9 +715,28 @@ def simulate_batch(params, ops, revolutions: int = 6, warmup_revolutions: int = 
                   fixed_rail, True, points)
 
 
+def strict_json(d) -> str:
+    """``json.dumps`` of a summary as strict JSON: NaN and ±inf (e.g. ``mdv_trip_time_s`` of a run
+    whose MDV did not trip) become ``null``, numpy scalars plain numbers."""
+    def clean(o):
+        if isinstance(o, dict):
+            return {k: clean(v) for k, v in o.items()}
+        if isinstance(o, (list, tuple)):
+            return [clean(v) for v in o]
+        if isinstance(o, np.ndarray):
+            return clean(o.tolist())
+        if isinstance(o, (float, np.floating)):
+            return float(o) if math.isfinite(o) else None
+        if isinstance(o, np.integer):
+            return int(o)
+        return o
+
+    return json.dumps(clean(d), indent=2, default=float, allow_nan=False)
+
+
 def write_summary_json(res: CycleResult, path: Path, extra: dict | None = None) -> Path:
     d = res.to_json()
     if extra:
         d.update(extra)
-    path.write_text(json.dumps(d, indent=2, default=float))
+    path.write_text(strict_json(d))
     return path

@@ -35,8 +35,18 @@ OUT_COLUMNS = ("predicted_rail_pressure_bar", "predicted_total_injected_flow_g_s
                "predicted_total_return_flow_g_s", "predicted_total_flow_g_s", "status")
 
 
+def has_estimate(model: str, status: str) -> bool:
+    """Whether a row's predicted values mean something: not where no root was found ("failed",
+    "no stationary point": the values would be the search bound or a stopped iterate, e.g. 5000
+    bar) nor where the mean-value Newton solve stopped short; a cycle-model "not converged" row has
+    its estimate and standard error, an "mdv tripped" row its stationary point above the trigger."""
+    if status.startswith(("failed", "no stationary point")):
+        return False
+    return not (model == "mean-value" and status.startswith("not converged"))
+
+
 def _progress_line(done, total, t0, what="points"):
-    sys.stdout.write(f"\r  {done}/{total} {what} solved  ({time.perf_counter() - t0:.1f} s)")
+    sys.stdout.write(f"\r  {done}/{total} {what} done  ({time.perf_counter() - t0:.1f} s)")
     sys.stdout.flush()
     if done >= total:
         sys.stdout.write("\n")
@@ -62,7 +72,7 @@ def cmd_stationary(a) -> int:
         print(f"error: --precision-percent: in [0.01, 50], got {a.precision_percent}", file=sys.stderr)
         return 2
     ps = _load_params(a.params or DEFAULT_PARAMS[a.model])
-    ops, rows = read_points_csv(a.points)
+    ops, rows = read_points_csv(a.points, required=("injection_time_ms",))
     n = len(rows)
     print(f"{a.model} stationary points: {n} rows from {a.points}, parameters {ps.name}", flush=True)
     t0 = time.perf_counter()
@@ -90,9 +100,10 @@ def cmd_stationary(a) -> int:
     for i, row in enumerate(rows):
         r = dict(row)
         vals = res.row(i)
+        keep = has_estimate(a.model, res.status[i])
         for k in out_cols:
             v = vals[k]
-            r[k] = v if isinstance(v, str) else f"{v:.6g}"
+            r[k] = v if isinstance(v, str) else (f"{v:.6g}" if keep else "")
         out_rows.append(r)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)

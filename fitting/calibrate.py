@@ -221,7 +221,7 @@ class CalibrationData:
 
 def load_data(path) -> CalibrationData:
     """Read a measured table (columns of ``stationary_points_train.csv``)."""
-    ops, rows = read_points_csv(path)
+    ops, rows = read_points_csv(path, required=("injection_time_ms",))
     missing = [k for k in TARGETS if k not in rows[0]]
     if missing:
         from cyclerail.parameters import ParameterError

@@ -150,3 +150,80 @@ def test_cli_simulate_points_table(tmp_path, capsys):
     assert len(summary["summary"]) == 2
     header = (out / "traces.csv").open().readline()
     assert header.startswith("point,crank_angle_deg")
+
+
+@pytest.mark.parametrize("argv,pattern", [
+    (["--duration-s", "5"], r"--duration-s: mean-value model only"),
+    (["--leakage", "linear"], r"--leakage: mean-value model only"),
+    (["--pump-lag-ms", "5"], r"--pump-lag-ms: mean-value model only"),
+    (["--save-dt-s", "0.1"], r"--save-dt-s: the cycle model saves on a crank-angle grid"),
+    (["--points", "PTS", "--injection-time-ms", "2"], r"--injection-time-ms with --points: the table's columns"),
+    (["--model", "mean-value", "--points", "PTS", "--speed-rpm", "900", "--fuel-temperature-C", "80"],
+     r"--speed-rpm, --fuel-temperature-C with --points"),
+    (["--model", "mean-value", "--points", "PTS", "--inputs", "PTS"], r"--points and --inputs: give one"),
+    (["--model", "mean-value", "--inputs", "PTS", "--speed-rpm", "900"], r"--speed-rpm with --inputs"),
+    (["--model", "mean-value", "--rtol", "0"], r"rtol: solver tolerance in \[1e-13, 0.1\], got 0.0"),
+    (["--rtol", "2"], r"rtol: solver tolerance in \[1e-13, 0.1\], got 2.0"),
+    (["--model", "mean-value", "--save-dt-s", "0"], r"--save-dt-s: a positive spacing"),
+    (["--model", "mean-value", "--duration-s", "-1"], r"--duration-s: in \[0.001, 100000\] s"),
+])
+def test_cli_simulate_rejects_options_the_run_would_ignore_or_cannot_use(argv, pattern, tmp_path, capsys):
+    """Options that the chosen run would silently ignore, or cannot run with, are errors (exit 2)
+    that name the option, before anything compiles."""
+    import re
+
+    pts = tmp_path / "pts.csv"
+    pts.write_text("engine_speed_rpm,imv_current_A,injection_time_ms\n1000,1.3,2\n")
+    argv = [str(pts) if v == "PTS" else v for v in argv]
+    assert cli.main(["simulate", *argv, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert re.search(pattern, err), err
+    assert not (tmp_path / "o").exists()  # nothing ran
+
+
+def test_stationary_table_needs_the_injection_time_of_every_row(tmp_path, capsys):
+    """The rail balance depends on the injection time: a stationary table without the column, with a
+    misspelt one or with an empty cell is an error naming it, not a run at 0 ms."""
+    head = "engine_speed_rpm,imv_current_A,{col},fuel_temperature_C\n"
+    for col, rows, pattern in (("injection_time_s", "1000,1.3,2,40\n", "needs a column injection_time_ms"),
+                               ("injection_time_ms", "1000,1.3,2,40\n1200,1.3,,40\n",
+                                r"pts.csv:3: injection_time_ms is empty")):
+        pts = tmp_path / "pts.csv"
+        pts.write_text(head.format(col=col) + rows)
+        assert cli.main(["stationary", "--points", str(pts), "--out", str(tmp_path / "o.csv")]) == 2
+        assert pattern in capsys.readouterr().err.replace(str(tmp_path) + os.sep, "")
+    with pytest.raises(cr.ParameterError, match="needs a column injection_time_ms"):
+        operating.read_points_csv(_write(tmp_path / "y.csv", head.format(col="other") + "1000,1.3,2,40\n"),
+                                  required=("injection_time_ms",))
+    # a simulate table (pump-only points, thesis App. D) may leave it out: 0 ms
+    ops, _ = operating.read_points_csv(tmp_path / "y.csv")
+    assert float(ops.injection_time[0]) == 0.0
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path
+
+
+def test_fluid_cli_names_an_unknown_data_set(capsys):
+    assert cli.main(["fluid", "--fluid", "nosuch"]) == 2
+    assert "no fluid data set 'nosuch' (built-in: iso4113" in capsys.readouterr().err
+
+
+def test_summary_json_is_strict_json():
+    """A run whose MDV did not trip has mdv_trip_time_s = NaN: written as null, not as bare NaN."""
+    from cyclerail.simulation import strict_json
+
+    s = strict_json({"a": float("nan"), "b": [np.float64(1.5), np.inf], "c": np.int64(3), "d": np.array([1.0, np.nan])})
+    assert json.loads(s) == {"a": None, "b": [1.5, None], "c": 3, "d": [1.0, None]}
+
+
+def test_a_failed_mean_value_solve_names_the_point_and_the_result():
+    """The error of a failed solve (here a stand-in result code) carries the point and diffrax's result."""
+    import diffrax
+
+    from cyclerail import meanvalue as mv
+
+    code = int(diffrax.RESULTS.max_steps_reached._value)
+    with pytest.raises(mv.SimulationError, match=r"point 0 \(1000 rpm.*\): diffrax result max_steps_reached"):
+        mv._check(np.array([code]), ["1000 rpm, 1.3 A"], {"p_rail": np.zeros((1, 3))})

@@ -424,6 +424,9 @@ def load(name_or_path: str | Path | None = None, overrides: dict | None = None) 
         inherited_leakage = None
         sources = {k: (s or f"{name}") for k, s in sources.items()}
     own = read_linear_leakage(path)
-    ps = dataclasses.replace(ParameterSet.from_values(name, values, sources),
-                             linear_leakage=own if own is not None else inherited_leakage)
+    try:
+        ps = ParameterSet.from_values(name, values, sources)
+    except ParameterError as exc:  # a range or relation error: say which file it came from
+        raise ParameterError(str(exc) if str(exc).startswith(name) else f"{name}: {exc}") from None
+    ps = dataclasses.replace(ps, linear_leakage=own if own is not None else inherited_leakage)
     return ps.replace(overrides) if overrides else ps
