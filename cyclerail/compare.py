@@ -18,7 +18,6 @@ JSON, markdown) and a bar plot per quantity. CLI: ``cyclerail compare --out DIR`
 from __future__ import annotations
 
 import csv
-import json
 import math
 from pathlib import Path
 
@@ -121,7 +120,9 @@ def write_comparison(rows: list[dict], out_dir, plots: bool = True) -> list[Path
         w.writerows([{k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()} for r in rows])
     paths.append(p)
     p = out / "comparison.json"
-    p.write_text(json.dumps(rows, indent=2, default=float))
+    from cyclerail.simulation import strict_json
+
+    p.write_text(strict_json(rows))  # (NaN relative differences -> null)
     paths.append(p)
     p = out / "comparison.md"
     p.write_text(markdown_table(rows) + "\n")

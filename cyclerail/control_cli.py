@@ -16,7 +16,6 @@
 from __future__ import annotations
 
 import csv
-import json
 import sys
 from pathlib import Path
 
@@ -26,8 +25,8 @@ __all__ = ["add_linearize_parser", "add_closed_loop_parser", "cmd_linearize", "c
 def _common(p) -> None:
     p.add_argument("--params", default="xpi_default",
                    help="parameter set name or TOML file (default: the uncalibrated reference set xpi_default, "
-                        "the paper's system; the default point has no stationary point below the MDV trigger "
-                        "with the calibrated xpi_calibrated, whose IMV is more open at 1 A)")
+                        "the paper's system; measured: with the calibrated xpi_calibrated the default point "
+                        "has no stationary point below the MDV trigger)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="parameter override, e.g. structure.hpv_enabled=true")
     p.add_argument("--speed-rpm", type=float, default=800.0)
     p.add_argument("--imv-current-A", type=float, default=1.0, help="IMV current at the point (feedforward command)")
@@ -186,8 +185,10 @@ def cmd_closed_loop(a) -> int:
         w.writeheader()
         w.writerows(res.metrics)
     paths.append(mpath)
-    (out / "summary.json").write_text(json.dumps({"mode": res.mode, "cost_bar2_s": res.cost_bar2_s,
-                                                  "steps": res.steps, "metrics": res.metrics}, indent=2))
+    from cyclerail.simulation import strict_json
+
+    (out / "summary.json").write_text(strict_json({"mode": res.mode, "cost_bar2_s": res.cost_bar2_s,
+                                                   "steps": res.steps, "metrics": res.metrics}))
     paths.append(out / "summary.json")
     if not a.no_plots:
         paths.append(control.plot_closed_loop(res, out, title=f"mode {a.mode}, {a.speed_rpm:g} rpm, start at the "

@@ -1,7 +1,8 @@
 """The mean-value model of the XPI system (thesis 2.6 "mean value model" parts, 2.7).
 
-A second assembly of the *same* kernels and the *same* parameter set as the cycle model
-(:mod:`cyclerail.cycle`): the pump is described by its time-averaged flows instead of plungers and
+A second assembly of the *same* kernels and the *same* parameter schema as the cycle model
+(:mod:`cyclerail.cycle`; every parameter set runs in both, and each model's shipped default is its
+own calibration, :data:`cyclerail.parameters.DEFAULT_SETS`): the pump is described by its time-averaged flows instead of plungers and
 valves, so the model has no crank-angle dynamics and can simulate tens of minutes (the thesis'
 reason for it).
 
@@ -37,7 +38,9 @@ The pump, time-averaged (this module)
   ``MeanValueOptions.inlet_min_width`` × the geometric flow, so gradients pass the switch).
 * Leakage (:class:`MeanValueOptions` ``leakage``):
 
-  - ``"physical"`` (default): the cycle-average of the physical plunger leakage (2.33)–(2.41),
+  - ``"physical"`` (the default of ``MeanValueOptions``, and of runs given no options for every
+    set without (2.42) coefficients, :func:`default_options`): the cycle-average of the physical
+    plunger leakage (2.33)–(2.41),
     :func:`cyclerail.kernels.leakage.plunger_leakage` with the cycle model's arguments, over a
     representative pumping cycle built from the mean-value state (:func:`mean_plunger_leakage`):
     harmonic plunger motion; decompression of the dead-volume mass ``rho_hp·V_c`` from ``p_hp``

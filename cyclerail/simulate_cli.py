@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 DEFAULT_POINT = dict(speed_rpm=1500.0, imv_area_percent=50.0, rail_pressure_bar=1500.0)
+CYCLE_RUN = dict(revolutions=4, warmup_revolutions=2, save_step_deg=0.5)  # defaults of a cycle-model point / table
 
 
 def add_simulate_parser(sub) -> None:
@@ -44,9 +45,11 @@ def add_simulate_parser(sub) -> None:
                    help="fuel temperature (default 40; with --inputs: for a file without that column)")
     s.add_argument("--free-rail", action="store_true", help="rail pressure is a state (default: fixed boundary)")
     s.add_argument("--points", help="CSV table of operating points (shared/data column names)")
-    s.add_argument("--revolutions", type=int, default=4)
-    s.add_argument("--warmup-revolutions", type=int, default=2, help="skipped by the cycle means")
-    s.add_argument("--save-step-deg", type=float, default=0.5)
+    s.add_argument("--revolutions", type=int, default=None, help=f"cycle-model run length (default {CYCLE_RUN['revolutions']})")
+    s.add_argument("--warmup-revolutions", type=int, default=None,
+                   help=f"skipped by the cycle means (default {CYCLE_RUN['warmup_revolutions']})")
+    s.add_argument("--save-step-deg", type=float, default=None,
+                   help=f"crank-angle grid of the saved traces (default {CYCLE_RUN['save_step_deg']})")
     s.add_argument("--rtol", type=float, default=None, help="solver relative tolerance (default 1e-6)")
     s.add_argument("--out", default="cyclerail-out", help="output directory")
     s.add_argument("--no-plots", action="store_true")
@@ -87,7 +90,7 @@ def check_option_combinations(a) -> None:
     ``--fuel-temperature-C`` fills in an inputs file without that column)."""
     from cyclerail.parameters import ParameterError
 
-    given = lambda *names: [n for n in names if getattr(a, n, None) not in (None, False)]  # noqa: E731
+    given = lambda *names: [n for n in names if getattr(a, n, None) is not None]  # noqa: E731 (0 counts as given)
     flag = lambda n: "--" + n.replace("_", "-")  # noqa: E731
     if a.points and a.inputs:
         raise ParameterError("--points and --inputs: give one (a table of held points, or one time-varying run)")
@@ -117,6 +120,15 @@ def check_option_combinations(a) -> None:
         bad = given("speed_rpm", "imv_current_A", "imv_area_percent", "injection_time_ms", "duration_s")
         if bad:
             raise ParameterError(f"{', '.join(map(flag, bad))} with --inputs: the inputs file sets them over time")
+    if a.model == "mean-value" or a.inputs:
+        bad = given(*CYCLE_RUN)
+        if bad:
+            raise ParameterError(f"{', '.join(map(flag, bad))}: cycle-model points and tables only (a "
+                                 f"{'time-varying run' if a.inputs else 'mean-value run'} is set by "
+                                 f"{'the inputs file and --save-dt-s' if a.inputs else '--duration-s and --save-dt-s'})")
+    for k, v in CYCLE_RUN.items():
+        if getattr(a, k, None) is None:
+            setattr(a, k, v)
 
 
 def _versions() -> dict:

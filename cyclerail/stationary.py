@@ -428,7 +428,8 @@ def mean_value_stationary(params, ops: OperatingPoint, *, opts: mv.MeanValueOpti
         ops: an :class:`~cyclerail.operating.OperatingPoint`, single or batched (leading axis);
             its ``rail_pressure`` is the initial guess of the rail pressure only.
         opts: :class:`~cyclerail.meanvalue.MeanValueOptions` (leakage model etc.; the pump lag is
-            irrelevant for a stationary point).
+            irrelevant for a stationary point). Default: :func:`cyclerail.meanvalue.default_options`
+            (the leakage law the set was calibrated with).
         y0: optional initial guess, a mean-value state dict (solver units) batched like ``ops``
             (e.g. a previous result's ``.state``); default: the closed-form guess of
             :func:`_mv_initial_guess`.
@@ -443,7 +444,7 @@ def mean_value_stationary(params, ops: OperatingPoint, *, opts: mv.MeanValueOpti
     compilation.
     """
     p = getattr(params, "params", params)
-    opts0 = mv.MeanValueOptions() if opts is None else opts
+    opts0 = mv.default_options(params) if opts is None else opts  # the leakage law the set was fitted with
     o = _mv_options(mv._compile_key(opts0))
     linear = opts0.leakage == "linear"
     lin = mv.linear_leakage_of(params, linear_leakage)

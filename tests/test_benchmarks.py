@@ -145,7 +145,7 @@ def test_goal_verdicts_and_json_cleaning():
 
 
 def test_drive_cycle_rows_record_the_rail_range_and_reject_a_limp_home_run():
-    """The drive-cycle rows run the shipped mean-value calibrations (the uncalibrated default trips
+    """The drive-cycle rows run the shipped mean-value calibrations (the uncalibrated reference set xpi_default trips
     the MDV at 0.19 s); a run whose MDV tripped is marked invalid and gives no goal verdict."""
     from benchmarks import meanvalue_speed as mvs
 

@@ -288,7 +288,7 @@ def test_make_loss_adds_the_priors_to_the_data_loss(setup, monkeypatch):
 
 def test_linear_fit_starts_from_the_sets_own_coefficients():
     """A calibration based on a fitted set starts from that set's (2.42) coefficients (its
-    sidecar), not the representative ones; the uncalibrated default still starts from those."""
+    sidecar), not the representative ones; the uncalibrated reference set xpi_default still starts from those."""
     ps = cr.load_params("xpi_calibrated_linear")
     lin = C.Calibration(ps, leakage="linear").linear_leakage(C.Calibration(ps, leakage="linear").theta0())
     for k, v in lin.as_dict().items():

@@ -96,7 +96,7 @@ def test_drive_cycle_cut_cycle_model_next_to_mean_value(window):
     the mean-value model on the same inputs (progress and wall time are printed per chunk).
 
     With the cycle model's calibrated set: the drive cycle's IMV currents need a calibrated IMV
-    curve (with the uncalibrated default the rail reaches the MDV trigger within 0.2 s of either
+    curve (with the uncalibrated reference set xpi_default the rail reaches the MDV trigger within 0.2 s of either
     window and the rest is limp-home regulation; before 2026-12-13 this test ran that)."""
     from cyclerail.meanvalue import simulate_mean_value
 

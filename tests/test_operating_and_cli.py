@@ -166,6 +166,10 @@ def test_cli_simulate_points_table(tmp_path, capsys):
     (["--rtol", "2"], r"rtol: solver tolerance in \[1e-13, 0.1\], got 2.0"),
     (["--model", "mean-value", "--save-dt-s", "0"], r"--save-dt-s: a positive spacing"),
     (["--model", "mean-value", "--duration-s", "-1"], r"--duration-s: in \[0.001, 100000\] s"),
+    (["--model", "mean-value", "--revolutions", "6"], r"--revolutions: cycle-model points and tables only"),
+    (["--inputs", "PTS", "--save-step-deg", "1", "--warmup-revolutions", "0"],
+     r"--warmup-revolutions, --save-step-deg: cycle-model points and tables only \(a time-varying run"),
+    (["--points", "PTS", "--pump-lag-ms", "0"], r"--pump-lag-ms: mean-value model only"),  # 0 counts as given
 ])
 def test_cli_simulate_rejects_options_the_run_would_ignore_or_cannot_use(argv, pattern, tmp_path, capsys):
     """Options that the chosen run would silently ignore, or cannot run with, are errors (exit 2)
@@ -227,3 +231,37 @@ def test_a_failed_mean_value_solve_names_the_point_and_the_result():
     code = int(diffrax.RESULTS.max_steps_reached._value)
     with pytest.raises(mv.SimulationError, match=r"point 0 \(1000 rpm.*\): diffrax result max_steps_reached"):
         mv._check(np.array([code]), ["1000 rpm, 1.3 A"], {"p_rail": np.zeros((1, 3))})
+
+
+def test_stationary_rows_without_a_root_carry_no_numbers():
+    from cyclerail.stationary_cli import has_estimate
+
+    assert has_estimate("mean-value", "converged") and has_estimate("cycle", "converged")
+    assert has_estimate("mean-value", "mdv tripped: stationary rail pressure 4064 bar is above ...")
+    assert has_estimate("cycle", "not converged: rail balance 0.3 g/s at 858 bar after 6 runs")
+    for s in ("no stationary point below 5000 bar: ...", "failed: non-finite state (no stationary point found)"):
+        assert not has_estimate("mean-value", s) and not has_estimate("cycle", s)
+    assert not has_estimate("mean-value", "not converged: Newton stopped with a max mass-flow residual of 0.2 g/s")
+
+
+def test_cli_reports_a_solver_failure_as_an_error(monkeypatch, capsys):
+    """A solver failure is an error naming the point (exit 3), not a traceback; so is a --set
+    without '=' (exit 2) and a range error in a parameter file names the file."""
+    from cyclerail import simulate_cli
+    from cyclerail.simulation import SimulationError
+
+    def fail(a):
+        raise SimulationError("cycle-model solve failed at point 0 (1500 rpm, ...): max_steps_reached")
+
+    monkeypatch.setattr(simulate_cli, "_simulate", fail)
+    assert cli.main(["simulate", "--out", "unused"]) == 3
+    assert "error: cycle-model solve failed at point 0 (1500 rpm" in capsys.readouterr().err
+    assert cli.main(["params", "show", "--set", "rail.volume_cm3"]) == 2
+    assert "--set expects section.key=value" in capsys.readouterr().err
+
+
+def test_parameter_range_errors_name_the_file(tmp_path):
+    f = tmp_path / "mine.toml"
+    f.write_text('base = "xpi_default"\n[rail]\nvolume_cm3 = -3\n')
+    with pytest.raises(cr.ParameterError, match=r"mine.toml.*rail.volume_cm3"):
+        cr.load_params(f)
