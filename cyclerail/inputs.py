@@ -209,14 +209,16 @@ def _num(path, line, col, text):
     return v
 
 
-def read_inputs_csv(path: str | Path, fuel_temperature_C: float = 40.0, rail_pressure_bar: float | None = None,
-                    hpv_voltage_V: float = 0.0) -> InputSchedule:
+def read_inputs_csv(path: str | Path, fuel_temperature_C: float | None = None,
+                    rail_pressure_bar: float | None = None, hpv_voltage_V: float = 0.0) -> InputSchedule:
     """Read and validate a time-varying input table (columns: module docstring).
 
-    ``fuel_temperature_C``, ``rail_pressure_bar`` and ``hpv_voltage_V`` fill the optional columns
-    when they are absent (``rail_pressure_bar`` given here also *overrides* a column: the initial
-    rail pressure of a free-rail run). Rows are lines 2… of the file; errors name the line and
-    column. Raises :class:`~cyclerail.parameters.ParameterError`.
+    ``fuel_temperature_C`` (default 40 °C, the thesis's reference), ``rail_pressure_bar`` and
+    ``hpv_voltage_V`` fill the optional columns when they are absent. ``rail_pressure_bar`` given
+    here also *overrides* a column (the initial rail pressure of a free-rail run); a
+    ``fuel_temperature_C`` given for a file that has that column is an error (which of the two
+    would hold is not obvious). Rows are lines 2… of the file; errors name the line and column.
+    Raises :class:`~cyclerail.parameters.ParameterError`.
     """
     path = Path(path)
     try:
@@ -245,7 +247,10 @@ def read_inputs_csv(path: str | Path, fuel_temperature_C: float = 40.0, rail_pre
     need(["injection_time_ms"], "energising time")
     used = ["time_s", speed_col, imv_col, "injection_time_ms"] + [
         c for c in ("fuel_temperature_C", "rail_pressure_bar", "hpv_voltage_V") if c in cset]
-    defaults = {"fuel_temperature_C": fuel_temperature_C, "rail_pressure_bar": 1000.0 if rail_pressure_bar is None
+    if fuel_temperature_C is not None and "fuel_temperature_C" in cset:
+        raise ParameterError(f"{path}: has a fuel_temperature_C column, and a fuel temperature of "
+                             f"{fuel_temperature_C:g} °C was given as well: give one (the column sets it over time)")
+    defaults = {"fuel_temperature_C": 40.0 if fuel_temperature_C is None else fuel_temperature_C, "rail_pressure_bar": 1000.0 if rail_pressure_bar is None
                 else rail_pressure_bar, "hpv_voltage_V": hpv_voltage_V}
     data: dict[str, list[float]] = {k: [] for k in ("time",) + _CHANNELS}
     for line, row in enumerate(rows, start=2):

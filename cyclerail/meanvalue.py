@@ -1231,6 +1231,10 @@ def _build(ys, codes, nacc, nrej, sched, name, fixed_rail, opts, lin, points, ba
     n_save = np.shape(ys["p_rail"])[-1]
     time_s = t0[..., None] + np.linspace(0.0, 1.0, n_save) * (t1 - t0)[..., None]
     traces = {k: np.asarray(ys[k]) * TRACES[k][1] for k in TRACES}
+    # an IMV commanded by area has no current (its schedule channel holds an unused 0): NaN, not 0 A
+    by_area = np.asarray(sched.imv_by_area, dtype=float) > 0.5
+    cur = traces["imv_current"]
+    traces["imv_current"] = np.where(by_area.reshape(by_area.shape + (1,) * (cur.ndim - by_area.ndim)), np.nan, cur)
     units = {k: TRACES[k][2] for k in TRACES}
     if batched:
         per, starts = [], []
@@ -1560,9 +1564,7 @@ def run_mean_value(a, ps, out: Path) -> tuple[MeanValueResult, list[Path], dict]
     paths: list[Path] = []
     t_start = _time.perf_counter()
     if a.inputs:
-        from cyclerail.simulate_cli import fuel_temperature_default
-
-        sched = read_inputs_csv(a.inputs, fuel_temperature_C=fuel_temperature_default(a),
+        sched = read_inputs_csv(a.inputs, fuel_temperature_C=a.fuel_temperature_C,
                                 rail_pressure_bar=None)
         fixed = False
         print(f"mean-value model, {sched.describe()} (free rail) ...", flush=True)

@@ -87,7 +87,8 @@ def check_option_combinations(a) -> None:
     """Reject ``cyclerail simulate`` options that the chosen run would ignore (before any compile):
     mean-value-only options with the cycle model, per-point options with a table or an inputs
     file (their columns set them; only ``--rail-pressure-bar`` overrides a table's column, and
-    ``--fuel-temperature-C`` fills in an inputs file without that column)."""
+    ``--fuel-temperature-C`` fills in an inputs file without that column: with one that has it,
+    an error). An inputs file is read and validated here, before any output is written."""
     from cyclerail.parameters import ParameterError
 
     given = lambda *names: [n for n in names if getattr(a, n, None) is not None]  # noqa: E731 (0 counts as given)
@@ -126,6 +127,10 @@ def check_option_combinations(a) -> None:
             raise ParameterError(f"{', '.join(map(flag, bad))}: cycle-model points and tables only (a "
                                  f"{'time-varying run' if a.inputs else 'mean-value run'} is set by "
                                  f"{'the inputs file and --save-dt-s' if a.inputs else '--duration-s and --save-dt-s'})")
+    if a.inputs:
+        from cyclerail.inputs import read_inputs_csv
+
+        read_inputs_csv(a.inputs, fuel_temperature_C=a.fuel_temperature_C)  # the file's errors, before any output
     for k, v in CYCLE_RUN.items():
         if getattr(a, k, None) is None:
             setattr(a, k, v)
@@ -228,7 +233,7 @@ def _simulate(a) -> int:
         from cyclerail.cycle_inputs import simulate_cycle_inputs
         from cyclerail.inputs import read_inputs_csv
 
-        sched = read_inputs_csv(a.inputs, fuel_temperature_C=fuel_temperature_default(a))
+        sched = read_inputs_csv(a.inputs, fuel_temperature_C=a.fuel_temperature_C)
         print(f"cycle model, {sched.describe()} (free rail) ...", flush=True)
         res = simulate_cycle_inputs(ps, sched, options=opts, save_dt_s=a.save_dt_s or 0.05,
                                     rail_pressure_bar=a.rail_pressure_bar,

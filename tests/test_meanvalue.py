@@ -355,6 +355,18 @@ def test_mass_is_conserved_in_every_volume(batch):
     assert np.ptp(r.traces["p_rail"]) > 5.0 and r.summary["mdv_tripped"] == 0.0
 
 
+def test_an_imv_commanded_by_area_has_no_current_trace(batch, tmp_path):
+    """A point whose IMV is commanded by area has no IMV current: its trace is NaN (the CSV's
+    ``nan``), not the schedule channel's unused 0 A; a point commanded by current keeps its own."""
+    geo, tv = _pt(batch, "geo"), _pt(batch, "tv")
+    assert np.all(np.isnan(geo.traces["imv_current"])) and np.all(np.isfinite(geo.traces["imv_area"]))
+    assert np.all(np.isfinite(tv.traces["imv_current"])) and np.all(tv.traces["imv_current"] > 0)
+    import csv
+
+    rows = list(csv.DictReader(open(geo.to_csv(tmp_path / "geo.csv"))))
+    assert {r["imv_current_A"] for r in rows} == {"nan"}
+
+
 def test_time_varying_inputs_are_interpolated_between_rows(batch):
     r = _pt(batch, "tv")
     t, rpm, cur, et = (np.asarray(v, dtype=float) for v in TV_ROWS)
@@ -547,6 +559,12 @@ def test_inputs_csv_reader_validates_at_the_edge(tmp_path):
     with pytest.raises(ParameterError, match=r"column fuel_temperature_C: 150 .*\[-20, 120\]"):
         inputs.read_inputs_csv(_write(tmp_path, "time_s,engine_speed_rpm,imv_current_A,injection_time_ms,"
                                                 "fuel_temperature_C\n0,1000,1,1,40\n1,1000,1,1,150\n"))
+    # a fuel temperature given for a file without the column fills it; for a file with it, an error
+    warm = inputs.read_inputs_csv(_write(tmp_path, ok), fuel_temperature_C=80.0)
+    assert float(warm.at(5.0).fuel_temperature) == pytest.approx(353.15)
+    both = "time_s,engine_speed_rpm,imv_current_A,injection_time_ms,fuel_temperature_C\n0,1000,1,1,40\n1,1000,1,1,50\n"
+    with pytest.raises(ParameterError, match=r"in.csv: has a fuel_temperature_C column, and a fuel temperature of 80"):
+        inputs.read_inputs_csv(_write(tmp_path, both), fuel_temperature_C=80.0)
 
 
 def test_shipped_20min_drive_cycle_is_the_generator_output_inside_the_envelope(tmp_path):

@@ -170,6 +170,9 @@ def test_cli_simulate_points_table(tmp_path, capsys):
     (["--inputs", "PTS", "--save-step-deg", "1", "--warmup-revolutions", "0"],
      r"--warmup-revolutions, --save-step-deg: cycle-model points and tables only \(a time-varying run"),
     (["--points", "PTS", "--pump-lag-ms", "0"], r"--pump-lag-ms: mean-value model only"),  # 0 counts as given
+    (["--model", "mean-value", "--inputs", "TEMP", "--fuel-temperature-C", "80"],
+     r"has a fuel_temperature_C column, and a fuel temperature of 80 °C was given as well"),
+    (["--inputs", "TEMP", "--fuel-temperature-C", "80"], r"has a fuel_temperature_C column"),
 ])
 def test_cli_simulate_rejects_options_the_run_would_ignore_or_cannot_use(argv, pattern, tmp_path, capsys):
     """Options that the chosen run would silently ignore, or cannot run with, are errors (exit 2)
@@ -178,7 +181,10 @@ def test_cli_simulate_rejects_options_the_run_would_ignore_or_cannot_use(argv, p
 
     pts = tmp_path / "pts.csv"
     pts.write_text("engine_speed_rpm,imv_current_A,injection_time_ms\n1000,1.3,2\n")
-    argv = [str(pts) if v == "PTS" else v for v in argv]
+    temp = tmp_path / "temp.csv"
+    temp.write_text("time_s,engine_speed_rpm,imv_current_A,injection_time_ms,fuel_temperature_C\n"
+                    "0,1000,1.3,2,40\n1,1000,1.3,2,50\n")
+    argv = [{"PTS": str(pts), "TEMP": str(temp)}.get(v, v) for v in argv]
     assert cli.main(["simulate", *argv, "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert re.search(pattern, err), err
