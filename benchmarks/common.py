@@ -36,7 +36,7 @@ REPO = Path(__file__).resolve().parents[1]
 if "CYCLERAIL_SHARED_DATA" in os.environ:
     TRAIN_CSV = Path(os.environ["CYCLERAIL_SHARED_DATA"]) / "stationary_points_train.csv"
 else:
-    from cyclerail.operating import TRAINING_POINTS_CSV as TRAIN_CSV
+    from cyclerail.operating import TRAINING_POINTS_CSV as TRAIN_CSV  # noqa: F401  (re-exported: benchmarks.cycle_speed)
 
 
 def machine() -> dict:

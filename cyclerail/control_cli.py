@@ -25,14 +25,15 @@ __all__ = ["add_linearize_parser", "add_closed_loop_parser", "cmd_linearize", "c
 def _common(p) -> None:
     p.add_argument("--params", default="xpi_default",
                    help="parameter set name or TOML file (default: the uncalibrated reference set xpi_default, "
-                        "the paper's system; measured: with the calibrated xpi_calibrated the default point "
-                        "has no stationary point below the MDV trigger)")
+                        "the paper's system, on which the default point has a stationary point: 910.7 bar "
+                        "with the HPV off)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="parameter override, e.g. structure.hpv_enabled=true")
-    p.add_argument("--speed-rpm", type=float, default=800.0)
-    p.add_argument("--imv-current-A", type=float, default=1.0, help="IMV current at the point (feedforward command)")
-    p.add_argument("--injection-time-ms", type=float, default=1.0)
-    p.add_argument("--hpv-voltage-V", type=float, default=0.0)
-    p.add_argument("--fuel-temperature-C", type=float, default=40.0)
+    p.add_argument("--speed-rpm", type=float, default=800.0, help="default %(default)s")
+    p.add_argument("--imv-current-A", type=float, default=1.55,
+                   help="IMV current at the point (feedforward command; default %(default)s)")
+    p.add_argument("--injection-time-ms", type=float, default=3.0, help="default %(default)s")
+    p.add_argument("--hpv-voltage-V", type=float, default=0.0, help="default %(default)s")
+    p.add_argument("--fuel-temperature-C", type=float, default=40.0, help="default %(default)s")
     p.add_argument("--rail-pressure-bar", type=float, default=None,
                    help="initial guess of the stationary rail pressure (default 500)")
     p.add_argument("--imv-actuator", choices=("current", "spool", "voltage"), default="current",
@@ -46,7 +47,8 @@ def add_linearize_parser(sub) -> None:
     _common(p)
     p.add_argument("--op", default=None, help="the point as one string 'speed_rpm=800,imv_current_A=1,"
                    "injection_time_ms=1,hpv_voltage_V=1' (overrides the single options)")
-    p.add_argument("--inputs", default="imv,hpv", help="comma-separated: imv, hpv, injection_time, speed")
+    p.add_argument("--inputs", default=None, help="comma-separated: imv, hpv, injection_time, speed (default: imv, "
+                   "and hpv where the set has structure.hpv_enabled)")
     p.add_argument("--target-bar", type=float, default=None, help="trim the point to this stationary rail pressure")
     p.add_argument("--trim-input", choices=("hpv", "imv"), default="hpv", help="command adjusted by --target-bar")
     p.add_argument("--out", default="cyclerail-linearize", help="output directory")
@@ -114,7 +116,13 @@ def cmd_linearize(a) -> int:
     op = _op(a, a.op)
     opts = _opts(a)
     out = Path(a.out)
-    inputs = tuple(s.strip() for s in a.inputs.split(",") if s.strip())
+    hpv = bool(ps.params.structure.hpv_enabled)
+    inputs = (("imv", "hpv") if hpv else ("imv",)) if a.inputs is None else tuple(
+        s.strip() for s in a.inputs.split(",") if s.strip())
+    if "hpv" in inputs and not hpv:  # before the stationary solve
+        from cyclerail.parameters import ParameterError
+
+        raise ParameterError("--inputs hpv: the set has no HPV; add --set structure.hpv_enabled=true")
     if a.target_bar is not None:
         op, st = L.trim(ps.params, op, a.target_bar, input=a.trim_input, opts=opts)
         print(f"trimmed {a.trim_input} to {float(op.hpv_voltage if a.trim_input == 'hpv' else op.imv_current):.6g} "
@@ -123,7 +131,8 @@ def cmd_linearize(a) -> int:
         st = L.stationary_point(ps.params, op, opts)
     lin = L.linearize(ps.params, op, stationary=st, inputs=inputs, opts=opts)
     paths = lin.save(out)
-    print(f"stationary point: {lin.point}; rail {lin.y0['p_rail_bar']:.2f} bar, pump flow {lin.y0['pump_flow_g_s']:.3f} g/s")
+    print(f"stationary point of {lin.point} (that rail pressure: the solver's initial guess): rail "
+          f"{lin.y0['p_rail_bar']:.2f} bar, pump flow {lin.y0['pump_flow_g_s']:.3f} g/s")
     print(f"states: {', '.join(f'{n} ({u})' for n, u in zip(lin.state_names, lin.state_units))}")
     print("poles (1/s): " + ", ".join(f"{z.real:.5g}{z.imag:+.4g}j" for z in lin.poles))
     w = np.logspace(-1, 4, 400)

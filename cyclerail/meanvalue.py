@@ -1582,16 +1582,23 @@ def run_mean_value(a, ps, out: Path) -> tuple[MeanValueResult, list[Path], dict]
         print(f"mean-value model, {n} points from {a.points} ({'fixed' if fixed else 'free'} rail, {dur:g} s each) ...",
               flush=True)
         res = simulate_mean_value_batch(ps, ops, dur, fixed_rail=fixed, options=opts, save_dt_s=a.save_dt_s)
-        from cyclerail.simulate_cli import _write_batch_traces, _write_rows
+        from cyclerail.simulate_cli import _write_batch_traces, _write_rows, table_row
 
         summary_rows = []
         for i in range(n):
-            row = dict(rows[i])
-            row.update({k: f"{v:.6g}" for k, v in res.point(i).summary_row().items()})
+            row = table_row(rows[i], a.rail_pressure_bar)
+            pi = res.point(i)
+            row.update({k: f"{v:.6g}" for k, v in pi.summary_row().items()})
+            row["status"] = (f"converged; MDV tripped at t = {pi.summary['mdv_trip_time_s']:.3g} s"
+                             if pi.summary["mdv_tripped"] else "converged")
             summary_rows.append(row)
         _write_rows(out / "summary.csv", summary_rows)
         _write_batch_traces(out / "traces.csv", res)
         paths += [out / "summary.csv", out / "traces.csv"]
+        for i in range(n):
+            pi = res.point(i)
+            if pi.summary["mdv_tripped"]:
+                print("  " + mdv_warning(ps.name, pi.summary["mdv_trip_time_s"], _by_area(pi), where=f"row {i + 1}: "))
     else:
         from cyclerail.simulate_cli import point_from_args
 
@@ -1623,12 +1630,28 @@ def _print(res: MeanValueResult) -> None:
           f"before/after IMV {s['mean_p_lp1_bar']:.2f}/{s['mean_p_lp2_bar']:.2f} bar, "
           f"geometric limit {100 * s['geometric_limit_share']:.0f} % of the time")
     if s["mdv_tripped"]:
-        print(f"  WARNING: the MDV tripped at t = {s['mdv_trip_time_s']:.3g} s (rail above "
-              f"structure/mdv trigger pressure): the rail is in limp-home mode from then on. In open "
-              f"loop the pump delivered more than the rail lost at these inputs; inputs given as IMV "
-              f"currents need a set whose IMV curve is calibrated (the shipped drive cycle holds "
-              f"~1400 bar with the shipped calibrations, e.g. --params xpi_calibrated, not with the "
-              f"uncalibrated reference set xpi_default)")
+        print("  " + mdv_warning(res.params_name, s["mdv_trip_time_s"], _by_area(res)))
+
+
+def _by_area(res: MeanValueResult) -> bool:
+    """Whether a single point's IMV was commanded by area (its IMV-current trace is NaN, :func:`_build`)."""
+    return bool(np.all(np.isnan(np.asarray(res.traces["imv_current"]))))
+
+
+def mdv_warning(params_name: str, trip_time_s: float, by_area: bool, where: str = "") -> str:
+    """The CLI's warning for a run whose MDV tripped (``where``: e.g. "row 3: ")."""
+    from cyclerail.parameters import DEFAULT_SETS, REFERENCE_SET
+
+    msg = (f"WARNING: {where}the MDV tripped at t = {trip_time_s:.3g} s (the rail reached the MDV's trigger "
+           f"pressure, mdv.trigger_pressure_bar): the rail is in limp-home mode from then on. In open loop the "
+           f"pump delivered more than the rail lost at these inputs")
+    if by_area:
+        return msg + " (the IMV area commanded is too large for the rail's outflow)"
+    if params_name == REFERENCE_SET:
+        return msg + (f"; inputs given as IMV currents need a set whose IMV curve is calibrated, e.g. the "
+                      f"shipped {', '.join(sorted(set(DEFAULT_SETS.values())))} or xpi_calibrated, not the "
+                      f"uncalibrated reference set {REFERENCE_SET}")
+    return msg
 
 
 def write_summary_json(res: MeanValueResult, path: Path, extra: dict | None = None) -> Path:

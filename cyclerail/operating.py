@@ -167,5 +167,12 @@ def read_points_csv(path: str | Path, rail_pressure_bar: float | None = None,
                 kw[arg] = row[col]
         if rail_pressure_bar is not None:
             kw["rail_pressure_bar"] = rail_pressure_bar
-        pts.append(operating_point(where=f"{path}:{n}: ", **kw))
+        where = f"{path}:{n}: "
+        try:
+            pts.append(operating_point(where=where, **kw))
+        except ParameterError as exc:  # name the file's column, not the argument it fills
+            msg = str(exc)
+            if "engine_speed_rpm" in row:
+                msg = msg.replace(f"{where}speed_rpm:", f"{where}engine_speed_rpm:")
+            raise ParameterError(msg) from None
     return stack(pts), rows

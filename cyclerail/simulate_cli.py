@@ -19,7 +19,7 @@ CYCLE_RUN = dict(revolutions=4, warmup_revolutions=2, save_step_deg=0.5)  # defa
 def add_simulate_parser(sub) -> None:
     s = sub.add_parser(
         "simulate",
-        help="crank-angle simulation of the cycle model (one point or --points FILE.csv)",
+        help="simulate the cycle model or the mean-value model (one point, --points FILE.csv or --inputs FILE.csv)",
         description=(
             "Simulate the cycle model (or the mean-value model, --model mean-value): one point, a table "
             "(--points) or time-varying inputs (--inputs). Without arguments: 1500 rpm, 50 % IMV area, rail fixed at "
@@ -40,7 +40,9 @@ def add_simulate_parser(sub) -> None:
     g.add_argument("--imv-area-percent", type=float, help="IMV effective area in %% of its maximum")
     g.add_argument("--imv-current-A", type=float, help="IMV current (uses the IMV curve)")
     s.add_argument("--injection-time-ms", type=float, default=None, help="energising time (default 0: no injection)")
-    s.add_argument("--rail-pressure-bar", type=float, help="fixed rail pressure (or initial, with --free-rail)")
+    s.add_argument("--rail-pressure-bar", type=float,
+                   help="fixed rail pressure (or initial, with --free-rail); default 1500 for one point; overrides "
+                        "a --points table's column (a table without one: 1000) and an --inputs file's first row")
     s.add_argument("--fuel-temperature-C", type=float, default=None,
                    help="fuel temperature (default 40; with --inputs: for a file without that column)")
     s.add_argument("--free-rail", action="store_true", help="rail pressure is a state (default: fixed boundary)")
@@ -51,7 +53,7 @@ def add_simulate_parser(sub) -> None:
     s.add_argument("--save-step-deg", type=float, default=None,
                    help=f"crank-angle grid of the saved traces (default {CYCLE_RUN['save_step_deg']})")
     s.add_argument("--rtol", type=float, default=None, help="solver relative tolerance (default 1e-6)")
-    s.add_argument("--out", default="cyclerail-out", help="output directory")
+    s.add_argument("--out", default="cyclerail-out", help="output directory (default %(default)s)")
     s.add_argument("--no-plots", action="store_true")
     from cyclerail.meanvalue import add_mean_value_args
 
@@ -99,6 +101,8 @@ def check_option_combinations(a) -> None:
         raise ParameterError(f"--duration-s: in [0.001, 100000] s, got {a.duration_s!r}")
     if a.save_dt_s is not None and not (a.save_dt_s > 0):
         raise ParameterError(f"--save-dt-s: a positive spacing in s, got {a.save_dt_s!r}")
+    if a.model == "mean-value" and a.pump_lag_ms is not None and not (1e-2 <= a.pump_lag_ms <= 1e4):
+        raise ParameterError(f"--pump-lag-ms: in [0.01, 10000] ms, got {a.pump_lag_ms!r}")
     if a.rtol is not None:
         from cyclerail.simulation import check_tolerances
 
@@ -106,8 +110,9 @@ def check_option_combinations(a) -> None:
     if a.model == "cycle":
         bad = given("leakage", "pump_lag_ms", "duration_s")
         if bad:
-            raise ParameterError(f"{', '.join(map(flag, bad))}: mean-value model only (--model mean-value); the "
-                                 f"cycle model's run length is --revolutions, or the inputs file's time span")
+            raise ParameterError(f"{', '.join(map(flag, bad))}: mean-value model only (--model mean-value)"
+                                 + ("; the cycle model's run length is --revolutions, or the inputs file's time span"
+                                    if "duration_s" in bad else ""))
         if a.save_dt_s is not None and not a.inputs:
             raise ParameterError("--save-dt-s: the cycle model saves on a crank-angle grid (--save-step-deg); "
                                  "--save-dt-s applies to --inputs runs and to the mean-value model")
@@ -134,6 +139,15 @@ def check_option_combinations(a) -> None:
     for k, v in CYCLE_RUN.items():
         if getattr(a, k, None) is None:
             setattr(a, k, v)
+
+
+def table_row(row: dict, rail_pressure_bar: float | None) -> dict:
+    """A ``--points`` row for ``summary.csv``: its columns as read, except a ``rail_pressure_bar``
+    that ``--rail-pressure-bar`` overrode, which shows the value the point ran with."""
+    row = dict(row)
+    if rail_pressure_bar is not None and "rail_pressure_bar" in row:
+        row["rail_pressure_bar"] = f"{rail_pressure_bar:g}"
+    return row
 
 
 def _versions() -> dict:
@@ -205,8 +219,9 @@ def _simulate(a) -> int:
 
     # one sequential mean-value run: XLA's CPU client with a one-thread pool, before the first
     # computation (cyclerail.runtime: ~1.4x faster long runs; batches keep the default)
-    check_option_combinations(a)
+    # (before the option check: it reads an --inputs file into JAX arrays, creating the client)
     serial = a.model == "mean-value" and not a.points and runtime.serial_cpu_runtime()
+    check_option_combinations(a)
     ps = parameters.load(a.params or parameters.default_set_name(a.model), overrides=_parse_sets(a.set) or None)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -215,6 +230,9 @@ def _simulate(a) -> int:
     record = {"parameters": ps.name, "overrides": _parse_sets(a.set), "versions": _versions(),
               "fixed_rail": fixed, "revolutions": a.revolutions, "warmup_revolutions": a.warmup_revolutions,
               "solver": opts.__dict__, "xla_cpu_pool": "one thread" if serial else "default"}
+    if a.inputs:  # what the file does not hold: enough to repeat the run
+        record.update(inputs=str(a.inputs), initial_rail_pressure_bar=a.rail_pressure_bar,
+                      fuel_temperature_C=a.fuel_temperature_C)  # None: the file's first row / column (else 40 C)
     t0 = time.perf_counter()
     if a.model == "mean-value":
         from cyclerail import meanvalue as mv
@@ -239,7 +257,6 @@ def _simulate(a) -> int:
                                     rail_pressure_bar=a.rail_pressure_bar,
                                     progress=lambda d, tot: print(f"  {d:.2f}/{tot:.2f} s simulated", flush=True))
         record["fixed_rail"] = False
-        record["inputs"] = str(a.inputs)
         paths = [res.to_csv(out / "traces.csv")]
         if not a.no_plots:
             paths += res.plot(out)
@@ -258,7 +275,7 @@ def _simulate(a) -> int:
                              progress=lambda done, total: print(f"  {done}/{total} points", flush=True))
         summary_rows = []
         for i in range(n):
-            row = dict(rows[i])
+            row = table_row(rows[i], a.rail_pressure_bar)
             row.update({k: f"{v:.6g}" for k, v in res.point(i).summary_row().items()})
             row["status"] = "converged"
             summary_rows.append(row)

@@ -31,6 +31,9 @@ from cyclerail.parameters import DEFAULT_SETS
 # set xpi_calibrated).
 DEFAULT_PARAMS = DEFAULT_SETS
 
+# the cycle model's options of `cyclerail stationary` and their defaults (rejected with the mean-value model)
+CYCLE_ONLY = {"revolutions": 4, "max_runs": 6, "precision_percent": 2.0, "solver": "ros34pw2"}
+
 OUT_COLUMNS = ("predicted_rail_pressure_bar", "predicted_total_injected_flow_g_s", "predicted_pilot_leakage_flow_g_s",
                "predicted_total_return_flow_g_s", "predicted_total_flow_g_s", "status")
 
@@ -62,6 +65,18 @@ def cmd_stationary(a) -> int:
     from cyclerail import stationary as st
     from cyclerail.operating import read_points_csv
 
+    given = [k for k in CYCLE_ONLY if getattr(a, k) is not None]
+    if a.model == "mean-value" and given:
+        print(f"error: {', '.join('--' + k.replace('_', '-') for k in given)}: cycle model only (--model cycle); "
+              "the mean-value model's stationary point is one Newton solve", file=sys.stderr)
+        return 2
+    for k, v in CYCLE_ONLY.items():
+        if getattr(a, k) is None:
+            setattr(a, k, v)
+    out = Path(a.out)
+    if out.is_dir():
+        print(f"error: --out: {out} is a directory; give the path of the CSV file to write", file=sys.stderr)
+        return 2
     if a.model == "cycle" and (a.revolutions < 4 or a.revolutions % 2 or a.revolutions > 400):
         print(f"error: --revolutions: an even integer in [4, 400], got {a.revolutions}", file=sys.stderr)
         return 2
@@ -71,8 +86,16 @@ def cmd_stationary(a) -> int:
     if a.model == "cycle" and not 0.01 <= a.precision_percent <= 50:
         print(f"error: --precision-percent: in [0.01, 50], got {a.precision_percent}", file=sys.stderr)
         return 2
-    ps = _load_params(a.params or DEFAULT_PARAMS[a.model])
+    from cyclerail.cli import _parse_sets
+    from cyclerail.parameters import load
+
+    ps = load(a.params or DEFAULT_PARAMS[a.model], overrides=_parse_sets(a.set) or None)
     ops, rows = read_points_csv(a.points, required=("injection_time_ms",))
+    clash = [c for c in OUT_COLUMNS + ("predicted_rail_pressure_scatter_bar",) if c in rows[0]]
+    if clash:
+        print(f"error: {a.points}: has the column(s) {', '.join(clash)}, which the output adds; rename them",
+              file=sys.stderr)
+        return 2
     n = len(rows)
     print(f"{a.model} stationary points: {n} rows from {a.points}, parameters {ps.name}", flush=True)
     t0 = time.perf_counter()
@@ -105,9 +128,8 @@ def cmd_stationary(a) -> int:
             v = vals[k]
             r[k] = v if isinstance(v, str) else (f"{v:.6g}" if keep else "")
         out_rows.append(r)
-    out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    cols = list(rows[0]) + [c for c in out_cols if c not in rows[0]]
+    cols = list(rows[0]) + list(out_cols)
     with open(out, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=cols)
         w.writeheader()
@@ -264,16 +286,19 @@ def add_stationary_parser(sub) -> None:
     p.add_argument("--points", required=True, help="CSV: engine_speed_rpm, imv_current_A (or imv_area_percent), "
                    "injection_time_ms[, fuel_temperature_C, rail_pressure_bar as initial guess]; other columns pass through")
     p.add_argument("--model", choices=("mean-value", "cycle"), default="mean-value")
-    p.add_argument("--params", default=None, help=f"parameter set name or TOML (default per model: {dict(DEFAULT_PARAMS)})")
+    p.add_argument("--params", default=None, help="parameter set name or TOML (default: the model's shipped "
+                   "calibration, " + ", ".join(f"{v} for the {k} model" for k, v in DEFAULT_PARAMS.items()) + ")")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="parameter override, e.g. rail.volume_cm3=40")
     p.add_argument("--out", required=True, help="output CSV")
-    p.add_argument("--revolutions", type=int, default=4,
+    p.add_argument("--revolutions", type=int, default=None,
                    help="--model cycle: revolutions per fixed-rail run (even, >= 4; default 4 = two 720° cycles); "
                         "more cycles per run average the starved pump's cycle-to-cycle scatter down")
-    p.add_argument("--max-runs", type=int, default=6, help="--model cycle: fixed-rail runs per point at most (>= 3)")
-    p.add_argument("--precision-percent", type=float, default=2.0,
+    p.add_argument("--max-runs", type=int, default=None,
+                   help="--model cycle: fixed-rail runs per point at most (>= 3; default 6)")
+    p.add_argument("--precision-percent", type=float, default=None,
                    help="--model cycle: converged when the 95 %% confidence half-width of the rail pressure "
                         "(cycle-to-cycle scatter) is within this percentage (default 2)")
-    p.add_argument("--solver", choices=("ros34pw2", "fast_tsit5"), default="ros34pw2",
+    p.add_argument("--solver", choices=("ros34pw2", "fast_tsit5"), default=None,
                    help="--model cycle: the fixed-rail runs' ODE solver: the linearly implicit Ros34PW2 at 1e-4 "
                         "(default; 1.1-3.9x faster at the same cycle means) or the explicit FastTsit5 at 1e-6 "
                         "(the simulate default)")

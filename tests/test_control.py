@@ -274,6 +274,31 @@ def test_cli_linearize_writes_files(ps, pts, tmp_path, capsys):
     assert "poles (1/s)" in capsys.readouterr().out
 
 
+def test_cli_linearize_asks_for_the_hpv_before_solving(capsys):
+    """`--inputs hpv` on a set without the HPV is an error naming the fix, before the stationary
+    solve (which would compile for a minute first)."""
+    from cyclerail.cli import main
+
+    assert main(["linearize", "--inputs", "imv,hpv", "--out", "unused"]) == 2
+    assert "--set structure.hpv_enabled=true" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_control_clis_run_with_their_defaults(tmp_path, capsys):
+    """`cyclerail linearize` and `cyclerail closed-loop` with no point options (800 rpm, 1.55 A,
+    3 ms, xpi_default without the HPV): the default point has a stationary point (910.7 bar,
+    mean-value model), and the README's closed-loop scenario runs from it. (The earlier default,
+    1.0 A and 1 ms, had none: the pump out-delivers the rail below the MDV trigger.)"""
+    from cyclerail.cli import main
+
+    assert main(["linearize", "--out", str(tmp_path / "lin")]) == 0
+    out = capsys.readouterr().out
+    assert "rail 910." in out and "DC gain rail pressure / imv" in out and "/ hpv" not in out
+    assert main(["closed-loop", "--mode", "imv", "--scenario", "p0:0:650,step:0.5:900,ramp:1:1600:3000,end:3",
+                 "--no-plots", "--out", str(tmp_path / "loop")]) == 0
+    assert (tmp_path / "loop" / "metrics.csv").exists()
+
+
 def test_paper_bulk_modulus_kernel_and_fit():
     # hand value: t0 tanh(P/a) + t1 (T - Tref) tanh(P/a) + k0 + k1 P at P = a (tanh 1 = 0.761594)
     K = paper_bulk_modulus(2e6, 333.15, 3e8, -5e6, 313.15, 2e6, 1.2e9, 10.0)

@@ -152,9 +152,30 @@ def test_cli_simulate_points_table(tmp_path, capsys):
     assert header.startswith("point,crank_angle_deg")
 
 
+def test_cli_mean_value_points_table_warns_of_a_tripped_mdv(tmp_path, capsys):
+    """`cyclerail simulate --model mean-value --points`: one summary row per point with its status;
+    a row whose MDV tripped says so in its status and in a warning that fits an area command; a
+    table column that --rail-pressure-bar overrode shows the value the point ran with."""
+    import csv
+
+    pts = tmp_path / "pts.csv"
+    pts.write_text("case,engine_speed_rpm,imv_area_percent,rail_pressure_bar\na,500,20,900\nb,1000,40,900\n")
+    out = tmp_path / "mv"
+    assert cli.main(["simulate", "--model", "mean-value", "--points", str(pts), "--free-rail", "--duration-s", "0.2",
+                     "--rail-pressure-bar", "1000", "--no-plots", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "WARNING: row 2: the MDV tripped at t = " in printed and "WARNING: row 1" not in printed
+    assert "IMV curve" not in printed  # commanded by area: the curve is not the cause
+    rows = list(csv.DictReader(open(out / "summary.csv")))
+    assert [r["case"] for r in rows] == ["a", "b"] and [r["rail_pressure_bar"] for r in rows] == ["1000", "1000"]
+    assert rows[0]["status"] == "converged" and rows[1]["status"].startswith("converged; MDV tripped at t = ")
+    assert float(rows[0]["mdv_tripped"]) == 0 and float(rows[1]["mdv_tripped"]) == 1
+
+
 @pytest.mark.parametrize("argv,pattern", [
     (["--duration-s", "5"], r"--duration-s: mean-value model only"),
-    (["--leakage", "linear"], r"--leakage: mean-value model only"),
+    (["--leakage", "linear"], r"--leakage: mean-value model only \(--model mean-value\)\s*$"),
+    (["--model", "mean-value", "--pump-lag-ms", "-3"], r"--pump-lag-ms: in \[0.01, 10000\] ms, got -3.0"),
     (["--pump-lag-ms", "5"], r"--pump-lag-ms: mean-value model only"),
     (["--save-dt-s", "0.1"], r"--save-dt-s: the cycle model saves on a crank-angle grid"),
     (["--points", "PTS", "--injection-time-ms", "2"], r"--injection-time-ms with --points: the table's columns"),
@@ -208,6 +229,33 @@ def test_stationary_table_needs_the_injection_time_of_every_row(tmp_path, capsys
     # a simulate table (pump-only points, thesis App. D) may leave it out: 0 ms
     ops, _ = operating.read_points_csv(tmp_path / "y.csv")
     assert float(ops.injection_time[0]) == 0.0
+
+
+@pytest.mark.parametrize("extra,pattern", [
+    (["--revolutions", "6"], r"--revolutions: cycle model only \(--model cycle\)"),
+    (["--max-runs", "5", "--solver", "fast_tsit5"], r"--max-runs, --solver: cycle model only"),
+    (["--precision-percent", "1"], r"--precision-percent: cycle model only"),
+    (["--out", "DIR"], r"--out: .* is a directory; give the path of the CSV file"),
+    (["--points", "CLASH"], r"has the column\(s\) status, which the output adds"),
+    (["--points", "FAST"], r"fast.csv:3: engine_speed_rpm: 9000 is outside the allowed range \[100, 4000\] rpm"),
+    (["--set", "rail.volume_cm3=0.5"], r"rail.volume_cm3"),  # overrides, validated before the solve
+])
+def test_stationary_rejects_what_it_would_ignore_or_overwrite(extra, pattern, tmp_path, capsys):
+    """`cyclerail stationary`: the cycle model's options with the mean-value model, an --out that
+    is a directory, an input column the output would overwrite, and a bad value named by its
+    column, are errors (exit 2) before anything is solved or written."""
+    import re
+
+    files = {"PTS": "engine_speed_rpm,imv_current_A,injection_time_ms\n1000,1.3,2\n",
+             "CLASH": "engine_speed_rpm,imv_current_A,injection_time_ms,status\n1000,1.3,2,x\n",
+             "FAST": "engine_speed_rpm,imv_current_A,injection_time_ms\n1000,1.3,2\n9000,1.3,2\n"}
+    paths = {k: _write(tmp_path / f"{k.lower()}.csv", v) for k, v in files.items()}
+    (tmp_path / "dir").mkdir()
+    argv = ["stationary", "--points", str(paths["PTS"]), "--out", str(tmp_path / "o.csv")]
+    argv += [str(paths[v]) if v in paths else str(tmp_path / "dir") if v == "DIR" else v for v in extra]
+    assert cli.main(argv) == 2  # (the last --points / --out given wins)
+    assert re.search(pattern, capsys.readouterr().err)
+    assert not (tmp_path / "o.csv").exists()
 
 
 def _write(path, text):

@@ -78,6 +78,30 @@ def test_unknown_key_suggests_closest(tmp_path):
     f.write_text('base = "xpi_default"\n[rial]\nvolume_cm3 = 40\n')
     with pytest.raises(P.ParameterError, match=r"\[rial\].*did you mean 'rail'"):
         P.load(f)
+    f.write_text('base = "xpi_default"\nfoo = 3\n')
+    with pytest.raises(P.ParameterError, match=r"x.toml: unknown top-level key 'foo' \(only 'base'"):
+        P.load(f)
+
+
+def test_a_base_that_cannot_be_loaded_is_named_with_its_file(tmp_path):
+    """A ``base`` that names the file itself, or a cycle of files, is an error naming the chain (not
+    a RecursionError); an unknown base set is named with the file that asked for it; a chain of
+    bases relative to each file loads."""
+    own = tmp_path / "own.toml"
+    own.write_text('base = "own.toml"\n')
+    with pytest.raises(P.ParameterError, match=r"own.toml: 'base' makes a cycle: .*own.toml -> .*own.toml"):
+        P.load(own)
+    (tmp_path / "a.toml").write_text('base = "b.toml"\n')
+    (tmp_path / "b.toml").write_text('base = "a.toml"\n')
+    with pytest.raises(P.ParameterError, match=r"'base' makes a cycle: .*a.toml -> .*b.toml -> .*a.toml"):
+        P.load(tmp_path / "a.toml")
+    (tmp_path / "n.toml").write_text('base = "xpi_nope"\n')
+    with pytest.raises(P.ParameterError, match=r"n.toml: base: unknown parameter set 'xpi_nope'"):
+        P.load(tmp_path / "n.toml")
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "c.toml").write_text('base = "xpi_default"\n[rail]\nvolume_cm3 = 30\n')
+    (tmp_path / "sub" / "d.toml").write_text('base = "../c.toml"\n')
+    assert P.load(tmp_path / "sub" / "d.toml").values["rail.volume_cm3"] == 30
 
 
 def test_missing_key_is_named(tmp_path, ps):

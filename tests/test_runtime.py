@@ -66,17 +66,23 @@ def test_serial_runtime_after_a_computation_changes_nothing():
 
 
 def test_cli_single_mean_value_run_uses_the_serial_runtime(tmp_path):
-    """``cyclerail simulate --model mean-value`` (one sequential run) makes the CPU client with a
-    one-thread pool before its first computation and records it; a ``--points`` batch does not."""
+    """``cyclerail simulate --model mean-value --inputs`` (one sequential run, the drive-cycle case)
+    makes the CPU client with a one-thread pool before its first computation, although the option
+    check reads the inputs file into JAX arrays first, and records it with what the file does not
+    hold (its name, the initial rail pressure, the fuel temperature given); a ``--points`` batch
+    does not."""
     env = {k: v for k, v in os.environ.items() if k != "CYCLERAIL_WORKERS"}
     env["JAX_COMPILATION_CACHE_DIR"] = str(tmp_path / "cache")  # not the user's ~/.cache
     out = tmp_path / "mv"
-    r = subprocess.run([sys.executable, "-m", "cyclerail", "simulate", "--model", "mean-value", "--speed-rpm", "1500",
-                        "--imv-area-percent", "50", "--rail-pressure-bar", "1500", "--duration-s", "0.05",
+    inp = tmp_path / "in.csv"
+    inp.write_text("time_s,engine_speed_rpm,imv_current_A,injection_time_ms\n0,1500,1.3,2\n0.05,1600,1.3,2\n")
+    r = subprocess.run([sys.executable, "-m", "cyclerail", "simulate", "--model", "mean-value", "--inputs", str(inp),
+                        "--rail-pressure-bar", "1500", "--fuel-temperature-C", "60",
                         "--no-plots", "--out", str(out)], capture_output=True, text=True, timeout=600, env=env)
     assert r.returncode == 0, r.stderr[-2000:]
     js = json.loads((out / "summary.json").read_text())
     run = js["run"]
+    assert (run["inputs"], run["initial_rail_pressure_bar"], run["fuel_temperature_C"]) == (str(inp), 1500.0, 60.0)
     # without --params: the mean-value model's shipped calibration, with the leakage law it was fitted with
     assert run["parameters"] == "xpi_calibrated_linear" and js["leakage_model"].startswith("linear")
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1

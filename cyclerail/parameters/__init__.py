@@ -145,6 +145,9 @@ def _flatten_file(doc: dict, origin: str) -> tuple[dict, dict]:
     for sec, body in doc.items():
         if sec == "base":
             continue
+        if not isinstance(body, dict):  # a top-level key = value: only 'base' is allowed there
+            raise ParameterError(f"{origin}: unknown top-level key '{sec}' (only 'base' may stand outside a "
+                                 f"[section]; a parameter goes in its section, e.g. [rail] volume_cm3 = 40)")
         if sec not in SCHEMA:
             raise ParameterError(f"{origin}: unknown section [{sec}]{_suggest(sec, SCHEMA)}")
         if not isinstance(body, dict):
@@ -396,6 +399,11 @@ def load(name_or_path: str | Path | None = None, overrides: dict | None = None) 
     A sidecar ``NAME.leakage.json`` next to the TOML (written by a calibration with the linear
     leakage (2.42)) is attached as :attr:`ParameterSet.linear_leakage`; a set without one inherits
     its ``base`` set's."""
+    return _load(name_or_path, overrides, ())
+
+
+def _load(name_or_path, overrides, chain: tuple) -> ParameterSet:
+    """:func:`load`; ``chain``: the files and sets that named this one as their ``base`` (a cycle is an error)."""
     if name_or_path is None:
         name_or_path = default_set_name("cycle")
     p = Path(name_or_path)
@@ -414,7 +422,16 @@ def load(name_or_path: str | Path | None = None, overrides: dict | None = None) 
         bp = Path(base)
         if not bp.is_absolute() and (path.parent / bp).suffix == ".toml" and (path.parent / bp).exists():
             base = str(path.parent / bp)
-        b = load(base)
+        here, bp = (*chain, str(path.resolve())), Path(base)
+        bkey = str(bp.resolve()) if (bp.suffix == ".toml" or bp.exists()) else None
+        if bkey is None and not bp.suffix:
+            try:
+                bkey = str(_builtin_path(base).resolve())
+            except ParameterError as exc:
+                raise ParameterError(f"{name}: base: {exc}") from None
+        if bkey in here:
+            raise ParameterError(f"{name}: 'base' makes a cycle: {' -> '.join(here)} -> {bkey}")
+        b = _load(base, None, here)
         inherited_leakage = b.linear_leakage
         merged_v, merged_s = dict(b.values), dict(b.sources)
         merged_v.update(values)
