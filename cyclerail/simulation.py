@@ -132,6 +132,10 @@ TRACES = {
     "m_injected": ("m_injected", 1 / GRAM, "g/s"),
     "m_pilot": ("m_pilot", 1 / GRAM, "g/s"),
     "m_hpv": ("m_hpv", 1 / GRAM, "g/s"),
+    "m_static_leak": ("m_static_leak", 1 / GRAM, "g/s"),
+    "m_mdv": ("m_mdv", 1 / GRAM, "g/s"),
+    "m_air_bleed": ("m_air_bleed", 1 / GRAM, "g/s"),
+    "m_venturi": ("m_venturi", 1 / GRAM, "g/s"),
     "q_chamber": ("q_chamber", 1 / BAR, "bar"),
 }
 

@@ -65,7 +65,10 @@ def test_read_shipped_tables():
 def test_csv_errors_name_the_row(tmp_path):
     f = tmp_path / "p.csv"
     f.write_text("engine_speed_rpm,imv_current_A\n1500,1.2\n99999,1.0\n")
-    with pytest.raises(cr.ParameterError, match=r"p\.csv:3: speed_rpm"):
+    with pytest.raises(cr.ParameterError, match=r"p\.csv:3: engine_speed_rpm: 99999 is outside"):  # the file's column
+        operating.read_points_csv(f)
+    f.write_text("speed_rpm,imv_current_A\n1500,1.2\n99999,1.0\n")
+    with pytest.raises(cr.ParameterError, match=r"p\.csv:3: speed_rpm: 99999 is outside"):
         operating.read_points_csv(f)
     f.write_text("rpm,imv_current_A\n1500,1.2\n")
     with pytest.raises(cr.ParameterError, match="engine_speed_rpm"):
