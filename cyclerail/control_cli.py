@@ -50,7 +50,8 @@ def add_linearize_parser(sub) -> None:
     p.add_argument("--inputs", default=None, help="comma-separated: imv, hpv, injection_time, speed (default: imv, "
                    "and hpv where the set has structure.hpv_enabled)")
     p.add_argument("--target-bar", type=float, default=None, help="trim the point to this stationary rail pressure")
-    p.add_argument("--trim-input", choices=("hpv", "imv"), default="hpv", help="command adjusted by --target-bar")
+    p.add_argument("--trim-input", choices=("hpv", "imv"), default=None,
+                   help="command adjusted by --target-bar (default: hpv where the set has the HPV, else imv)")
     p.add_argument("--out", default="cyclerail-linearize", help="output directory")
     p.set_defaults(func=cmd_linearize)
 
@@ -124,6 +125,7 @@ def cmd_linearize(a) -> int:
 
         raise ParameterError("--inputs hpv: the set has no HPV; add --set structure.hpv_enabled=true")
     if a.target_bar is not None:
+        a.trim_input = a.trim_input or ("hpv" if hpv else "imv")
         op, st = L.trim(ps.params, op, a.target_bar, input=a.trim_input, opts=opts)
         print(f"trimmed {a.trim_input} to {float(op.hpv_voltage if a.trim_input == 'hpv' else op.imv_current):.6g} "
               f"for {a.target_bar:g} bar")

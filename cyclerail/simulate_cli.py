@@ -101,6 +101,8 @@ def check_option_combinations(a) -> None:
         raise ParameterError(f"--duration-s: in [0.001, 100000] s, got {a.duration_s!r}")
     if a.save_dt_s is not None and not (a.save_dt_s > 0):
         raise ParameterError(f"--save-dt-s: a positive spacing in s, got {a.save_dt_s!r}")
+    if a.rail_pressure_bar is not None and not (1.0 <= a.rail_pressure_bar <= 3000.0):  # operating.FIELDS
+        raise ParameterError(f"--rail-pressure-bar: in [1, 3000] bar, got {a.rail_pressure_bar!r}")
     if a.model == "mean-value" and a.pump_lag_ms is not None and not (1e-2 <= a.pump_lag_ms <= 1e4):
         raise ParameterError(f"--pump-lag-ms: in [0.01, 10000] ms, got {a.pump_lag_ms!r}")
     if a.rtol is not None:

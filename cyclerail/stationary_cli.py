@@ -91,10 +91,11 @@ def cmd_stationary(a) -> int:
 
     ps = load(a.params or DEFAULT_PARAMS[a.model], overrides=_parse_sets(a.set) or None)
     ops, rows = read_points_csv(a.points, required=("injection_time_ms",))
-    clash = [c for c in OUT_COLUMNS + ("predicted_rail_pressure_scatter_bar",) if c in rows[0]]
+    written = OUT_COLUMNS + (("predicted_rail_pressure_scatter_bar",) if a.model == "cycle" else ())
+    clash = [c for c in written if c in rows[0]]
     if clash:
-        print(f"error: {a.points}: has the column(s) {', '.join(clash)}, which the output adds; rename them",
-              file=sys.stderr)
+        print(f"error: {a.points}: has the column(s) {', '.join(clash)}, which the output adds; rename them "
+              f"(an earlier stationary output given back as --points, e.g.)", file=sys.stderr)
         return 2
     n = len(rows)
     print(f"{a.model} stationary points: {n} rows from {a.points}, parameters {ps.name}", flush=True)

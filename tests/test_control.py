@@ -274,13 +274,14 @@ def test_cli_linearize_writes_files(ps, pts, tmp_path, capsys):
     assert "poles (1/s)" in capsys.readouterr().out
 
 
-def test_cli_linearize_asks_for_the_hpv_before_solving(capsys):
+def test_cli_linearize_asks_for_the_hpv_before_solving(tmp_path, capsys):
     """`--inputs hpv` on a set without the HPV is an error naming the fix, before the stationary
-    solve (which would compile for a minute first)."""
+    solve (which would compile for a minute first) and before any output."""
     from cyclerail.cli import main
 
-    assert main(["linearize", "--inputs", "imv,hpv", "--out", "unused"]) == 2
+    assert main(["linearize", "--inputs", "imv,hpv", "--out", str(tmp_path / "unused")]) == 2
     assert "--set structure.hpv_enabled=true" in capsys.readouterr().err
+    assert not (tmp_path / "unused").exists()
 
 
 @pytest.mark.slow

@@ -168,7 +168,7 @@ def test_cli_mean_value_points_table_warns_of_a_tripped_mdv(tmp_path, capsys):
                      "--rail-pressure-bar", "1000", "--no-plots", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "WARNING: row 2: the MDV tripped at t = " in printed and "WARNING: row 1" not in printed
-    assert "IMV curve" not in printed  # commanded by area: the curve is not the cause
+    assert "(the IMV area commanded is too large" in printed  # commanded by area: not the IMV curve
     rows = list(csv.DictReader(open(out / "summary.csv")))
     assert [r["case"] for r in rows] == ["a", "b"] and [r["rail_pressure_bar"] for r in rows] == ["1000", "1000"]
     assert rows[0]["status"] == "converged" and rows[1]["status"].startswith("converged; MDV tripped at t = ")
@@ -178,6 +178,7 @@ def test_cli_mean_value_points_table_warns_of_a_tripped_mdv(tmp_path, capsys):
 @pytest.mark.parametrize("argv,pattern", [
     (["--duration-s", "5"], r"--duration-s: mean-value model only"),
     (["--leakage", "linear"], r"--leakage: mean-value model only \(--model mean-value\)\s*$"),
+    (["--model", "mean-value", "--inputs", "PTS", "--rail-pressure-bar", "-5"], r"--rail-pressure-bar: in \[1, 3000\]"),
     (["--model", "mean-value", "--pump-lag-ms", "-3"], r"--pump-lag-ms: in \[0.01, 10000\] ms, got -3.0"),
     (["--pump-lag-ms", "5"], r"--pump-lag-ms: mean-value model only"),
     (["--save-dt-s", "0.1"], r"--save-dt-s: the cycle model saves on a crank-angle grid"),

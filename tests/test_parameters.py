@@ -98,6 +98,9 @@ def test_a_base_that_cannot_be_loaded_is_named_with_its_file(tmp_path):
     (tmp_path / "n.toml").write_text('base = "xpi_nope"\n')
     with pytest.raises(P.ParameterError, match=r"n.toml: base: unknown parameter set 'xpi_nope'"):
         P.load(tmp_path / "n.toml")
+    (tmp_path / "m.toml").write_text('base = "missing.toml"\n')
+    with pytest.raises(P.ParameterError, match=r"m.toml: base: parameter file not found: missing.toml"):
+        P.load(tmp_path / "m.toml")
     (tmp_path / "sub").mkdir()
     (tmp_path / "c.toml").write_text('base = "xpi_default"\n[rail]\nvolume_cm3 = 30\n')
     (tmp_path / "sub" / "d.toml").write_text('base = "../c.toml"\n')

@@ -150,8 +150,6 @@ def _flatten_file(doc: dict, origin: str) -> tuple[dict, dict]:
                                  f"[section]; a parameter goes in its section, e.g. [rail] volume_cm3 = 40)")
         if sec not in SCHEMA:
             raise ParameterError(f"{origin}: unknown section [{sec}]{_suggest(sec, SCHEMA)}")
-        if not isinstance(body, dict):
-            raise ParameterError(f"{origin}: [{sec}] must be a table")
         for key, raw in body.items():
             full = f"{sec}.{key}"
             if full not in valid:
@@ -423,6 +421,9 @@ def _load(name_or_path, overrides, chain: tuple) -> ParameterSet:
         if not bp.is_absolute() and (path.parent / bp).suffix == ".toml" and (path.parent / bp).exists():
             base = str(path.parent / bp)
         here, bp = (*chain, str(path.resolve())), Path(base)
+        if bp.suffix == ".toml" and not bp.is_file():
+            raise ParameterError(f"{name}: base: parameter file not found: {base} (a relative path is taken from "
+                                 f"the file's folder, {path.parent}, then from the working directory)")
         bkey = str(bp.resolve()) if (bp.suffix == ".toml" or bp.exists()) else None
         if bkey is None and not bp.suffix:
             try:
