@@ -144,6 +144,9 @@ class SimulationError(RuntimeError):
     """The mean-value ODE solve failed; the message names the point and diffrax's result."""
 
 
+PUMP_LAG_RANGE_S = (1e-5, 10.0)  # allowed τ of the pump lag (MeanValueOptions.pump_lag_s, --pump-lag-ms)
+
+
 @dataclass(frozen=True)
 class MeanValueOptions:
     """Static settings of the mean-value model (changing them recompiles).
@@ -217,8 +220,9 @@ class MeanValueOptions:
         for k in ("quad_points", "ramp_quad_points"):
             if getattr(self, k) not in _GL:
                 raise ParameterError(f"{k}: one of {sorted(_GL)}, got {getattr(self, k)!r}")
-        if self.pump_lag_s is not None and not (1e-5 <= self.pump_lag_s <= 10.0):
-            raise ParameterError(f"pump_lag_s: None or in [1e-5, 10] s, got {self.pump_lag_s!r}")
+        lo, hi = PUMP_LAG_RANGE_S
+        if self.pump_lag_s is not None and not (lo <= self.pump_lag_s <= hi):
+            raise ParameterError(f"pump_lag_s: None or in [{lo:g}, {hi:g}] s, got {self.pump_lag_s!r}")
         if self.solver not in _SOLVERS:
             raise ParameterError(f"solver: one of {sorted(_SOLVERS)}, got {self.solver!r}")
         from cyclerail.simulation import check_tolerances
@@ -1551,7 +1555,8 @@ def run_mean_value(a, ps, out: Path) -> tuple[MeanValueResult, list[Path], dict]
     ``out``. Returns (result, written paths, run record for summary.json). Prints a summary.
 
     Uses the caller's arguments ``speed_rpm, imv_area_percent, imv_current_A, injection_time_ms,
-    rail_pressure_bar, fuel_temperature_C, free_rail, points, rtol, no_plots``.
+    rail_pressure_bar, fuel_temperature_C, free_rail, points, rtol, no_plots`` and, with
+    ``inputs``, the schedule ``inputs_schedule`` that ``simulate_cli.check_option_combinations`` read.
     """
     import time as _time
 
@@ -1564,8 +1569,7 @@ def run_mean_value(a, ps, out: Path) -> tuple[MeanValueResult, list[Path], dict]
     paths: list[Path] = []
     t_start = _time.perf_counter()
     if a.inputs:
-        sched = read_inputs_csv(a.inputs, fuel_temperature_C=a.fuel_temperature_C,
-                                rail_pressure_bar=None)
+        sched = a.inputs_schedule  # read and validated by simulate_cli.check_option_combinations
         fixed = False
         print(f"mean-value model, {sched.describe()} (free rail) ...", flush=True)
         res = simulate_mean_value(ps, sched, options=opts, rail_pressure_bar=a.rail_pressure_bar,
@@ -1589,16 +1593,14 @@ def run_mean_value(a, ps, out: Path) -> tuple[MeanValueResult, list[Path], dict]
             row = table_row(rows[i], a.rail_pressure_bar)
             pi = res.point(i)
             row.update({k: f"{v:.6g}" for k, v in pi.summary_row().items()})
-            row["status"] = (f"converged; MDV tripped at t = {pi.summary['mdv_trip_time_s']:.3g} s"
-                             if pi.summary["mdv_tripped"] else "converged")
+            row["status"] = "converged"
+            if pi.summary["mdv_tripped"]:
+                row["status"] = f"converged; MDV tripped at t = {pi.summary['mdv_trip_time_s']:.3g} s"
+                print("  " + mdv_warning(ps.name, pi.summary["mdv_trip_time_s"], _by_area(pi), where=f"row {i + 1}: "))
             summary_rows.append(row)
         _write_rows(out / "summary.csv", summary_rows)
         _write_batch_traces(out / "traces.csv", res)
         paths += [out / "summary.csv", out / "traces.csv"]
-        for i in range(n):
-            pi = res.point(i)
-            if pi.summary["mdv_tripped"]:
-                print("  " + mdv_warning(ps.name, pi.summary["mdv_trip_time_s"], _by_area(pi), where=f"row {i + 1}: "))
     else:
         from cyclerail.simulate_cli import point_from_args
 

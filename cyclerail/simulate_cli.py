@@ -101,10 +101,15 @@ def check_option_combinations(a) -> None:
         raise ParameterError(f"--duration-s: in [0.001, 100000] s, got {a.duration_s!r}")
     if a.save_dt_s is not None and not (a.save_dt_s > 0):
         raise ParameterError(f"--save-dt-s: a positive spacing in s, got {a.save_dt_s!r}")
-    if a.rail_pressure_bar is not None and not (1.0 <= a.rail_pressure_bar <= 3000.0):  # operating.FIELDS
-        raise ParameterError(f"--rail-pressure-bar: in [1, 3000] bar, got {a.rail_pressure_bar!r}")
-    if a.model == "mean-value" and a.pump_lag_ms is not None and not (1e-2 <= a.pump_lag_ms <= 1e4):
-        raise ParameterError(f"--pump-lag-ms: in [0.01, 10000] ms, got {a.pump_lag_ms!r}")
+    from cyclerail.meanvalue import PUMP_LAG_RANGE_S
+    from cyclerail.operating import FIELDS
+
+    _, lo, hi, _, _ = FIELDS["rail_pressure"]
+    if a.rail_pressure_bar is not None and not (lo <= a.rail_pressure_bar <= hi):
+        raise ParameterError(f"--rail-pressure-bar: in [{lo:g}, {hi:g}] bar, got {a.rail_pressure_bar!r}")
+    lo, hi = PUMP_LAG_RANGE_S  # checked in s as MeanValueOptions will, named in the option's ms
+    if a.model == "mean-value" and a.pump_lag_ms is not None and not (lo <= a.pump_lag_ms * 1e-3 <= hi):
+        raise ParameterError(f"--pump-lag-ms: in [{lo * 1e3:g}, {hi * 1e3:g}] ms, got {a.pump_lag_ms!r}")
     if a.rtol is not None:
         from cyclerail.simulation import check_tolerances
 
@@ -137,7 +142,8 @@ def check_option_combinations(a) -> None:
     if a.inputs:
         from cyclerail.inputs import read_inputs_csv
 
-        read_inputs_csv(a.inputs, fuel_temperature_C=a.fuel_temperature_C)  # the file's errors, before any output
+        # the file's errors before any output; the run takes this schedule (read once)
+        a.inputs_schedule = read_inputs_csv(a.inputs, fuel_temperature_C=a.fuel_temperature_C)
     for k, v in CYCLE_RUN.items():
         if getattr(a, k, None) is None:
             setattr(a, k, v)
@@ -251,9 +257,8 @@ def _simulate(a) -> int:
         return 0
     if a.inputs:
         from cyclerail.cycle_inputs import simulate_cycle_inputs
-        from cyclerail.inputs import read_inputs_csv
 
-        sched = read_inputs_csv(a.inputs, fuel_temperature_C=a.fuel_temperature_C)
+        sched = a.inputs_schedule
         print(f"cycle model, {sched.describe()} (free rail) ...", flush=True)
         res = simulate_cycle_inputs(ps, sched, options=opts, save_dt_s=a.save_dt_s or 0.05,
                                     rail_pressure_bar=a.rail_pressure_bar,

@@ -86,13 +86,14 @@ def cmd_stationary(a) -> int:
     if a.model == "cycle" and not 0.01 <= a.precision_percent <= 50:
         print(f"error: --precision-percent: in [0.01, 50], got {a.precision_percent}", file=sys.stderr)
         return 2
-    from cyclerail.cli import _parse_sets
-    from cyclerail.parameters import load
+    from cyclerail.cli import _load_params as _load_with_sets
 
-    ps = load(a.params or DEFAULT_PARAMS[a.model], overrides=_parse_sets(a.set) or None)
+    ps = _load_with_sets(a.params or DEFAULT_PARAMS[a.model], a.set)
     ops, rows = read_points_csv(a.points, required=("injection_time_ms",))
-    written = OUT_COLUMNS + (("predicted_rail_pressure_scatter_bar",) if a.model == "cycle" else ())
-    clash = [c for c in written if c in rows[0]]
+    out_cols = OUT_COLUMNS
+    if a.model == "cycle":  # the stationary pressure's standard error from the cycle-to-cycle scatter
+        out_cols = OUT_COLUMNS[:1] + ("predicted_rail_pressure_scatter_bar",) + OUT_COLUMNS[1:]
+    clash = [c for c in out_cols if c in rows[0]]
     if clash:
         print(f"error: {a.points}: has the column(s) {', '.join(clash)}, which the output adds; rename them "
               f"(an earlier stationary output given back as --points, e.g.)", file=sys.stderr)
@@ -117,9 +118,6 @@ def cmd_stationary(a) -> int:
         res = st.cycle_stationary(ps, ops, revolutions=a.revolutions, max_iter=a.max_runs,
                                   precision=a.precision_percent / 100, progress=prog, options=solver)
     wall = time.perf_counter() - t0
-    out_cols = OUT_COLUMNS
-    if a.model == "cycle":  # the stationary pressure's standard error from the cycle-to-cycle scatter
-        out_cols = OUT_COLUMNS[:1] + ("predicted_rail_pressure_scatter_bar",) + OUT_COLUMNS[1:]
     out_rows = []
     for i, row in enumerate(rows):
         r = dict(row)

@@ -411,6 +411,9 @@ def _load(name_or_path, overrides, chain: tuple) -> ParameterSet:
         path, name = p, str(p)
     else:
         path, name = _builtin_path(str(name_or_path)), str(name_or_path)
+    key = str(path.resolve())
+    if key in chain:
+        raise ParameterError(f"{name}: 'base' makes a cycle: {' -> '.join(chain)} -> {key}")
     doc = _read_toml(path)
     values, sources = _flatten_file(doc, name)
     base = doc.get("base")
@@ -420,19 +423,16 @@ def _load(name_or_path, overrides, chain: tuple) -> ParameterSet:
         bp = Path(base)
         if not bp.is_absolute() and (path.parent / bp).suffix == ".toml" and (path.parent / bp).exists():
             base = str(path.parent / bp)
-        here, bp = (*chain, str(path.resolve())), Path(base)
+        bp = Path(base)
         if bp.suffix == ".toml" and not bp.is_file():
             raise ParameterError(f"{name}: base: parameter file not found: {base} (a relative path is taken from "
                                  f"the file's folder, {path.parent}, then from the working directory)")
-        bkey = str(bp.resolve()) if (bp.suffix == ".toml" or bp.exists()) else None
-        if bkey is None and not bp.suffix:
+        if not bp.suffix and not bp.exists():  # a built-in name: say which file asked for an unknown one
             try:
-                bkey = str(_builtin_path(base).resolve())
+                _builtin_path(base)
             except ParameterError as exc:
                 raise ParameterError(f"{name}: base: {exc}") from None
-        if bkey in here:
-            raise ParameterError(f"{name}: 'base' makes a cycle: {' -> '.join(here)} -> {bkey}")
-        b = _load(base, None, here)
+        b = _load(base, None, (*chain, key))
         inherited_leakage = b.linear_leakage
         merged_v, merged_s = dict(b.values), dict(b.sources)
         merged_v.update(values)
