@@ -302,6 +302,8 @@ def _build(t, ys, sched, name, p, stats) -> TransientResult:
                "min_p_rail_bar": float(pr.min()), "max_p_rail_bar": float(pr.max()),
                "final_p_rail_bar": float(pr[-1]),
                "mdv_tripped": float(np.max(np.asarray(ys["mdv_latch"])) > 0.5),
+               "mdv_trip_time_s": (float(t[np.argmax(np.asarray(ys["mdv_latch"]) > 0.5)])
+                                   if np.max(np.asarray(ys["mdv_latch"])) > 0.5 else float("nan")),
                "simulated_s": float(span), "wall_s_per_simulated_s": float(stats["wall_s"] / span)}
     return TransientResult(time_s=t, pressures=pressures, flows=flows, means=means, summary=summary, stats=stats,
                            inputs=sched.describe(), params_name=name)

@@ -1121,6 +1121,12 @@ class MeanValueResult:
     averaging_start_s: float | np.ndarray
     meta: dict = field(default_factory=dict)
     model: str = "mean-value"
+    status: list = field(default_factory=list)  # per point: cyclerail.simulation.point_status
+
+    @property
+    def failed(self) -> list[int]:
+        """Indices of the points whose solve failed (a batch run with ``on_failure="status"``)."""
+        return [i for i, s in enumerate(self.status) if s.startswith("failed")]
 
     @property
     def batched(self) -> bool:
@@ -1136,7 +1142,8 @@ class MeanValueResult:
                                self.params_name,
                                self.fixed_rail[i] if isinstance(self.fixed_rail, list) else self.fixed_rail,
                                float(np.asarray(self.averaging_start_s)[i]),
-                               {k: (v[i] if isinstance(v, list) else v) for k, v in self.meta.items()})
+                               {k: (v[i] if isinstance(v, list) else v) for k, v in self.meta.items()},
+                               status=self.status[i:i + 1])
 
     def summary_row(self) -> dict:
         """Flat dict of the summary and means (one point)."""
@@ -1168,10 +1175,11 @@ class MeanValueResult:
     def to_json(self) -> dict:
         if self.batched:
             return {"model": self.model, "points": self.points, "params": self.params_name,
-                    "fixed_rail": self.fixed_rail, "summary": [self.point(i).summary_row() for i in range(len(self.points))],
+                    "fixed_rail": self.fixed_rail, "status": self.status,
+                    "summary": [self.point(i).summary_row() for i in range(len(self.points))],
                     **self.meta}
         return {"model": self.model, "points": self.points, "params": self.params_name, "fixed_rail": self.fixed_rail,
-                "averaging_start_s": float(self.averaging_start_s), "summary": self.summary_row(),
+                "status": self.status, "averaging_start_s": float(self.averaging_start_s), "summary": self.summary_row(),
                 "stats": {k: np.asarray(v).tolist() for k, v in self.stats.items()}, **self.meta}
 
     def plot(self, out_dir: str | Path) -> list[Path]:
@@ -1214,23 +1222,20 @@ def _summarize(ys, time_s, i0, fixed_rail):
     return means, final, summary
 
 
-def _check(codes, points, ys):
+def _failures(codes, ys) -> list:
+    from cyclerail.simulation import failure_messages
+
     codes = np.atleast_1d(np.asarray(codes))
-    p = np.asarray(ys["p_rail"]).reshape(codes.size, -1)
-    bad = []
-    for i, c in enumerate(codes):
-        if int(c) != 0:
-            from cyclerail.simulation import result_message
-
-            bad.append(f"point {i} ({points[i]}): diffrax result {result_message(c)}")
-        elif not np.all(np.isfinite(p[i])):
-            bad.append(f"point {i} ({points[i]}): non-finite values in the solution")
-    if bad:
-        raise SimulationError("mean-value solve failed:\n  " + "\n  ".join(bad))
+    return failure_messages(codes, np.isfinite(np.asarray(ys["p_rail"]).reshape(codes.size, -1)).all(axis=1))
 
 
-def _build(ys, codes, nacc, nrej, sched, name, fixed_rail, opts, lin, points, batched, avg_start):
+def _build(ys, codes, nacc, nrej, sched, name, fixed_rail, opts, lin, points, batched, avg_start, failures=None):
+    from cyclerail.simulation import nan_where_failed, point_status
+
+    failures = failures or [None] * len(points)
     ys = jax.tree.map(np.asarray, ys)
+    if batched:  # a failed point reports no numbers, only its status
+        ys = nan_where_failed(ys, np.array([f is not None for f in failures]))
     t0, t1 = np.asarray(sched.time[..., 0]), np.asarray(sched.time[..., -1])
     n_save = np.shape(ys["p_rail"])[-1]
     time_s = t0[..., None] + np.linspace(0.0, 1.0, n_save) * (t1 - t0)[..., None]
@@ -1247,10 +1252,13 @@ def _build(ys, codes, nacc, nrej, sched, name, fixed_rail, opts, lin, points, ba
             a0 = float(t0[i] + 0.5 * (t1[i] - t0[i]) if avg_start is None else avg_start)
             i0 = int(np.clip(np.searchsorted(time_s[i], a0 - 1e-12), 0, n_save - 2))
             starts.append(time_s[i][i0])
-            per.append(_summarize(yi, time_s[i], i0, fixed_rail))
+            with np.errstate(invalid="ignore"):  # a failed point's NaN arrays
+                per.append(_summarize(yi, time_s[i], i0, fixed_rail))
         means = {k: np.array([p[0][k] for p in per]) for k in per[0][0]}
         final = {k: np.array([p[1][k] for p in per]) for k in per[0][1]}
         summary = {k: np.array([p[2][k] for p in per]) for k in per[0][2]}
+        failed = np.array([f is not None for f in failures])
+        means, final, summary = (nan_where_failed(d, failed) for d in (means, final, summary))
         avg = np.array(starts)
     else:
         a0 = float(t0 + 0.5 * (t1 - t0) if avg_start is None else avg_start)
@@ -1265,6 +1273,7 @@ def _build(ys, codes, nacc, nrej, sched, name, fixed_rail, opts, lin, points, ba
         cum={k: np.asarray(v) * GRAM for k, v in ys["cum"].items()}, state=ys["state"],
         stats={"accepted_steps": np.asarray(nacc), "rejected_steps": np.asarray(nrej)}, points=points,
         params_name=name, fixed_rail=fixed_rail, averaging_start_s=avg, meta=meta,
+        status=[point_status(f, float(t)) for f, t in zip(failures, np.atleast_1d(summary["mdv_trip_time_s"]))],
     )
 
 
@@ -1333,7 +1342,9 @@ def simulate_mean_value(params, inputs, duration_s: float | None = None, *, fixe
     ys, code, nacc, nrej = fn(p, _pad(sched, _bucket_rows(sched.n_rows)), lin,
                               rail0 if rail0 is not None else sched.rail_pressure[0], sw)
     points = [sched.describe() if sched.n_rows > 2 or isinstance(inputs, (str, Path)) else _describe_op(sched)]
-    _check(code, points, ys)
+    from cyclerail.simulation import raise_failures
+
+    raise_failures("mean-value", points, _failures(code, ys), SimulationError)
     res = _build(ys, code, nacc, nrej, sched, name, bool(fixed_rail), options, lin, points, False, averaging_start_s)
     res.meta["inputs"] = points[0]
     return res
@@ -1370,7 +1381,7 @@ def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *
                               linear_leakage: LinearLeakage | None = None, rail_pressure_bar=None,
                               n_save: int | None = None, save_dt_s: float | None = None,
                               averaging_start_s: float | None = None, leakage=None,
-                              workers: int | None = None) -> MeanValueResult:
+                              workers: int | None = None, on_failure: str = "raise") -> MeanValueResult:
     """A batch of runs in one ``vmap``-ed, jit-compiled solve (leading axis of ``inputs``).
 
     On CPU the batch is dealt into ``workers`` parts (default
@@ -1383,8 +1394,13 @@ def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *
     ``rail_pressure_bar``: None, a scalar or one value per point. ``fixed_rail`` (bool) and
     ``leakage`` (None = ``options.leakage``, ``"physical"``/``"linear"``) may also be given per
     point: they are traced switches, one compilation serves every mix. Other arguments as
-    :func:`simulate_mean_value` (``options=None``: :func:`default_options`).
+    :func:`simulate_mean_value` (``options=None``: :func:`default_options`). ``on_failure``: as
+    :func:`cyclerail.simulation.simulate_batch` (``"raise"``, or ``"status"``: failed points NaN,
+    ``res.status[i]`` says why).
     """
+    from cyclerail.simulation import check_on_failure, raise_failures
+
+    check_on_failure(on_failure)
     options = default_options(params) if options is None else options
     p, name = _as_params(params)
     sched = _as_schedule(inputs, duration_s)
@@ -1412,9 +1428,11 @@ def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *
     else:
         ys, code, nacc, nrej = _threaded(ns, _compile_key(options), workers)((p, lin), batched)
     points = [(_describe_op(sched, i) if sched.n_rows == 2 else sched.describe(i)) for i in range(nb)]
-    _check(code, points, ys)
+    failures = _failures(code, ys)
+    if on_failure == "raise":
+        raise_failures("mean-value", points, failures, SimulationError)
     res = _build(ys, code, nacc, nrej, sched, name, fixed if np.ndim(fixed_rail) else bool(fixed_rail), options, lin,
-                 points, True, averaging_start_s)
+                 points, True, averaging_start_s, failures)
     res.meta["leakage_model"] = [_LEAKAGE_RECORD[k] for k in leak]
     if "linear" in leak:
         res.meta["linear_leakage"] = lin.as_dict()
@@ -1585,20 +1603,11 @@ def run_mean_value(a, ps, out: Path) -> tuple[MeanValueResult, list[Path], dict]
         n = ops.batch_shape[0]
         print(f"mean-value model, {n} points from {a.points} ({'fixed' if fixed else 'free'} rail, {dur:g} s each) ...",
               flush=True)
-        res = simulate_mean_value_batch(ps, ops, dur, fixed_rail=fixed, options=opts, save_dt_s=a.save_dt_s)
-        from cyclerail.simulate_cli import _write_batch_traces, _write_rows, table_row
+        res = simulate_mean_value_batch(ps, ops, dur, fixed_rail=fixed, options=opts, save_dt_s=a.save_dt_s,
+                                        on_failure="status")
+        from cyclerail.simulate_cli import _write_batch_traces, _write_rows, points_summary_rows
 
-        summary_rows = []
-        for i in range(n):
-            row = table_row(rows[i], a.rail_pressure_bar)
-            pi = res.point(i)
-            row.update({k: f"{v:.6g}" for k, v in pi.summary_row().items()})
-            row["status"] = "converged"
-            if pi.summary["mdv_tripped"]:
-                row["status"] = f"converged; MDV tripped at t = {pi.summary['mdv_trip_time_s']:.3g} s"
-                print("  " + mdv_warning(ps.name, pi.summary["mdv_trip_time_s"], _by_area(pi), where=f"row {i + 1}: "))
-            summary_rows.append(row)
-        _write_rows(out / "summary.csv", summary_rows)
+        _write_rows(out / "summary.csv", points_summary_rows(res, rows, ops, a.rail_pressure_bar))
         _write_batch_traces(out / "traces.csv", res)
         paths += [out / "summary.csv", out / "traces.csv"]
     else:

@@ -139,6 +139,12 @@ def check_option_combinations(a) -> None:
             raise ParameterError(f"{', '.join(map(flag, bad))}: cycle-model points and tables only (a "
                                  f"{'time-varying run' if a.inputs else 'mean-value run'} is set by "
                                  f"{'the inputs file and --save-dt-s' if a.inputs else '--duration-s and --save-dt-s'})")
+    if a.model == "cycle" and not a.inputs:  # before the run's "simulating ..." line
+        from cyclerail.simulation import _validate_run
+
+        _validate_run(CYCLE_RUN["revolutions"] if a.revolutions is None else a.revolutions,
+                      CYCLE_RUN["warmup_revolutions"] if a.warmup_revolutions is None else a.warmup_revolutions,
+                      CYCLE_RUN["save_step_deg"] if a.save_step_deg is None else a.save_step_deg)
     if a.inputs:
         from cyclerail.inputs import read_inputs_csv
 
@@ -156,6 +162,40 @@ def table_row(row: dict, rail_pressure_bar: float | None) -> dict:
     if rail_pressure_bar is not None and "rail_pressure_bar" in row:
         row["rail_pressure_bar"] = f"{rail_pressure_bar:g}"
     return row
+
+
+def points_summary_rows(res, rows: list[dict], ops, rail_pressure_bar: float | None) -> list[dict]:
+    """The ``summary.csv`` rows of a ``--points`` run (either model): each input row
+    (:func:`table_row`), the point's summary numbers (empty for a point whose solve failed) and its
+    ``status`` (:func:`cyclerail.simulation.point_status`). Prints a warning for every row whose solve
+    failed or whose MDV tripped."""
+    from cyclerail.meanvalue import mdv_warning
+
+    by_area = np.asarray(ops.imv_by_area) > 0.5
+    out = []
+    for i, row in enumerate(rows):
+        row = table_row(row, rail_pressure_bar)
+        st = res.status[i]
+        row.update({k: ("" if st.startswith("failed") else f"{v:.6g}") for k, v in res.point(i).summary_row().items()})
+        row["status"] = st
+        if st.startswith("failed"):
+            print(f"  WARNING: row {i + 1} ({res.points[i]}): {st}", flush=True)
+        elif res.summary["mdv_tripped"][i] > 0.5:
+            print("  " + mdv_warning(res.params_name, float(res.summary["mdv_trip_time_s"][i]), bool(by_area[i]),
+                                     where=f"row {i + 1}: "), flush=True)
+        out.append(row)
+    return out
+
+
+def raise_if_points_failed(res) -> None:
+    """After a ``--points`` run has written its outputs: exit status 3 (a solver failure) if any
+    point's solve failed, naming the rows."""
+    if res.failed:
+        from cyclerail.simulation import SimulationError
+
+        raise SimulationError(f"{len(res.failed)} of {len(res.points)} points failed (their rows in summary.csv "
+                              f"have status 'failed: ...' and no numbers); the other rows are written: "
+                              + "; ".join(f"row {i + 1} ({res.points[i]}): {res.status[i]}" for i in res.failed))
 
 
 def _versions() -> dict:
@@ -254,6 +294,8 @@ def _simulate(a) -> int:
         for p in paths:
             print(f"wrote {p}")
         print(f"done in {time.perf_counter() - t0:.1f} s (including compilation)")
+        if a.points:
+            raise_if_points_failed(res)
         return 0
     if a.inputs:
         from cyclerail.cycle_inputs import simulate_cycle_inputs
@@ -272,20 +314,16 @@ def _simulate(a) -> int:
             f"{k} {m[k]:.3f}" for k in ("hpp_inlet", "hpp_delivered", "hpp_leakage", "injected", "pilot")))
         print(f"rail pressure mean/min/max {res.summary['mean_p_rail_bar']:.1f}/{res.summary['min_p_rail_bar']:.1f}/"
               f"{res.summary['max_p_rail_bar']:.1f} bar")
+        _warn_mdv(res, by_area=float(np.asarray(sched.imv_by_area)) > 0.5)
     elif a.points:
         ops, rows = operating.read_points_csv(a.points, rail_pressure_bar=a.rail_pressure_bar)
         n = ops.batch_shape[0]
         print(f"simulating {n} operating points from {a.points} ({'fixed' if fixed else 'free'} rail, "
               f"{a.revolutions} revolutions each) ...", flush=True)
         res = simulate_batch(ps, ops, revolutions=a.revolutions, warmup_revolutions=a.warmup_revolutions,
-                             save_step_deg=a.save_step_deg, fixed_rail=fixed, options=opts,
+                             save_step_deg=a.save_step_deg, fixed_rail=fixed, options=opts, on_failure="status",
                              progress=lambda done, total: print(f"  {done}/{total} points", flush=True))
-        summary_rows = []
-        for i in range(n):
-            row = table_row(rows[i], a.rail_pressure_bar)
-            row.update({k: f"{v:.6g}" for k, v in res.point(i).summary_row().items()})
-            row["status"] = "converged"
-            summary_rows.append(row)
+        summary_rows = points_summary_rows(res, rows, ops, a.rail_pressure_bar)
         _write_rows(out / "summary.csv", summary_rows)
         _write_batch_traces(out / "traces.csv", res)
         paths = [out / "summary.csv", out / "traces.csv"]
@@ -302,7 +340,7 @@ def _simulate(a) -> int:
         paths = [res.to_csv(out / "traces.csv")]
         if not a.no_plots:
             paths += res.plot(out)
-        _print_summary(res)
+        _print_summary(res, by_area=float(op.imv_by_area) > 0.5)
     wall = time.perf_counter() - t0
     record["wall_time_s"] = wall
     js = out / "summary.json"
@@ -315,10 +353,19 @@ def _simulate(a) -> int:
     for p in paths:
         print(f"wrote {p}")
     print(f"done in {wall:.1f} s (including compilation)")
+    if a.points:
+        raise_if_points_failed(res)
     return 0
 
 
-def _print_summary(res) -> None:
+def _warn_mdv(res, by_area: bool) -> None:
+    if res.summary["mdv_tripped"]:
+        from cyclerail.meanvalue import mdv_warning
+
+        print("  " + mdv_warning(res.params_name, float(res.summary["mdv_trip_time_s"]), by_area))
+
+
+def _print_summary(res, by_area: bool) -> None:
     m, s = res.means, res.summary
     print(f"cycle means over revolutions {res.warmup_revolutions}..end (g/s):")
     for k in ("hpp_inlet", "hpp_delivered", "hpp_leakage", "imv", "air_bleed", "venturi", "injected", "pilot",
@@ -333,6 +380,7 @@ def _print_summary(res) -> None:
     if not res.fixed_rail:
         print(f"  rail pressure mean {s['mean_p_rail_bar']:.1f} bar over those revolutions, final "
               f"{s['final_p_rail_bar']:.1f} bar")
+    _warn_mdv(res, by_area)
 
 
 def _write_rows(path: Path, rows: list[dict]) -> None:

@@ -267,10 +267,16 @@ class CycleResult:
     fixed_rail: bool
     warmup_revolutions: int
     meta: dict = field(default_factory=dict)
+    status: list = field(default_factory=list)  # per point: :func:`point_status`
 
     @property
     def batched(self) -> bool:
         return self.time_s.ndim == 2
+
+    @property
+    def failed(self) -> list[int]:
+        """Indices of the points whose solve failed (a batch run with ``on_failure="status"``)."""
+        return [i for i, s in enumerate(self.status) if s.startswith("failed")]
 
     def point(self, i: int) -> "CycleResult":
         """Point ``i`` of a batched result."""
@@ -279,7 +285,8 @@ class CycleResult:
         sel = lambda d: {k: (sel(v) if isinstance(v, dict) else np.asarray(v)[i]) for k, v in d.items()}  # noqa: E731
         return CycleResult(self.crank_angle_deg, self.time_s[i], sel(self.traces), self.units, sel(self.means),
                            sel(self.summary), sel(self.cum), sel(self.state), sel(self.stats), [self.points[i]],
-                           self.params_name, self.fixed_rail, self.warmup_revolutions, dict(self.meta))
+                           self.params_name, self.fixed_rail, self.warmup_revolutions, dict(self.meta),
+                           self.status[i:i + 1])
 
     def summary_row(self) -> dict:
         """Flat dict of the summary and means (one point)."""
@@ -323,7 +330,7 @@ class CycleResult:
         summary = ([self.point(i).summary_row() for i in range(len(self.points))] if self.batched
                    else self.summary_row())
         return {"points": self.points, "params": self.params_name, "fixed_rail": self.fixed_rail,
-                "warmup_revolutions": self.warmup_revolutions, "summary": summary,
+                "warmup_revolutions": self.warmup_revolutions, "status": self.status, "summary": summary,
                 "stats": {k: np.asarray(v).tolist() for k, v in self.stats.items()}, **self.meta}
 
     def plot(self, out_dir: str | Path) -> list[Path]:
@@ -333,7 +340,8 @@ class CycleResult:
 
 
 def _summarize(ys: dict, theta_deg: np.ndarray, i0: int, p_vapor_bar, revs_avg: int, omega) -> tuple[dict, dict]:
-    """Cycle means (g/s) and summary from saved arrays of one point (numpy)."""
+    """Cycle means (g/s) and summary from saved arrays of one point (numpy). The MDV's trip (its
+    latch past one half, thesis 1.1.1) is looked for over the whole run, warm-up included."""
     dt = revs_avg * 2 * math.pi / omega
     cum = ys["cum"]
     means = {}
@@ -364,6 +372,9 @@ def _summarize(ys: dict, theta_deg: np.ndarray, i0: int, p_vapor_bar, revs_avg: 
         "mean_p_rail_bar": float(np.mean(np.asarray(ys["p_rail"])[sl]) / BAR),
         "final_p_rail_bar": float(np.asarray(ys["p_rail"])[-1] / BAR),
     }
+    latch = np.asarray(ys["state"]["mdv_latch"]) > 0.5
+    summary["mdv_tripped"] = float(latch.any())
+    summary["mdv_trip_time_s"] = float(theta_deg[np.argmax(latch)] * math.pi / 180 / omega) if latch.any() else math.nan
     return means, summary
 
 
@@ -376,19 +387,62 @@ def result_message(code: int) -> str:
     return f"{_RESULT_NAMES.get(code, code)}: {diffrax.RESULTS._index_to_message[code]}"
 
 
-def _check(result_codes, points, ys):
+ON_FAILURE = ("raise", "status")  # what a batch does with a point whose solve failed
+
+
+def failure_messages(result_codes, finite) -> list:
+    """Per point: ``None``, or why its solve failed (diffrax's result code, or non-finite values in
+    a solution diffrax accepted). ``finite``: per point, whether its solution is finite."""
     codes = np.atleast_1d(np.asarray(result_codes))
-    bad = []
-    for i, c in enumerate(codes):
-        if int(c) != 0:
-            bad.append(f"point {i} ({points[i]}): diffrax result {result_message(c)}")
-    p = np.asarray(ys["p_chamber"])
-    nanpts = np.where(~np.isfinite(p.reshape(p.shape[0], -1) if codes.size > 1 else p.reshape(1, -1)).all(axis=1))[0]
-    for i in nanpts:
-        if int(codes[i]) == 0:
-            bad.append(f"point {i} ({points[i]}): non-finite values in the solution")
+    finite = np.atleast_1d(np.asarray(finite, dtype=bool))
+    return [f"diffrax result {result_message(c)}" if int(c) != 0
+            else (None if finite[i] else "non-finite values in the solution") for i, c in enumerate(codes)]
+
+
+def raise_failures(what: str, points, failures, error=None) -> None:
+    """Raise ``error`` (default :class:`SimulationError`) naming every failed point."""
+    bad = [f"point {i} ({points[i]}): {m}" for i, m in enumerate(failures) if m]
     if bad:
-        raise SimulationError("cycle-model solve failed:\n  " + "\n  ".join(bad))
+        raise (error or SimulationError)(f"{what} solve failed:\n  " + "\n  ".join(bad))
+
+
+def check_on_failure(on_failure: str) -> None:
+    if on_failure not in ON_FAILURE:
+        from cyclerail.parameters import ParameterError
+
+        raise ParameterError(f"on_failure: one of {ON_FAILURE}, got {on_failure!r}")
+
+
+def point_status(failure, mdv_trip_time_s: float) -> str:
+    """The per-point status of a run: ``"failed: <why>"``, ``"converged; MDV tripped at t = … s"``
+    (the rail reached the MDV trigger: limp-home from then on) or ``"converged"``."""
+    if failure:
+        return f"failed: {failure}"
+    if math.isfinite(mdv_trip_time_s):
+        return f"converged; MDV tripped at t = {mdv_trip_time_s:.3g} s"
+    return "converged"
+
+
+def nan_where_failed(d: dict, failed: np.ndarray) -> dict:
+    """``d`` (nested dicts of per-point arrays, leading axis = points) with the failed points' floating
+    values NaN: a failed point reports no numbers, only its status."""
+    if not failed.any():
+        return d
+
+    def one(a):
+        a = np.asarray(a)
+        if not np.issubdtype(a.dtype, np.floating):
+            return a
+        a = a.copy()
+        a[failed] = np.nan
+        return a
+    return {k: (nan_where_failed(v, failed) if isinstance(v, dict) else one(v)) for k, v in d.items()}
+
+
+def _failures(result_codes, ys) -> list:
+    codes = np.atleast_1d(np.asarray(result_codes))
+    p = np.asarray(ys["p_chamber"]).reshape(codes.size, -1)
+    return failure_messages(codes, np.isfinite(p).all(axis=1))
 
 
 def strong_float64(tree):
@@ -420,7 +474,8 @@ def _display(name, v):
     return np.asarray(v) * TRACES[name][1]
 
 
-def _build(params, name, op, ys, codes, nacc, nrej, revolutions, warmup, save_step_deg, fixed_rail, batched, points):
+def _build(params, name, op, ys, codes, nacc, nrej, revolutions, warmup, save_step_deg, fixed_rail, batched, points,
+           failures=None):
     n_save = int(round(revolutions * 360 / save_step_deg)) + 1
     theta = np.linspace(0.0, revolutions * 360.0, n_save)
     i0 = int(round(warmup * 360 / save_step_deg))
@@ -430,20 +485,27 @@ def _build(params, name, op, ys, codes, nacc, nrej, revolutions, warmup, save_st
     traces = {k: _display(k, ys[k]) for k in TRACES}
     units = {k: TRACES[k][2] for k in TRACES}
     revs_avg = revolutions - warmup
+    failures = failures or [None] * len(points)
     if batched:
-        per = [_summarize(jax.tree.map(lambda a: a[i], ys), theta, i0, pv[i], revs_avg, float(omega[i]))
-               for i in range(len(points))]
-        means = {k: np.array([m[k] for m, _ in per]) for k in per[0][0]}
-        summary = {k: np.stack([np.asarray(s[k]) for _, s in per]) for k in per[0][1]}
+        failed = np.array([f is not None for f in failures])
+        ys = nan_where_failed(ys, failed)
+        traces = nan_where_failed(traces, failed)
+        with np.errstate(invalid="ignore"):  # a failed point's NaN arrays
+            per = [_summarize(jax.tree.map(lambda a: a[i], ys), theta, i0, pv[i], revs_avg, float(omega[i]))
+                   for i in range(len(points))]
+        means = nan_where_failed({k: np.array([m[k] for m, _ in per]) for k in per[0][0]}, failed)
+        summary = nan_where_failed({k: np.stack([np.asarray(s[k]) for _, s in per]) for k in per[0][1]}, failed)
         time_s = theta[None, :] * (math.pi / 180) / omega[:, None]
+        status = [point_status(f, float(t)) for f, t in zip(failures, summary["mdv_trip_time_s"])]
     else:
         means, summary = _summarize(ys, theta, i0, pv[0], revs_avg, float(omega))
         time_s = theta * (math.pi / 180) / float(omega)
+        status = [point_status(failures[0], summary["mdv_trip_time_s"])]
     return CycleResult(
         crank_angle_deg=theta, time_s=time_s, traces=traces, units=units, means=means, summary=summary,
         cum={k: np.asarray(v) / 1e3 for k, v in ys["cum"].items()},  # kg
         state=ys["state"], stats={"accepted_steps": np.asarray(nacc), "rejected_steps": np.asarray(nrej)},
-        points=points, params_name=name, fixed_rail=fixed_rail, warmup_revolutions=warmup,
+        points=points, params_name=name, fixed_rail=fixed_rail, warmup_revolutions=warmup, status=status,
     )
 
 
@@ -502,7 +564,7 @@ def simulate(params, op, revolutions: int = 6, warmup_revolutions: int = 2, save
     fn = _compiled(revolutions, n_save, bool(fixed_rail), options, warm)
     ys, code, nacc, nrej = fn(p, (op, _check_initial_state(p, op, initial_state, None)) if warm else op)
     points = [op.describe()]
-    _check(code, points, ys)
+    raise_failures("cycle-model", points, _failures(code, ys))
     return _build(p, name, op, ys, code, nacc, nrej, revolutions, warmup_revolutions, save_step_deg,
                   fixed_rail, False, points)
 
@@ -667,7 +729,8 @@ def _compiled_batch(revolutions: int, n_save: int, fixed_rail: bool, opts: Solve
 def simulate_batch(params, ops, revolutions: int = 6, warmup_revolutions: int = 2, save_step_deg: float = 0.5,
                    fixed_rail: bool = False, options: SolverOptions = SolverOptions(),
                    chunk_size: int | None = None, progress=None, batch_mode: str | None = None,
-                   workers: int | None = None, initial_state: dict | None = None) -> CycleResult:
+                   workers: int | None = None, initial_state: dict | None = None,
+                   on_failure: str = "raise") -> CycleResult:
     """Simulate a batch of operating points (leading axis of ``ops``) in vmapped, jit-compiled calls.
 
     The batch is cut into chunks of ``chunk_size`` points (default: all at once, or about ten
@@ -686,8 +749,15 @@ def simulate_batch(params, ops, revolutions: int = 6, warmup_revolutions: int = 
     CPU, "vmap" on accelerators.
 
     ``initial_state``: per-point start states (leading axis = points), as in :func:`simulate`.
+
+    ``on_failure``: ``"raise"`` (default) raises :class:`SimulationError` naming every point whose
+    solve failed; ``"status"`` returns the batch anyway, the failed points' numbers NaN and their
+    ``res.status[i]`` ``"failed: <diffrax result>"`` (``res.failed`` lists them), so one failed point
+    of a long table does not cost the others. Every point's status is in ``res.status``
+    (:func:`point_status`: also whether the MDV tripped).
     """
     _validate_run(revolutions, warmup_revolutions, save_step_deg)
+    check_on_failure(on_failure)
     p, name = _as_params(params)
     ops = strong_float64(ops)
     n = ops.batch_shape[0]
@@ -714,9 +784,11 @@ def simulate_batch(params, ops, revolutions: int = 6, warmup_revolutions: int = 
             progress(start + k, n)
     ys, code, nacc, nrej = jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
     points = [ops.describe(i) for i in range(n)]
-    _check(code, points, ys)
+    failures = _failures(code, ys)
+    if on_failure == "raise":
+        raise_failures("cycle-model", points, failures)
     return _build(p, name, ops, ys, code, nacc, nrej, revolutions, warmup_revolutions, save_step_deg,
-                  fixed_rail, True, points)
+                  fixed_rail, True, points, failures)
 
 
 def strict_json(d) -> str:

@@ -697,7 +697,7 @@ def cycle_stationary(params, ops: OperatingPoint, *, revolutions: int = 4, warmu
         o = jax.tree.map(lambda a: jnp.asarray(a)[run_idx], bops)
         o = eqx.tree_at(lambda q: q.rail_pressure, o, jnp.asarray(p[run_idx]))
         r = sim.simulate_batch(params, o, revolutions=revolutions, warmup_revolutions=warmup_revolutions if k == 0 else 0,
-                               save_step_deg=save_step_deg, fixed_rail=True, options=opts,
+                               save_step_deg=save_step_deg, fixed_rail=True, options=opts, on_failure="status",
                                initial_state=jax.tree.map(lambda a: a[run_idx], y_start))
         g, m = _cycle_rail_balance(r)
         g, m = g[:idx.size], {kk: np.asarray(v)[:idx.size] for kk, v in m.items()}
@@ -749,7 +749,9 @@ def cycle_stationary(params, ops: OperatingPoint, *, revolutions: int = 4, warmu
         close = (nr >= 2) & (half <= np.maximum(precision, rtol) * p_hat)
         at_edge = ((pi >= hi_b * (1 - 1e-9)) & (g > 0)) | ((pi <= lo_b * (1 + 1e-9)) & (g < 0))
         done_now = bad | close | at_edge
-        reason[idx] = np.where(bad, "failed: non-finite cycle means",
+        why = np.array([st if st.startswith("failed") else "failed: non-finite cycle means"
+                        for st in r.status[:idx.size]], dtype=object)  # a failed solve: diffrax's result
+        reason[idx] = np.where(bad, why,
                                np.where(at_edge, "edge", np.where(close, "converged", "")))
         active[idx] = ~done_now
         p_eval[idx] = pi

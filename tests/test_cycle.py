@@ -211,6 +211,10 @@ def test_mdv_triggers_above_its_set_pressure_and_controls_to_limp_home(ps):
     assert res.means["mdv"] > 1.0
     latch = res.state["mdv_latch"]
     assert latch[-1] > 0.99
+    # the result says so: the first saved time with the latch past one half, in the status too
+    t_trip = res.time_s[np.argmax(latch > 0.5)]
+    assert res.summary["mdv_tripped"] == 1.0 and res.summary["mdv_trip_time_s"] == pytest.approx(t_trip)
+    assert 0 < t_trip < res.time_s[-1] and res.status == [f"converged; MDV tripped at t = {t_trip:.3g} s"]
     p_end = res.traces["p_rail"][-60:]
     limp, band = 1000.0, 100.0
     assert np.all(p_end > limp - 20) and np.all(p_end < limp + band + 60)
@@ -220,6 +224,8 @@ def test_mdv_triggers_above_its_set_pressure_and_controls_to_limp_home(ps):
     normal = cr.simulate(ps, op_lo, revolutions=2, warmup_revolutions=0, fixed_rail=False, save_step_deg=2.0)
     assert normal.traces["p_rail"].max() < 3000
     assert normal.means["mdv"] == 0.0 and float(np.max(normal.state["mdv_latch"])) == 0.0
+    assert normal.status == ["converged"] and normal.summary["mdv_tripped"] == 0.0
+    assert np.isnan(normal.summary["mdv_trip_time_s"])
 
 
 def test_hpv_flow_falls_with_coil_voltage(ps):

@@ -123,11 +123,60 @@ def test_python_float_edits_reuse_the_compiled_program(ps):
     assert t["n"] == 3 and t["k"].dtype == jnp.arange(2).dtype
 
 
-def test_failed_solve_names_the_operating_point(ps):
-    op = cr.operating_point(speed_rpm=1234, imv_area_percent=50, rail_pressure_bar=1500)
-    with pytest.raises(cr.SimulationError, match="1234 rpm"):
-        cr.simulate(ps, op, revolutions=2, warmup_revolutions=0, fixed_rail=True,
-                    options=cr.SolverOptions(max_steps_per_revolution=50))
+def test_a_failed_point_is_named_or_marked_and_costs_the_batch_nothing(ps):
+    """Issue 3: a failed solve raises naming the point and diffrax's result; with
+    ``on_failure="status"`` the batch returns the other points unchanged (bitwise their run alone)
+    and the failed one with NaN numbers and its status. The step budget fails the 100-rpm point
+    only: its 2 revolutions last 40× as long as those at 4000 rpm (~8 800 steps per revolution)."""
+    kw = dict(BATCH_KW, options=cr.SolverOptions(max_steps_per_revolution=20_000), batch_mode="map")
+    fast = cr.operating_point(speed_rpm=4000, imv_area_percent=100, rail_pressure_bar=1500)
+    slow = cr.operating_point(speed_rpm=100, imv_area_percent=100, rail_pressure_bar=1500)
+    ops = cr.stack([fast, slow])
+    with pytest.raises(cr.SimulationError, match=r"point 1 \(speed 100 rpm.*diffrax result max_steps_reached") as e:
+        cr.simulate_batch(ps, ops, **kw)
+    assert "4000 rpm" not in str(e.value)
+    res = cr.simulate_batch(ps, ops, on_failure="status", **kw)
+    assert res.failed == [1] and res.status[0] == "converged"
+    assert res.status[1].startswith("failed: diffrax result max_steps_reached")
+    alone = cr.simulate_batch(ps, cr.stack([fast]), **kw)
+    for k, v in res.means.items():
+        assert v[0] == alone.means[k][0], k
+        assert np.isnan(v[1]), k
+    assert all(np.isnan(v[1]).all() for v in res.summary.values())
+    assert np.isnan(res.traces["p_chamber"][1]).all() and np.isfinite(res.traces["p_chamber"][0]).all()
+    assert res.point(1).status == res.status[1:2] and res.to_json()["status"] == res.status
+    with pytest.raises(cr.parameters.ParameterError, match="on_failure: one of"):
+        cr.simulate_batch(ps, ops, on_failure="skip", **kw)
+
+
+def test_simulate_points_writes_every_row_and_exits_3_naming_a_failed_one(tmp_path, monkeypatch, capsys):
+    """``cyclerail simulate --points``: a point whose solve fails gets status "failed: ..." and
+    empty numbers in summary.csv, the other rows are written in full, and the command exits 3
+    (a solver failure) naming the row. (The step budget of the test above, given to the CLI's
+    solver options; the same compiled program.)"""
+    import csv
+    import functools
+    import json
+
+    from cyclerail import cli
+
+    monkeypatch.setattr(sim, "SolverOptions", functools.partial(sim.SolverOptions, max_steps_per_revolution=20_000))
+    pts = tmp_path / "pts.csv"
+    pts.write_text("engine_speed_rpm,imv_area_percent,rail_pressure_bar,note\n4000,100,1500,fast\n100,100,1500,slow\n")
+    out = tmp_path / "out"
+    rc = cli.main(["simulate", "--params", "xpi_default", "--points", str(pts), "--revolutions", "2",
+                   "--warmup-revolutions", "0", "--save-step-deg", "5", "--no-plots", "--out", str(out)])
+    cap = capsys.readouterr()
+    assert rc == 3
+    assert "1 of 2 points failed" in cap.err and "row 2 (speed 100 rpm" in cap.err and "row 1" not in cap.err
+    assert "WARNING: row 2" in cap.out
+    rows = list(csv.DictReader(open(out / "summary.csv")))
+    assert [r["note"] for r in rows] == ["fast", "slow"]
+    assert rows[0]["status"] == "converged" and float(rows[0]["mean_hpp_delivered_g_s"]) > 50
+    assert rows[1]["status"].startswith("failed: diffrax result max_steps_reached")
+    assert rows[1]["mean_hpp_delivered_g_s"] == "" and rows[1]["peak_chamber_pressure_bar_1"] == ""
+    js = json.loads((out / "summary.json").read_text())
+    assert js["status"] == [r["status"] for r in rows] and js["summary"][1]["mean_hpp_delivered_g_s"] is None
 
 
 _THREAD_KW = dict(BATCH_KW, batch_mode="map")  # (the batch test above compiled this one-point program)

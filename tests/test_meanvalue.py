@@ -83,6 +83,31 @@ def test_batch_by_threads_equals_one_thread():
     assert two.means["hpp_delivered"].shape == (3,)
 
 
+def test_a_failed_point_of_a_batch_is_named_or_marked(batch, monkeypatch):
+    """A batch point whose solve failed (here diffrax's verdict replaced, for the shared batch's
+    compiled program): ``on_failure="raise"`` names it, ``"status"`` returns the other points as
+    they are and the failed one with NaN numbers and its status (the cycle model's own failure is
+    real in test_cycle_batch.py)."""
+    real = mv._failures
+    monkeypatch.setattr(mv, "_failures", lambda codes, ys: [None, "diffrax result max_steps_reached: (stand-in)"]
+                        + real(codes, ys)[2:])
+    with pytest.raises(mv.SimulationError, match=r"point 1 \(time-varying inputs: .*speed 2000.2000 rpm\): diffrax result max_steps_reached"):
+        _run(ORDER)
+    order = ORDER
+    sched = inputs.stack_schedules([SCHEDS[k] for k in order])
+    res = mv.simulate_mean_value_batch(PS, sched, fixed_rail=[FIXED[k] for k in order], on_failure="status",
+                                       leakage=[LEAK[k] for k in order], linear_leakage=LIN, n_save=N_SAVE)
+    assert res.failed == [1] and res.status[1] == "failed: diffrax result max_steps_reached: (stand-in)"
+    assert res.status[0] == res.status[2] == res.status[3] == "converged"
+    for d in (res.means, res.final, res.summary):
+        for k, v in d.items():
+            assert np.isnan(v[1]), k
+            assert v[0] == batch.means[k][0] if d is res.means else True
+    assert np.isnan(res.traces["p_rail"][1]).all() and np.isfinite(res.traces["p_rail"][0]).all()
+    assert res.point(1).status == res.status[1:2] and res.to_json()["status"] == res.status
+    assert batch.status == ["converged"] * 4
+
+
 def _pt(batch, key):
     return batch.point(ORDER.index(key))
 

@@ -286,9 +286,14 @@ def test_a_failed_mean_value_solve_names_the_point_and_the_result():
 
     from cyclerail import meanvalue as mv
 
+    from cyclerail.simulation import raise_failures
+
     code = int(diffrax.RESULTS.max_steps_reached._value)
-    with pytest.raises(mv.SimulationError, match=r"point 0 \(1000 rpm.*\): diffrax result max_steps_reached"):
-        mv._check(np.array([code]), ["1000 rpm, 1.3 A"], {"p_rail": np.zeros((1, 3))})
+    failures = mv._failures(np.array([0, code, 0]), {"p_rail": np.array([[1.0, 2.0], [1.0, 2.0], [1.0, np.nan]])})
+    assert failures[0] is None and failures[1].startswith("diffrax result max_steps_reached")
+    assert failures[2] == "non-finite values in the solution"  # a solve diffrax accepted, with NaN in it
+    with pytest.raises(mv.SimulationError, match=r"point 1 \(1000 rpm.*\): diffrax result max_steps_reached"):
+        raise_failures("mean-value", ["700 rpm", "1000 rpm, 1.3 A", "900 rpm"], failures, mv.SimulationError)
 
 
 def test_stationary_rows_without_a_root_carry_no_numbers():
