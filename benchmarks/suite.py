@@ -291,7 +291,8 @@ def notes(result) -> list[str]:
                           for x in r["unsolved"])
             out.append(f"{r['case']}: {r['failed_points']} of {r['points']} points did not solve with the default "
                        f"SolverOptions (rpm, A, ms, bar): {u}; their time is counted in the figure. "
-                       f"cyclerail.simulate_batch raises SimulationError on such a table.")
+                       f"cyclerail.simulate_batch raises SimulationError on such a table "
+                       f"(with on_failure='status' it returns the others and marks these).")
     m = b.get("mv_single")
     if m and g["mean_value"]["met"] is False:
         out.append(

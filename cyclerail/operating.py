@@ -150,6 +150,8 @@ def read_points_csv(path: str | Path, rail_pressure_bar: float | None = None,
     cols = set(rows[0])
     if not ({"engine_speed_rpm", "speed_rpm"} & cols):
         raise ParameterError(f"{path}: needs a column engine_speed_rpm (or speed_rpm); has {sorted(cols)}")
+    if {"engine_speed_rpm", "speed_rpm"} <= cols:
+        raise ParameterError(f"{path}: has both engine_speed_rpm and speed_rpm: keep one (they are the same input)")
     if not ({"imv_current_A", "imv_area_percent"} & cols):
         raise ParameterError(f"{path}: needs a column imv_current_A or imv_area_percent")
     for col in required:

@@ -73,6 +73,9 @@ def test_csv_errors_name_the_row(tmp_path):
     f.write_text("rpm,imv_current_A\n1500,1.2\n")
     with pytest.raises(cr.ParameterError, match="engine_speed_rpm"):
         operating.read_points_csv(f)
+    f.write_text("engine_speed_rpm,speed_rpm,imv_current_A\n1500,1200,1.2\n")
+    with pytest.raises(cr.ParameterError, match="has both engine_speed_rpm and speed_rpm"):
+        operating.read_points_csv(f)
 
 
 def test_cli_version_and_help(capsys):
