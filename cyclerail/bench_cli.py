@@ -43,7 +43,8 @@ def add_bench_parser(sub) -> None:
                        description=desc)
     suite, why = locate_suite()
     if suite is None:
-        b.add_argument("args", nargs=argparse.REMAINDER)
+        b.description = f"{desc} Not available here: {why}."
+        b.add_argument("args", nargs=argparse.REMAINDER, help="the suite's options (python -m benchmarks --help)")
         b.set_defaults(func=lambda a: _missing(why))
         return
     suite.add_arguments(b)

@@ -157,16 +157,20 @@ def write_comparison(rows: list[dict], out_dir, plots: bool = True) -> list[Path
 
 def add_compare_parser(sub) -> None:
     c = sub.add_parser("compare", help="cycle vs mean-value model at the thesis App. D points (Figs 3.1, 3.6)")
-    c.add_argument("--points", default=None, help=f"points CSV (default {DEFAULT_POINTS})")
+    c.add_argument("--points", default=None, help="points CSV (default: the thesis App. D table shipped "
+                   f"with the package, {DEFAULT_POINTS.name})")
     c.add_argument("--params", default="xpi_default",
                    help="parameter set name or TOML file (default: the uncalibrated reference set xpi_default, "
                         "the thesis's values: App. D compares the two models on one set, and the shipped "
                         "calibrations differ per model)")
     c.add_argument("--set", action="append", metavar="KEY=VALUE", help="parameter override")
-    c.add_argument("--revolutions", type=int, default=6)
-    c.add_argument("--warmup-revolutions", type=int, default=2)
-    c.add_argument("--out", default="cyclerail-compare")
-    c.add_argument("--no-plots", action="store_true")
+    c.add_argument("--revolutions", type=int, default=6,
+                   help="cycle-model run length per point (default %(default)s)")
+    c.add_argument("--warmup-revolutions", type=int, default=2,
+                   help="revolutions the cycle means skip (default %(default)s; 0 puts the start-up "
+                        "transient into the means)")
+    c.add_argument("--out", default="cyclerail-compare", help="output directory (default %(default)s)")
+    c.add_argument("--no-plots", action="store_true", help="skip comparison.png")
     c.set_defaults(func=cmd_compare)
 
 

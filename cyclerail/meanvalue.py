@@ -1277,6 +1277,15 @@ def _build(ys, codes, nacc, nrej, sched, name, fixed_rail, opts, lin, points, ba
     )
 
 
+def _check_options(options) -> None:
+    if options is not None and not isinstance(options, MeanValueOptions):
+        from cyclerail.parameters import ParameterError
+
+        hint = (f" (for the leakage law: options=MeanValueOptions(leakage={options!r}))"
+                if options in ("linear", "physical") else "")
+        raise ParameterError(f"options: a MeanValueOptions or None, got {type(options).__name__} {options!r}{hint}")
+
+
 def _as_schedule(inputs, duration_s):
     from cyclerail.parameters import ParameterError
 
@@ -1287,6 +1296,8 @@ def _as_schedule(inputs, duration_s):
     if isinstance(inputs, OperatingPoint):
         if duration_s is None:
             raise ParameterError("duration_s is needed for a constant operating point")
+        if isinstance(duration_s, (str, bytes)) or not np.issubdtype(np.asarray(duration_s).dtype, np.number):
+            raise ParameterError(f"duration_s: a number of seconds, got {duration_s!r}")
         if not (0.0 < float(np.max(duration_s)) <= 1e5):
             raise ParameterError(f"duration_s: in (0, 1e5] s, got {duration_s!r}")
         return constant_schedule(inputs, duration_s)
@@ -1329,6 +1340,7 @@ def simulate_mean_value(params, inputs, duration_s: float | None = None, *, fixe
     Returns:
         :class:`MeanValueResult`. Raises :class:`SimulationError` if the solve fails.
     """
+    _check_options(options)
     options = default_options(params) if options is None else options
     p, name = _as_params(params)
     sched = _as_schedule(inputs, duration_s)
@@ -1401,6 +1413,7 @@ def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *
     from cyclerail.simulation import check_on_failure, raise_failures
 
     check_on_failure(on_failure)
+    _check_options(options)
     options = default_options(params) if options is None else options
     p, name = _as_params(params)
     sched = _as_schedule(inputs, duration_s)

@@ -76,6 +76,14 @@ class OperatingPoint(eqx.Module):
     def batch_shape(self) -> tuple:
         return tuple(jnp.shape(self.speed))
 
+    def __getitem__(self, idx) -> "OperatingPoint":
+        """Point ``i`` (``ops[i]``) or a sub-batch (``ops[:3]``, ``ops[[0, 4]]``) of a batch."""
+        if not self.batch_shape:
+            raise TypeError("a single operating point cannot be indexed (cr.stack([...]) makes a batch)")
+        if isinstance(idx, (list, tuple)):
+            idx = jnp.asarray(idx)
+        return jax.tree.map(lambda a: a[idx], self)
+
     def describe(self, i: int | None = None) -> str:
         """Human-readable description (file units) of the point, or of point ``i`` of a batch."""
         g = (lambda a: float(a)) if i is None else (lambda a: float(a[i]))

@@ -313,8 +313,14 @@ class CycleResult:
                     cols[f"{k}_{j + 1}_{u}"] = v[:, j]
         return cols
 
+    def _one(self, what: str) -> None:
+        if self.batched:
+            raise ValueError(f"{what} takes one point: res.point(i).{what}(...) for point i of this batch of "
+                             f"{len(self.points)} (the CLI's --points writes every point to one traces.csv)")
+
     def to_csv(self, path: str | Path) -> Path:
         """Write the traces of a single point as CSV."""
+        self._one("to_csv")
         cols = self.trace_columns()
         return write_columns_csv(path, cols)
 
@@ -324,6 +330,7 @@ class CycleResult:
             import pandas as pd
         except ImportError as exc:  # pragma: no cover
             raise ImportError("to_dataframe needs pandas (pip install pandas); use to_csv otherwise") from exc
+        self._one("to_dataframe")
         return pd.DataFrame(self.trace_columns())
 
     def to_json(self) -> dict:
@@ -334,6 +341,7 @@ class CycleResult:
                 "stats": {k: np.asarray(v).tolist() for k, v in self.stats.items()}, **self.meta}
 
     def plot(self, out_dir: str | Path) -> list[Path]:
+        self._one("plot")
         from cyclerail.plots import plot_cycle
 
         return plot_cycle(self, out_dir)
@@ -382,9 +390,12 @@ _RESULT_NAMES = {int(item._value): name for name, item in diffrax.RESULTS._name_
 
 
 def result_message(code: int) -> str:
-    """diffrax result code -> 'name: message'."""
+    """diffrax result code -> 'name: message' (for max_steps_reached, which option raises it)."""
     code = int(code)
-    return f"{_RESULT_NAMES.get(code, code)}: {diffrax.RESULTS._index_to_message[code]}"
+    name = _RESULT_NAMES.get(code, code)
+    hint = (" (cyclerail: SolverOptions.max_steps_per_revolution for the cycle model, MeanValueOptions.max_steps "
+            "for the mean-value model)" if name == "max_steps_reached" else "")
+    return f"{name}: {diffrax.RESULTS._index_to_message[code]}{hint}"
 
 
 ON_FAILURE = ("raise", "status")  # what a batch does with a point whose solve failed
@@ -465,9 +476,39 @@ def strong_float64(tree):
 def _as_params(params_or_set):
     """``(SI pytree with strong float64 leaves, name)``; a :class:`ParameterSet` gives its
     :attr:`~cyclerail.parameters.ParameterSet.strong_params`, converted once per set."""
+    from cyclerail.parameters import ParameterError, ParameterSet, Params
+
+    if not isinstance(params_or_set, (ParameterSet, Params)):
+        raise ParameterError(f"params: a ParameterSet (cr.load_params(name or TOML path)) or its SI pytree "
+                             f"(.params), got {type(params_or_set).__name__} {_short(params_or_set)}")
     name = getattr(params_or_set, "name", "custom")
     strong = getattr(params_or_set, "strong_params", None)
     return (strong_float64(params_or_set) if strong is None else strong), name
+
+
+def _short(v) -> str:
+    r = " ".join(repr(v).split())
+    return r if len(r) <= 60 else r[:57] + "..."
+
+
+def _as_op(op, batched: bool, what: str = "op"):
+    """``op`` checked to be an :class:`~cyclerail.operating.OperatingPoint`, a single point or a
+    batch (one leading axis) as the caller needs, before anything is traced."""
+    from cyclerail.operating import OperatingPoint
+    from cyclerail.parameters import ParameterError
+
+    if not isinstance(op, OperatingPoint):
+        raise ParameterError(f"{what}: an OperatingPoint (cr.operating_point(speed_rpm=..., ...)"
+                             f"{', batched by cr.stack([...]) or cr.read_points_csv(path)' if batched else ''}), "
+                             f"got {type(op).__name__} {_short(op)}")
+    shape = op.batch_shape
+    if batched and len(shape) != 1:
+        raise ParameterError(f"{what}: a batch of operating points with one leading axis (cr.stack([op1, op2, ...])), "
+                             f"got {'a single point' if not shape else f'batch shape {shape}'}")
+    if not batched and shape:
+        raise ParameterError(f"{what}: a single operating point, got a batch of shape {shape}: use simulate_batch, "
+                             f"or op[i] for one of its points")
+    return op
 
 
 def _display(name, v):
@@ -558,7 +599,7 @@ def simulate(params, op, revolutions: int = 6, warmup_revolutions: int = 2, save
     """
     _validate_run(revolutions, warmup_revolutions, save_step_deg)
     p, name = _as_params(params)
-    op = strong_float64(op)
+    op = strong_float64(_as_op(op, batched=False))
     n_save = int(round(revolutions * 360 / save_step_deg)) + 1
     warm = initial_state is not None
     fn = _compiled(revolutions, n_save, bool(fixed_rail), options, warm)
@@ -759,7 +800,7 @@ def simulate_batch(params, ops, revolutions: int = 6, warmup_revolutions: int = 
     _validate_run(revolutions, warmup_revolutions, save_step_deg)
     check_on_failure(on_failure)
     p, name = _as_params(params)
-    ops = strong_float64(ops)
+    ops = strong_float64(_as_op(ops, batched=True, what="ops"))
     n = ops.batch_shape[0]
     warm = initial_state is not None
     args = (ops, _check_initial_state(p, ops, initial_state, n)) if warm else ops

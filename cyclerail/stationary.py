@@ -413,6 +413,24 @@ def _status_strings(params, codes, resid, p_rail) -> list[str]:
     return out
 
 
+def has_estimate(model: str, status: str) -> bool:
+    """Whether a row's predicted values mean something: not where no root was found ("failed",
+    "no stationary point": the values would be the search bound or a stopped iterate, e.g. 5000
+    bar) nor where the mean-value Newton solve stopped short; a cycle-model "not converged" row has
+    its estimate and standard error, an "mdv tripped" row its stationary point above the trigger.
+    The solvers return NaN pressure and flows for the rows without one."""
+    if status.startswith(("failed", "no stationary point")):
+        return False
+    return not (model == "mean-value" and status.startswith("not converged"))
+
+
+def _nan_without_estimate(model: str, status: list, p_rail, flows: dict):
+    """Rail pressure and flows with NaN in the rows that have no estimate (:func:`has_estimate`)."""
+    none = np.array([not has_estimate(model, s_) for s_ in status])
+    p_rail = np.where(none, np.nan, np.asarray(p_rail, dtype=float))
+    return p_rail, {k: np.where(none, np.nan, np.asarray(v, dtype=float)) for k, v in flows.items()}
+
+
 def _bucket(n: int) -> int:
     """Padded batch size (one compilation serves all tables of the same bucket)."""
     return max(8, 1 << (max(n, 1) - 1).bit_length())
@@ -474,6 +492,7 @@ def mean_value_stationary(params, ops: OperatingPoint, *, opts: mv.MeanValueOpti
         state["pump_flow"] = jnp.asarray(flows["hpp_delivered"])
     status = _status_strings(p, code, resid, p_rail)
     conv = np.array([s_ == "converged" for s_ in status])
+    p_rail, flows = _nan_without_estimate("mean-value", status, p_rail, flows)  # the state keeps the last iterate
     flows = {k: jnp.asarray(v) for k, v in flows.items()}
     res = dict(state=state, rail_pressure_Pa=jnp.asarray(p_rail), flows=flows, converged=jnp.asarray(conv),
                iterations=jnp.asarray(steps), residual_g_s=jnp.asarray(resid))
@@ -770,6 +789,7 @@ def cycle_stationary(params, ops: OperatingPoint, *, revolutions: int = 4, warmu
         else:
             status.append(f"not converged: rail balance {g_last[i]:.3g} g/s at {p_eval[i] / BAR:.0f} bar after "
                           f"{evals[i]} cycle runs (estimate {p_final[i] / BAR:.0f} ± {scatter_p[i] / BAR:.2g} bar)")
+    p_final, flows = _nan_without_estimate("cycle", status, p_final, flows)
     res = dict(state=jax.tree.map(jnp.asarray, y_start), rail_pressure_Pa=jnp.asarray(p_final),
                flows={kk: jnp.asarray(v) for kk, v in flows.items()},
                converged=jnp.asarray(np.array([s_ == "converged" for s_ in status])),

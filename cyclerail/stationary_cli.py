@@ -39,13 +39,10 @@ OUT_COLUMNS = ("predicted_rail_pressure_bar", "predicted_total_injected_flow_g_s
 
 
 def has_estimate(model: str, status: str) -> bool:
-    """Whether a row's predicted values mean something: not where no root was found ("failed",
-    "no stationary point": the values would be the search bound or a stopped iterate, e.g. 5000
-    bar) nor where the mean-value Newton solve stopped short; a cycle-model "not converged" row has
-    its estimate and standard error, an "mdv tripped" row its stationary point above the trigger."""
-    if status.startswith(("failed", "no stationary point")):
-        return False
-    return not (model == "mean-value" and status.startswith("not converged"))
+    """:func:`cyclerail.stationary.has_estimate` (imported on use: the CLI's parser stays light)."""
+    from cyclerail.stationary import has_estimate as rule
+
+    return rule(model, status)
 
 
 def _progress_line(done, total, t0, what="points"):
@@ -142,8 +139,6 @@ def cmd_stationary(a) -> int:
 
 
 def cmd_calibrate(a) -> int:
-    import numpy as np
-
     from cyclerail.fitting import calibrate as C
 
     if a.model == "cycle":
@@ -187,7 +182,7 @@ def cmd_calibrate(a) -> int:
         print(f"wrote {p}")
     summary = {k: (v["max_abs_percent"], v["median_abs_percent"]) for k, v in err.items()}
     ok = summary["rail_pressure_bar"][0] <= 5 and summary["rail_pressure_bar"][1] <= 2 and \
-        summary["total_injected_flow_g_s"][0] <= 3
+        summary["total_injected_flow_g_s"][0] <= 3 and err["rail_pressure_bar"]["n_solved"] == data.n
     print("goals (training): rail max <= 5 %, median <= 2 %, injected max <= 3 %: " + ("met" if ok else "NOT met"))
     ib = consistency.injector_law_bound(data)
     if ib["percent"] > 0:
@@ -195,8 +190,10 @@ def cmd_calibrate(a) -> int:
               f"time and rail pressure (the mean-value model's, thesis (2.43)), misses the injected flow of case "
               f"{ib['cases'][0]} or {ib['cases'][1]} by >= {ib['percent']:.2f} %")
     if cv is not None:
-        cmax = float(np.max(np.abs(C.errors_table(cv["pred"], data)["rail_pressure_bar"]["rel_percent"])))
-        print(f"goal (cross-validation): rail max <= 7 %: {'met' if cmax <= 7 else 'NOT met'} ({cmax:.2f} %)")
+        ce = cv_err["rail_pressure_bar"]
+        cmax, solved = ce["max_abs_percent"], ce["n_solved"]
+        print(f"goal (cross-validation): rail max <= 7 %: {'met' if cmax <= 7 and solved == data.n else 'NOT met'} "
+              f"({cmax:.2f} % over the {solved} of {data.n} held-out points with a stationary point)")
     return 0
 
 
@@ -273,7 +270,9 @@ def _print_table(data, pred, err, title):
               f"{pred['pilot_leakage_flow_g_s'][i]:6.2f} {e('pilot_leakage_flow_g_s'):6.1f} | "
               f"{pred['total_return_flow_g_s'][i]:6.2f} {e('total_return_flow_g_s'):6.1f} | "
               f"{pred['total_flow_g_s'][i]:6.2f} {e('total_flow_g_s'):6.1f}")
-    print("  max |err| %:    " + ", ".join(f"{k} {v['max_abs_percent']:.2f}" for k, v in err.items()))
+    n_ok = err["rail_pressure_bar"]["n_solved"]
+    over = "" if n_ok == len(data.rows) else f" (over the {n_ok} of {len(data.rows)} points with a stationary point)"
+    print(f"  max |err| %{over}: " + ", ".join(f"{k} {v['max_abs_percent']:.2f}" for k, v in err.items()))
     print("  median |err| %: " + ", ".join(f"{k} {v['median_abs_percent']:.2f}" for k, v in err.items()))
     bad = [f"case {data.rows[i].get('case', i + 1)}: {s}" for i, s in enumerate(pred.get("status", [])) if s != "converged"]
     for b in bad:
@@ -284,7 +283,9 @@ def add_stationary_parser(sub) -> None:
     p = sub.add_parser("stationary", help="stationary rail pressure and flows for a table of operating points")
     p.add_argument("--points", required=True, help="CSV: engine_speed_rpm, imv_current_A (or imv_area_percent), "
                    "injection_time_ms[, fuel_temperature_C, rail_pressure_bar as initial guess]; other columns pass through")
-    p.add_argument("--model", choices=("mean-value", "cycle"), default="mean-value")
+    p.add_argument("--model", choices=("mean-value", "cycle"), default="mean-value",
+                   help="mean-value model (default: a Newton root find, seconds) or the cycle model (a root find "
+                        "over fixed-rail cycle runs, minutes)")
     p.add_argument("--params", default=None, help="parameter set name or TOML (default: the model's shipped "
                    "calibration, " + ", ".join(f"{v} for the {k} model" for k, v in DEFAULT_PARAMS.items()) + ")")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="parameter override, e.g. rail.volume_cm3=40")
@@ -308,7 +309,8 @@ def add_stationary_parser(sub) -> None:
 def add_calibrate_parser(sub) -> None:
     p = sub.add_parser("calibrate", help="fit the unmeasured parameters to stationary test-cell points")
     p.add_argument("--data", required=True, help="measured table (columns of stationary_points_train.csv)")
-    p.add_argument("--model", choices=("mean-value", "cycle"), default="mean-value")
+    p.add_argument("--model", choices=("mean-value", "cycle"), default="mean-value",
+                   help="the model to calibrate (default %(default)s; cycle: space mapping on the mean-value model)")
     p.add_argument("--out", required=True, help="parameter-set TOML to write (base = --base + fitted keys)")
     p.add_argument("--base", default=None, help="base parameter set (default xpi_default; with --model cycle "
                    "xpi_calibrated, the mean-value model's physical-leakage calibration, where the space mapping starts)")
@@ -317,11 +319,11 @@ def add_calibrate_parser(sub) -> None:
                         "coefficients written to OUT.leakage.json), or the physical (2.33)-(2.41) with the fitted "
                         "clearance (--model cycle: physical only)")
     p.add_argument("--steps", type=int, nargs=2, default=(200, 600), metavar=("N_EQ", "N_OUT"),
-                   help="Adam steps of the equation-error and output-error phases (mean-value model; with --model "
-                        "cycle see --sm-steps)")
+                   help="Adam steps of the equation-error and output-error phases (default 200 600; mean-value "
+                        "model; with --model cycle see --sm-steps)")
     p.add_argument("--lr", type=float, default=None, help="Adam learning rate (on the unconstrained parameters; "
                    "default 0.04, with --model cycle 0.02 for the warm-started surrogate fits)")
-    p.add_argument("--checkpoint-every", type=int, default=25, help="write a checkpoint every N steps")
+    p.add_argument("--checkpoint-every", type=int, default=25, help="write a checkpoint every N steps (default %(default)s)")
     p.add_argument("--checkpoint", default=None, help="checkpoint path prefix (default: next to --out, "
                    "OUT.ckpt.eqx / OUT.ckpt.json)")
     p.add_argument("--resume", action="store_true", help="resume from the checkpoint (--checkpoint or next to --out)")
@@ -330,17 +332,17 @@ def add_calibrate_parser(sub) -> None:
                         "filling at the cam-box pressure (floating plungers), MeanValueOptions.icv_chamber")
     p.add_argument("--imv-smoothness", type=float, default=None, metavar="W",
                    help="weight of the IMV-curve smoothness prior (second differences of ln area over current, "
-                        "fitting/calibrate.py; 0: off; default fitting.calibrate.IMV_SMOOTHNESS_DEFAULT)")
+                        "fitting/calibrate.py; default 0: off)")
     p.add_argument("--scalar-prior", type=float, default=0.0, metavar="W",
                    help="weight of the prior pulling the fitted scalars toward the base set (factor 2 / quarter "
                         "of the bounds, 1 sigma; default 0: off)")
     p.add_argument("--cv-folds", type=int, default=None, help="k of the k-fold cross-validation (0: none; default 5, "
                    "with --model cycle 0)")
     p.add_argument("--sm-iterations", type=int, default=3, help="--model cycle: space-mapping iterations (each a "
-                   "fixed-rail cycle batch and a surrogate fit; fitting/cycle_calibration.py)")
-    p.add_argument("--sm-steps", type=int, default=150, help="--model cycle: Adam steps of each surrogate fit")
+                   "fixed-rail cycle batch and a surrogate fit; fitting/cycle_calibration.py; default %(default)s)")
+    p.add_argument("--sm-steps", type=int, default=150, help="--model cycle: Adam steps of each surrogate fit (default %(default)s)")
     p.add_argument("--revolutions", type=int, default=4, help="--model cycle: revolutions of each fixed-rail cycle "
-                   "batch (2 of them warm-up)")
+                   "batch (2 of them warm-up; default %(default)s)")
     p.add_argument("--verify", action="store_true", help="--model cycle: also solve the result's free-rail stationary "
                    "points with the cycle model (~80 s per point on 2 cores)")
     p.add_argument("--report-dir", default=None, help="folder of the PNG report (default OUT_report/)")

@@ -79,6 +79,7 @@ import contextlib
 import copy
 import dataclasses
 import datetime
+import hashlib
 import json
 import logging
 import math
@@ -559,6 +560,18 @@ def _quiet_callback_log():
         log.setLevel(old)
 
 
+def _run_record(cal, data, tg, sg, w, steps, lr, opts, theta, imv_scale, theta_start) -> dict:
+    """What a checkpoint must match for ``resume`` to continue the same fit: the settings, the
+    parameter layout and a digest of the data, weights and start (JSON-able)."""
+    h = hashlib.sha256()
+    for a in jax.tree.leaves((data.ops, tg, sg, w, imv_scale, theta_start)):
+        h.update(np.ascontiguousarray(np.asarray(a, dtype=np.float64)).tobytes())
+    return {"steps": [int(n) for n in steps], "lr": float(lr), "base": cal.base_set.name, "leakage": cal.leakage,
+            "icv_chamber": cal.icv_chamber, "fit_keys": list(cal.fit_keys), "imv_smoothness": cal.imv_smoothness,
+            "scalar_prior": cal.scalar_prior, "options": repr(opts), "points": int(data.n),
+            "layout": {k: list(np.shape(v)) for k, v in sorted(theta.items())}, "inputs_sha256": h.hexdigest()[:16]}
+
+
 def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, weights=None,
               checkpoint: str | Path | None = None, checkpoint_every: int = 25, resume: bool = False,
               progress: bool = True, opts=None, cal: Calibration | None = None, fast_compile: bool = False,
@@ -600,8 +613,20 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
     history, k0 = [], 0
     failed0 = np.zeros(data.n)
     ck = None if checkpoint is None else Path(checkpoint)
+    run = _run_record(cal, data, tg, sg, w, steps, lr, opts, theta, imv_scale, theta_start)
+    if resume and ck is not None and not Path(str(ck) + ".ckpt.json").exists():
+        print(f"  no checkpoint {ck}.ckpt.json to resume from: starting at step 0", file=sys.stderr)
     if resume and ck is not None and Path(str(ck) + ".ckpt.json").exists():
         meta = json.loads(Path(str(ck) + ".ckpt.json").read_text())
+        was = meta.get("run")
+        if was != run:
+            from cyclerail.parameters import ParameterError
+
+            diff = (["(a checkpoint written before runs were recorded)"] if was is None else
+                    [f"{k} {was.get(k)!r} there, {v!r} now" for k, v in run.items() if was.get(k) != v])
+            raise ParameterError(f"--resume: the checkpoint {ck}.ckpt.json is of another fit: {'; '.join(diff)}. "
+                                 f"Run with the same settings, or without --resume (or another --checkpoint) "
+                                 f"to start this one")
         k0 = int(meta["step"])
         ph = 0 if k0 < steps[0] else 1
         tmpl = (theta, opts_[ph].init(theta))
@@ -683,7 +708,7 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
             ck.parent.mkdir(parents=True, exist_ok=True)
             eqx.tree_serialise_leaves(str(ck) + ".ckpt.eqx", (theta, state))
             Path(str(ck) + ".ckpt.json").write_text(json.dumps({"step": k + 1, "history": history,
-                                                                "failed": np.asarray(failed).tolist()}))
+                                                                "failed": np.asarray(failed).tolist(), "run": run}))
         k += 1
     if keep_best and best is not None:
         theta = best[1]
@@ -732,8 +757,10 @@ def errors_table(pred: dict, data: CalibrationData) -> dict:
     for k in TARGETS:
         m = data.targets[k]
         rel = 100 * (pred[k] - m) / np.maximum(np.abs(m), 1e-9)
-        out[k] = dict(rel_percent=rel, abs=pred[k] - m, max_abs_percent=float(np.max(np.abs(rel))),
-                      median_abs_percent=float(np.median(np.abs(rel))))
+        ok = np.isfinite(rel)  # a point without a stationary point has NaN predictions (has_estimate)
+        out[k] = dict(rel_percent=rel, abs=pred[k] - m, n_solved=int(ok.sum()),
+                      max_abs_percent=float(np.max(np.abs(rel[ok]))) if ok.any() else float("nan"),
+                      median_abs_percent=float(np.median(np.abs(rel[ok]))) if ok.any() else float("nan"))
     return out
 
 

@@ -98,6 +98,14 @@ def test_short_calibration_loss_falls_and_resume(setup, short, tmp_path):
     for k in full.theta:
         np.testing.assert_allclose(np.asarray(res.theta[k]), np.asarray(full.theta[k]), rtol=1e-10, atol=1e-12)
     assert res.final_loss == pytest.approx(full.final_loss, rel=1e-10)
+    # the checkpoint holds its run's settings: another fit does not resume from it (it used to
+    # take the step count and, with another leakage law, fail deep in deserialisation)
+    for other, why in ((dict(kw, steps=(5, 5)), r"steps \[8, 8\] there, \[5, 5\] now"),
+                       (dict(kw, lr=0.1), r"lr 0.05 there, 0.1 now")):
+        with pytest.raises(cr.ParameterError, match=r"--resume: the checkpoint .*fit.ckpt.json is of another fit: " + why):
+            C.calibrate(data, base, checkpoint=ck, resume=True, **other)
+    with pytest.raises(cr.ParameterError, match=r"inputs_sha256"):  # other data, same settings
+        C.calibrate(data.subset(np.arange(data.n)[::-1]), base, checkpoint=ck, resume=True, **kw)
     # the TOML: base set + fitted keys with provenance, loads through the schema
     path = C.write_toml(res, tmp_path / "fit.toml")
     doc = tomllib.loads(path.read_text())

@@ -147,6 +147,9 @@ def test_a_failed_point_is_named_or_marked_and_costs_the_batch_nothing(ps):
     assert res.point(1).status == res.status[1:2] and res.to_json()["status"] == res.status
     with pytest.raises(cr.parameters.ParameterError, match="on_failure: one of"):
         cr.simulate_batch(ps, ops, on_failure="skip", **kw)
+    for method in ("to_csv", "plot"):  # one point's outputs: the batch says how to get them
+        with pytest.raises(ValueError, match=rf"res.point\(i\).{method}\(...\) for point i of this batch of 2"):
+            getattr(res, method)("unused")
 
 
 def test_simulate_points_writes_every_row_and_exits_3_naming_a_failed_one(tmp_path, monkeypatch, capsys):

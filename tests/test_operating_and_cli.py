@@ -331,3 +331,26 @@ def test_parameter_range_errors_name_the_file(tmp_path):
     f.write_text('base = "xpi_default"\n[rail]\nvolume_cm3 = -3\n')
     with pytest.raises(cr.ParameterError, match=r"mine.toml.*rail.volume_cm3"):
         cr.load_params(f)
+
+
+def test_wrong_argument_types_are_named_before_any_compile():
+    """The drivers check what they are given (a user pass found raw JAX/numpy errors here)."""
+    from cyclerail import meanvalue as mv
+
+    ps = cr.load_params("xpi_default")
+    op = cr.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
+    ops = cr.stack([op, op, op])
+    bad = [(lambda: cr.simulate("xpi_default", op), r"params: a ParameterSet .*got str 'xpi_default'"),
+           (lambda: cr.simulate(op, ps), r"params: a ParameterSet .*got OperatingPoint"),
+           (lambda: cr.simulate(ps, {"speed_rpm": 1500}), r"op: an OperatingPoint .*got dict"),
+           (lambda: cr.simulate(ps, ops), r"op: a single operating point, got a batch of shape \(3,\)"),
+           (lambda: cr.simulate_batch(ps, op), r"ops: a batch of operating points .*got a single point"),
+           (lambda: cr.simulate_batch(ps, [op, op]), r"ops: an OperatingPoint .*cr.stack.*got list"),
+           (lambda: mv.simulate_mean_value(ps, op, "2"), r"duration_s: a number of seconds, got '2'"),
+           (lambda: mv.simulate_mean_value(ps, op, 2.0, options="linear"), r"MeanValueOptions\(leakage='linear'\)")]
+    for call, match in bad:
+        with pytest.raises(cr.ParameterError, match=match):
+            call()
+    assert ops[1].batch_shape == () and ops[:2].batch_shape == (2,) and ops[[0, 2]].batch_shape == (2,)
+    with pytest.raises(TypeError, match="cannot be indexed"):
+        op[0]

@@ -151,6 +151,22 @@ def test_toml_round_trip(tmp_path, ps):
     assert back.sources == ps.sources
 
 
+def test_save_keeps_the_linear_leakage_coefficients(tmp_path):
+    """``save`` writes the (2.42) sidecar with the TOML: the saved default mean-value set loads back
+    with the law it was fitted with (``to_toml`` alone would give the physical leakage)."""
+    from cyclerail import meanvalue as mv
+
+    mps = P.default_params("mean-value")
+    assert mps.linear_leakage is not None
+    f = mps.save(tmp_path / "sub" / "mine.toml")
+    back = P.load(f)
+    assert back.values == mps.values and back.linear_leakage == mps.linear_leakage
+    assert mv.default_options(back).leakage == "linear" == mv.default_options(mps).leakage
+    assert "leakage.json" in f.read_text().splitlines()[1]
+    P.load("xpi_default").save(f)  # a set without coefficients: the stale sidecar goes
+    assert not P.leakage_sidecar(f).exists() and P.load(f).linear_leakage is None
+
+
 def test_show_lists_units_and_sources(ps):
     text = ps.show()
     assert "volume_cm3" in text and "shared/README: heavy-duty rail 20-40 cm3" in text

@@ -323,8 +323,26 @@ class ParameterSet:
                 out.append(f"  {'':<42}   <- {src}")
         return "\n".join(out)
 
+    def save(self, path) -> Path:
+        """Write the set as a TOML file that :func:`load` reads back identically, and its (2.42)
+        linear-leakage coefficients, if it has them, as the sidecar ``NAME.leakage.json`` next to
+        it (:func:`leakage_sidecar`; a stale sidecar of a set without them is removed). Without the
+        sidecar a set like ``xpi_calibrated_linear`` would load back with the physical leakage."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(self.to_toml())
+        side = leakage_sidecar(path)
+        if self.linear_leakage is None:
+            side.unlink(missing_ok=True)
+        else:
+            side.write_text(json.dumps({"model": "linear fit, thesis (2.42): leak [g/s] = a1*I [A] + a2*N [rpm] + "
+                                                 "a3*p_line [bar] + a4", **self.linear_leakage}, indent=2) + "\n")
+        return path
+
     def to_toml(self) -> str:
-        """Serialize (file units, with sources) so that :func:`load` reads it back identically."""
+        """Serialize (file units, with sources) so that :func:`load` reads it back identically.
+        The (2.42) coefficients of :attr:`linear_leakage` are not TOML keys: :meth:`save` writes
+        them as the sidecar file that :func:`load` attaches."""
         def fmt(v):
             if isinstance(v, bool):
                 return "true" if v else "false"
@@ -335,6 +353,9 @@ class ParameterSet:
             return repr(float(v)) if isinstance(v, float) else str(v)
 
         out = [f"# cyclerail parameter set '{self.name}'"]
+        if self.linear_leakage is not None:
+            out.append("# its linear HPP leakage coefficients (2.42) are in the sidecar NAME.leakage.json "
+                       "(ParameterSet.save writes both files)")
         for sec, fields in SCHEMA.items():
             out.append(f"\n[{sec}]")
             for f in fields:
