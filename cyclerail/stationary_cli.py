@@ -177,7 +177,10 @@ def cmd_calibrate(a) -> int:
     paths = C.report_plots(data, pred, report, cv)
     from cyclerail.fitting import consistency
 
-    paths.append(consistency.imv_area_plot(res.parameter_set, data, report))
+    import dataclasses
+
+    fitted = dataclasses.replace(res.parameter_set, name=f"{out.name} (fitted)")  # not its base set's name
+    paths.append(consistency.imv_area_plot(fitted, data, report))
     for p in paths:
         print(f"wrote {p}")
     summary = {k: (v["max_abs_percent"], v["median_abs_percent"]) for k, v in err.items()}
