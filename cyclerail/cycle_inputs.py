@@ -169,8 +169,15 @@ class TransientResult:
         row.update({k: float(v) for k, v in self.summary.items()})
         return row
 
+    @property
+    def status(self) -> list[str]:
+        """``[status]`` of the run, as the other results' (a failed solve raises instead)."""
+        from cyclerail.simulation import point_status
+
+        return [point_status(None, float(self.summary["mdv_trip_time_s"]))]
+
     def to_json(self) -> dict:
-        return {"model": self.model, "inputs": self.inputs, "params": self.params_name,
+        return {"model": self.model, "inputs": self.inputs, "params": self.params_name, "status": self.status,
                 "summary": self.summary_row(), "stats": self.stats, **self.meta}
 
     def plot(self, out_dir) -> list[Path]:

@@ -1143,7 +1143,7 @@ class MeanValueResult:
                                self.fixed_rail[i] if isinstance(self.fixed_rail, list) else self.fixed_rail,
                                float(np.asarray(self.averaging_start_s)[i]),
                                {k: (v[i] if isinstance(v, list) else v) for k, v in self.meta.items()},
-                               status=self.status[i:i + 1])
+                               status=[self.status[i]] if self.status else [])
 
     def summary_row(self) -> dict:
         """Flat dict of the summary and means (one point)."""
@@ -1170,6 +1170,8 @@ class MeanValueResult:
             import pandas as pd
         except ImportError as exc:  # pragma: no cover
             raise ImportError("to_dataframe needs pandas (pip install pandas); use to_csv otherwise") from exc
+        if self.batched:
+            raise ValueError("to_dataframe takes one point: use res.point(i).to_dataframe()")
         return pd.DataFrame(self.trace_columns())
 
     def to_json(self) -> dict:

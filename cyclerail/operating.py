@@ -80,8 +80,14 @@ class OperatingPoint(eqx.Module):
         """Point ``i`` (``ops[i]``) or a sub-batch (``ops[:3]``, ``ops[[0, 4]]``) of a batch."""
         if not self.batch_shape:
             raise TypeError("a single operating point cannot be indexed (cr.stack([...]) makes a batch)")
-        if isinstance(idx, (list, tuple)):
-            idx = jnp.asarray(idx)
+        n = self.batch_shape[0]
+        if isinstance(idx, (list, tuple)) or hasattr(idx, "shape"):  # an index array: checked (JAX would clamp)
+            import numpy as np
+
+            arr = np.asarray(idx)
+            if arr.dtype != bool and arr.size and (arr.min() < -n or arr.max() >= n):
+                raise IndexError(f"operating point index {arr.tolist()} out of range for a batch of {n}")
+            idx = jnp.asarray(arr)
         return jax.tree.map(lambda a: a[idx], self)
 
     def describe(self, i: int | None = None) -> str:

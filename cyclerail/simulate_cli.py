@@ -166,23 +166,28 @@ def table_row(row: dict, rail_pressure_bar: float | None) -> dict:
 
 def points_summary_rows(res, rows: list[dict], ops, rail_pressure_bar: float | None) -> list[dict]:
     """The ``summary.csv`` rows of a ``--points`` run (either model): each input row
-    (:func:`table_row`), the point's summary numbers (empty for a point whose solve failed) and its
-    ``status`` (:func:`cyclerail.simulation.point_status`). Prints a warning for every row whose solve
-    failed or whose MDV tripped."""
+    (:func:`table_row`), the point's summary numbers and its ``status``
+    (:func:`cyclerail.simulation.point_status`); a number that does not exist (a failed point's, or
+    ``mdv_trip_time_s`` where the MDV did not trip) is an empty cell. Prints a warning for every
+    row whose solve failed or whose MDV tripped."""
     from cyclerail.meanvalue import mdv_warning
 
     by_area = np.asarray(ops.imv_by_area) > 0.5
+    fixed = np.broadcast_to(np.asarray(res.fixed_rail, dtype=bool), (len(rows),))
     out = []
     for i, row in enumerate(rows):
         row = table_row(row, rail_pressure_bar)
         st = res.status[i]
-        row.update({k: ("" if st.startswith("failed") else f"{v:.6g}") for k, v in res.point(i).summary_row().items()})
+        row.update({k: (f"{v:.6g}" if np.isfinite(v) else "") for k, v in res.point(i).summary_row().items()})
         row["status"] = st
+        trip = float(res.summary["mdv_trip_time_s"][i])
         if st.startswith("failed"):
             print(f"  WARNING: row {i + 1} ({res.points[i]}): {st}", flush=True)
-        elif res.summary["mdv_tripped"][i] > 0.5:
-            print("  " + mdv_warning(res.params_name, float(res.summary["mdv_trip_time_s"][i]), bool(by_area[i]),
-                                     where=f"row {i + 1}: "), flush=True)
+        elif np.isfinite(trip) and fixed[i]:
+            print(f"  WARNING: row {i + 1}: the MDV tripped at t = {trip:.3g} s: the fixed rail pressure is above its "
+                  f"trigger (mdv.trigger_pressure_bar)", flush=True)
+        elif np.isfinite(trip):
+            print("  " + mdv_warning(res.params_name, trip, bool(by_area[i]), where=f"row {i + 1}: "), flush=True)
         out.append(row)
     return out
 

@@ -286,7 +286,7 @@ class CycleResult:
         return CycleResult(self.crank_angle_deg, self.time_s[i], sel(self.traces), self.units, sel(self.means),
                            sel(self.summary), sel(self.cum), sel(self.state), sel(self.stats), [self.points[i]],
                            self.params_name, self.fixed_rail, self.warmup_revolutions, dict(self.meta),
-                           self.status[i:i + 1])
+                           [self.status[i]] if self.status else [])
 
     def summary_row(self) -> dict:
         """Flat dict of the summary and means (one point)."""

@@ -135,6 +135,8 @@ def cmd_stationary(a) -> int:
     for i, s in enumerate(res.status):
         if s != "converged":
             print(f"  row {i + 1}: {s}")
+    if any(s.startswith("failed: diffrax") for s in res.status):
+        return 3  # a solver failure (as simulate's), the other rows written
     return 0 if n_ok == n else 1
 
 
@@ -255,7 +257,8 @@ def _calibrate_cycle(a) -> int:
     for p_ in paths:
         print(f"wrote {p_}")
     e = err["rail_pressure_bar"]
-    ok = e["max_abs_percent"] <= 5 and e["median_abs_percent"] <= 2 and err["total_injected_flow_g_s"]["max_abs_percent"] <= 3
+    ok = (e["max_abs_percent"] <= 5 and e["median_abs_percent"] <= 2 and err["total_injected_flow_g_s"]["max_abs_percent"] <= 3
+          and e["n_solved"] == data.n)  # (the max and median cover the solved points only)
     print("goals (training): rail max <= 5 %, median <= 2 %, injected max <= 3 %: " + ("met" if ok else "NOT met"))
     return 0
 

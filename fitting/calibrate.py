@@ -83,6 +83,7 @@ import hashlib
 import json
 import logging
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -564,7 +565,7 @@ def _run_record(cal, data, tg, sg, w, steps, lr, opts, theta, imv_scale, theta_s
     """What a checkpoint must match for ``resume`` to continue the same fit: the settings, the
     parameter layout and a digest of the data, weights and start (JSON-able)."""
     h = hashlib.sha256()
-    for a in jax.tree.leaves((data.ops, tg, sg, w, imv_scale, theta_start)):
+    for a in jax.tree.leaves((data.ops, tg, sg, w, imv_scale, theta, cal.base)):  # theta: the start (theta0 or given)
         h.update(np.ascontiguousarray(np.asarray(a, dtype=np.float64)).tobytes())
     return {"steps": [int(n) for n in steps], "lr": float(lr), "base": cal.base_set.name, "leakage": cal.leakage,
             "icv_chamber": cal.icv_chamber, "fit_keys": list(cal.fit_keys), "imv_smoothness": cal.imv_smoothness,
@@ -705,10 +706,14 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
         if progress:
             _progress(k + 1, total, float(val), ph + 1, t0, f", {int(aux['n_failed'])} failed" if aux["n_failed"] else "")
         if ck is not None and ((k + 1) % checkpoint_every == 0 or k + 1 == end):
+            # both files through temporary names, the step count last: a run killed while writing
+            # leaves the previous checkpoint whole (weights and step count of one step)
             ck.parent.mkdir(parents=True, exist_ok=True)
-            eqx.tree_serialise_leaves(str(ck) + ".ckpt.eqx", (theta, state))
-            Path(str(ck) + ".ckpt.json").write_text(json.dumps({"step": k + 1, "history": history,
-                                                                "failed": np.asarray(failed).tolist(), "run": run}))
+            eqx.tree_serialise_leaves(str(ck) + ".ckpt.eqx.tmp", (theta, state))
+            Path(str(ck) + ".ckpt.json.tmp").write_text(json.dumps({"step": k + 1, "history": history,
+                                                                    "failed": np.asarray(failed).tolist(), "run": run}))
+            os.replace(str(ck) + ".ckpt.eqx.tmp", str(ck) + ".ckpt.eqx")
+            os.replace(str(ck) + ".ckpt.json.tmp", str(ck) + ".ckpt.json")
         k += 1
     if keep_best and best is not None:
         theta = best[1]

@@ -94,7 +94,7 @@ def fixed_rail_outputs(ps, data, *, model: str = "cycle", revolutions: int = 4, 
         from cyclerail import simulation as sim
 
         res = sim.simulate_batch(ps, ops, revolutions=revolutions, warmup_revolutions=warmup_revolutions,
-                                 save_step_deg=2.0, fixed_rail=True,
+                                 save_step_deg=2.0, fixed_rail=True, on_failure="status",  # a failed point: not ok
                                  options=sim.SolverOptions() if options is None else options, progress=progress)
         bal, m = st._cycle_rail_balance(res)
         fl = {k: np.asarray(v, dtype=float) for k, v in st.cycle_output_flows(m).items()}
@@ -247,7 +247,8 @@ def calibrate_cycle(data, base=None, *, iterations: int = 3, steps: int = 150, l
         if progress:
             er = ee["errors"]["rail_pressure_bar"]
             print(f"\n  fine loss {ee['loss']:.5g} ({ee['n_failed']} failed); implied rail pressure max / median "
-                  f"error {er['max_abs_percent']:.1f} / {er['median_abs_percent']:.1f} %  ({out['wall_s']:.0f} s)",
+                  f"error {er['max_abs_percent']:.1f} / {er['median_abs_percent']:.1f} % over {er['n_solved']} of "
+                  f"{data.n} points  ({out['wall_s']:.0f} s)",
                   flush=True)
         return ps_k, out, ee
 

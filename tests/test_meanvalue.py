@@ -99,10 +99,11 @@ def test_a_failed_point_of_a_batch_is_named_or_marked(batch, monkeypatch):
                                        leakage=[LEAK[k] for k in order], linear_leakage=LIN, n_save=N_SAVE)
     assert res.failed == [1] and res.status[1] == "failed: diffrax result max_steps_reached: (stand-in)"
     assert res.status[0] == res.status[2] == res.status[3] == "converged"
-    for d in (res.means, res.final, res.summary):
+    for name in ("means", "final", "summary"):  # the other points exactly as in the batch without a failure
+        d, ref = getattr(res, name), getattr(batch, name)
         for k, v in d.items():
-            assert np.isnan(v[1]), k
-            assert v[0] == batch.means[k][0] if d is res.means else True
+            assert np.isnan(v[1]), (name, k)
+            np.testing.assert_array_equal(np.asarray(v)[[0, 2, 3]], np.asarray(ref[k])[[0, 2, 3]], err_msg=f"{name} {k}")
     assert np.isnan(res.traces["p_rail"][1]).all() and np.isfinite(res.traces["p_rail"][0]).all()
     assert res.point(1).status == res.status[1:2] and res.to_json()["status"] == res.status
     assert batch.status == ["converged"] * 4

@@ -199,6 +199,31 @@ def test_mean_value_stationary_whole_training_table(ps, lin):
     assert sum(s == "converged" for s in r.status) == len(rows), r.status
 
 
+def test_rows_without_a_root_carry_nan_not_numbers():
+    """A row without an estimate (stationary.has_estimate: no root, a failed solve, a mean-value
+    Newton solve that stopped short) has NaN pressure and flows, not the search bound or the
+    stopped iterate that the solvers end on; a cycle "not converged" row keeps its estimate. The
+    error table counts the rows that solved, its max and median are over those."""
+    from cyclerail.fitting import calibrate as C
+
+    status = ["converged", "no stationary point below 5000 bar: ...", "not converged: Newton stopped ...",
+              "mdv tripped: stationary rail pressure 3300 bar is above ...", "failed: non-finite state"]
+    p, fl = st._nan_without_estimate("mean-value", status, np.array([1500e5, 5000e5, 2.78e5, 3300e5, 1e5]),
+                                     {"injected": np.ones(5)})
+    assert np.isnan(p[[1, 2, 4]]).all() and list(p[[0, 3]]) == [1500e5, 3300e5]
+    assert list(np.isnan(fl["injected"])) == [False, True, True, False, True]
+    p, _ = st._nan_without_estimate("cycle", ["not converged: rail balance 0.3 g/s ..."], np.array([858e5]), {})
+    assert p[0] == 858e5
+    data = C.load_data(TRAIN)
+    pred = {k: np.array(v, dtype=float) for k, v in data.targets.items()}
+    pred["rail_pressure_bar"] = pred["rail_pressure_bar"] * 1.1
+    pred["rail_pressure_bar"][3] = 1.5 * data.targets["rail_pressure_bar"][3]
+    pred["rail_pressure_bar"][[0, 5]] = np.nan
+    err = C.errors_table(pred, data)["rail_pressure_bar"]
+    assert err["n_solved"] == data.n - 2
+    assert err["max_abs_percent"] == pytest.approx(50.0) and err["median_abs_percent"] == pytest.approx(10.0)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("point, precision, bound", [
     (dict(speed_rpm=2300, imv_current_A=0.85, injection_time_ms=4.308), 0.02, 0.0),  # case 41: pump repeats
