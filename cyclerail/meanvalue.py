@@ -1128,6 +1128,14 @@ class MeanValueResult:
         """Indices of the points whose solve failed (a batch run with ``on_failure="status"``)."""
         return [i for i, s in enumerate(self.status) if s.startswith("failed")]
 
+    def __repr__(self) -> str:  # a summary, not kilobytes of arrays in a notebook cell
+        from cyclerail.simulation import result_repr
+
+        span = np.asarray(self.time_s)[..., -1] - np.asarray(self.time_s)[..., 0]
+        lm = self.meta.get("leakage_model", "")
+        laws = sorted({(str(v).split() or [""])[0].strip(":,") for v in (lm if isinstance(lm, list) else [lm])})
+        return result_repr(self, f"{float(np.max(span)):g} s, {'/'.join(laws)} leakage")
+
     @property
     def batched(self) -> bool:
         return np.ndim(self.time_s) == 2

@@ -278,6 +278,10 @@ class CycleResult:
         """Indices of the points whose solve failed (a batch run with ``on_failure="status"``)."""
         return [i for i, s in enumerate(self.status) if s.startswith("failed")]
 
+    def __repr__(self) -> str:  # a summary, not kilobytes of arrays in a notebook cell
+        return result_repr(self, f"{self.crank_angle_deg[-1] / 360:g} revolutions, "
+                                 f"{'fixed' if self.fixed_rail else 'free'} rail")
+
     def point(self, i: int) -> "CycleResult":
         """Point ``i`` of a batched result."""
         if not self.batched:
@@ -345,6 +349,15 @@ class CycleResult:
         from cyclerail.plots import plot_cycle
 
         return plot_cycle(self, out_dir)
+
+
+def result_repr(res, what: str) -> str:
+    """Short ``repr`` of a result: its kind, points, set, status and what it holds."""
+    n = len(res.points)
+    pts = res.points[0] if n == 1 else f"{n} points"
+    st = res.status[0] if n == 1 and res.status else (f"{n - len(res.failed)} of {n} converged" if res.status else "")
+    return (f"{type(res).__name__}({pts}; {what}; params {res.params_name!r}; {st}; "
+            f"traces {', '.join(res.traces)}; means {', '.join(res.means)})")
 
 
 def _summarize(ys: dict, theta_deg: np.ndarray, i0: int, p_vapor_bar, revs_avg: int, omega) -> tuple[dict, dict]:

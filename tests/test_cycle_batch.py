@@ -145,6 +145,9 @@ def test_a_failed_point_is_named_or_marked_and_costs_the_batch_nothing(ps):
     assert all(np.isnan(v[1]).all() for v in res.summary.values())
     assert np.isnan(res.traces["p_chamber"][1]).all() and np.isfinite(res.traces["p_chamber"][0]).all()
     assert res.point(1).status == res.status[1:2] and res.to_json()["status"] == res.status
+    assert res.point(-1).status == res.status[1:2]
+    assert repr(res).startswith("CycleResult(2 points; 2 revolutions, fixed rail; params 'xpi_default'; 1 of 2 "
+                                "converged; traces p_chamber") and len(repr(res)) < 1000  # not the arrays
     with pytest.raises(cr.parameters.ParameterError, match="on_failure: one of"):
         cr.simulate_batch(ps, ops, on_failure="skip", **kw)
     for method in ("to_csv", "plot"):  # one point's outputs: the batch says how to get them

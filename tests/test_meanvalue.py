@@ -106,6 +106,7 @@ def test_a_failed_point_of_a_batch_is_named_or_marked(batch, monkeypatch):
             np.testing.assert_array_equal(np.asarray(v)[[0, 2, 3]], np.asarray(ref[k])[[0, 2, 3]], err_msg=f"{name} {k}")
     assert np.isnan(res.traces["p_rail"][1]).all() and np.isfinite(res.traces["p_rail"][0]).all()
     assert res.point(1).status == res.status[1:2] and res.to_json()["status"] == res.status
+    assert "4 points; 1 s, linear/physical leakage; params 'xpi_default'; 3 of 4 converged" in repr(res)
     assert batch.status == ["converged"] * 4
 
 
