@@ -1681,7 +1681,7 @@ def mdv_warning(params_name: str, trip_time_s: float, by_area: bool, where: str 
            f"pump delivered more than the rail lost at these inputs")
     if by_area:
         return msg + " (the IMV area commanded is too large for the rail's outflow)"
-    if params_name == REFERENCE_SET:
+    if params_name.removesuffix(" (edited)") == REFERENCE_SET:
         return msg + (f"; inputs given as IMV currents need a set whose IMV curve is calibrated, e.g. the "
                       f"shipped {', '.join(sorted(set(DEFAULT_SETS.values())))} or xpi_calibrated, not the "
                       f"uncalibrated reference set {REFERENCE_SET}")

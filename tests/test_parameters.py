@@ -138,6 +138,8 @@ def test_replace_converts_once_and_records_override(ps):
     ps2 = ps.replace({"rail.volume_cm3": 40.0})
     assert ps2.params.rail.volume == pytest.approx(40e-6)
     assert ps2.sources["rail.volume_cm3"] == "override"
+    assert ps2.name == ps.name + " (edited)" and ps2.replace({"rail.volume_cm3": 41.0}).name == ps2.name
+    assert ps.replace({}).name == ps.name  # nothing changed: the same name
     assert ps.params.rail.volume == pytest.approx(30e-6)  # original untouched
     with pytest.raises(P.ParameterError, match="did you mean"):
         ps.replace({"rail.volumecm3": 40.0})

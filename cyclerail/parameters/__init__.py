@@ -294,7 +294,9 @@ class ParameterSet:
         return cls(name=name, values=checked, sources=dict(sources), params=_build_params(checked))
 
     def replace(self, overrides: dict | None = None, source: str = "override", **kw) -> "ParameterSet":
-        """New set with ``{'section.key_unit': value}`` overrides (file units), re-validated."""
+        """New set with ``{'section.key_unit': value}`` overrides (file units), re-validated. Its
+        name is this one's with " (edited)" (results and records then do not name an unmodified
+        set; :attr:`sources` says which keys and how)."""
         overrides = dict(overrides or {}, **kw)
         valid = set(all_keys())
         values, sources = dict(self.values), dict(self.sources)
@@ -304,7 +306,8 @@ class ParameterSet:
             if isinstance(values[k], tuple) and isinstance(v, (list, tuple)):
                 v = list(v)
             values[k], sources[k] = v, source
-        out = ParameterSet.from_values(self.name, values, sources)
+        name = self.name if not overrides or self.name.endswith(EDITED) else self.name + EDITED
+        out = ParameterSet.from_values(name, values, sources)
         return dataclasses.replace(out, linear_leakage=self.linear_leakage)
 
     def show(self) -> str:
@@ -362,6 +365,9 @@ class ParameterSet:
                 full = f"{sec}.{f.key}"
                 out.append(f"{f.key} = {{ value = {fmt(self.values[full])}, source = {fmt(self.sources.get(full, ''))} }}")
         return "\n".join(out) + "\n"
+
+
+EDITED = " (edited)"  # the name suffix of a set changed by ParameterSet.replace
 
 
 LINEAR_LEAKAGE_KEYS = ("a1_g_s_per_A", "a2_g_s_per_rpm", "a3_g_s_per_bar", "a4_g_s")
