@@ -825,7 +825,7 @@ def write_toml(res: CalibrationResult, path, cal: Calibration | None = None, bas
     lines = [f"# cyclerail parameter set: calibrated {res.model} model, HPP leakage "
              + ("thesis (2.42) linear fit (coefficients in " + leakage_sidecar(path).name + ")"
                 if res.linear_leakage is not None else "physical (2.33)-(2.41)"),
-             f"# fitted to {res.data_path}",
+             f"# fitted to {res.data_path} ({Path(res.data_path).resolve()}) by cyclerail {_version()}",
              f"# date {when}; optimizer optax Adam, steps (equation-error, output-error) = {res.phase_steps}",
              f"# final loss (mean over points of the squared uncertainty-scaled errors) = {res.final_loss:.6g}"
              + (f" (incl. priors {res.final_penalty:.4g}: IMV smoothness weight {res.imv_smoothness:g}, "
@@ -861,6 +861,12 @@ def write_toml(res: CalibrationResult, path, cal: Calibration | None = None, bas
                                              "a3*p_line [bar] + a4", "source": src,
                                     **res.linear_leakage.as_dict()}, indent=2) + "\n")
     return path
+
+
+def _version() -> str:
+    from cyclerail import __version__
+
+    return __version__
 
 
 def read_leakage_sidecar(toml_path):
