@@ -564,13 +564,31 @@ def _quiet_callback_log():
 def _run_record(cal, data, tg, sg, w, steps, lr, opts, theta, imv_scale, theta_start) -> dict:
     """What a checkpoint must match for ``resume`` to continue the same fit: the settings, the
     parameter layout and a digest of the data, weights and start (JSON-able)."""
-    h = hashlib.sha256()
-    for a in jax.tree.leaves((data.ops, tg, sg, w, imv_scale, theta, cal.base)):  # theta: the start (theta0 or given)
-        h.update(np.ascontiguousarray(np.asarray(a, dtype=np.float64)).tobytes())
     return {"steps": [int(n) for n in steps], "lr": float(lr), "base": cal.base_set.name, "leakage": cal.leakage,
             "icv_chamber": cal.icv_chamber, "fit_keys": list(cal.fit_keys), "imv_smoothness": cal.imv_smoothness,
             "scalar_prior": cal.scalar_prior, "options": repr(opts), "points": int(data.n),
-            "layout": {k: list(np.shape(v)) for k, v in sorted(theta.items())}, "inputs_sha256": h.hexdigest()[:16]}
+            "layout": {k: list(np.shape(v)) for k, v in sorted(theta.items())},
+            "inputs_sha256": digest(data.ops, tg, sg, w, imv_scale, theta, cal.base)}  # theta: the start
+
+
+def digest(*trees) -> str:
+    """A short SHA-256 of the numbers in ``trees`` (their leaves as float64, in pytree order): the
+    same inputs give the same digest in any process."""
+    h = hashlib.sha256()
+    for a in jax.tree.leaves(trees):
+        h.update(np.ascontiguousarray(np.asarray(a, dtype=np.float64)).tobytes())
+    return h.hexdigest()[:16]
+
+
+def check_resume(path, was, now: dict) -> None:
+    """Raise ParameterError unless the run record ``was`` of checkpoint ``path`` equals ``now``."""
+    if was != now:
+        from cyclerail.parameters import ParameterError
+
+        diff = (["(a checkpoint written before runs were recorded)"] if was is None else
+                [f"{k} {was.get(k)!r} there, {v!r} now" for k, v in now.items() if was.get(k) != v])
+        raise ParameterError(f"--resume: the checkpoint {path} is of another fit: {'; '.join(diff)}. Run with the "
+                             f"same settings, or without --resume (or another --checkpoint) to start this one")
 
 
 def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, weights=None,
@@ -619,15 +637,7 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
         print(f"  no checkpoint {ck}.ckpt.json to resume from: starting at step 0", file=sys.stderr)
     if resume and ck is not None and Path(str(ck) + ".ckpt.json").exists():
         meta = json.loads(Path(str(ck) + ".ckpt.json").read_text())
-        was = meta.get("run")
-        if was != run:
-            from cyclerail.parameters import ParameterError
-
-            diff = (["(a checkpoint written before runs were recorded)"] if was is None else
-                    [f"{k} {was.get(k)!r} there, {v!r} now" for k, v in run.items() if was.get(k) != v])
-            raise ParameterError(f"--resume: the checkpoint {ck}.ckpt.json is of another fit: {'; '.join(diff)}. "
-                                 f"Run with the same settings, or without --resume (or another --checkpoint) "
-                                 f"to start this one")
+        check_resume(f"{ck}.ckpt.json", meta.get("run"), run)
         k0 = int(meta["step"])
         ph = 0 if k0 < steps[0] else 1
         tmpl = (theta, opts_[ph].init(theta))

@@ -218,8 +218,16 @@ def calibrate_cycle(data, base=None, *, iterations: int = 3, steps: int = 150, l
     thetas: list = []
     ck = None if checkpoint is None else Path(checkpoint)
     pending: dict = {}  # the fine evaluation of the current iteration (kept in the checkpoint)
+    # what a resumed run must share with the checkpoint (more iterations may be asked for)
+    run = {"steps": int(steps), "lr": float(lr), "revolutions": int(revolutions),
+           "warmup_revolutions": int(warmup_revolutions), "fine_model": fine_model, "fine_options": repr(fine_options),
+           "base": cal.base_set.name, "fit_keys": list(cal.fit_keys), "points": int(data.n),
+           "inputs_sha256": C.digest(data.ops, data.targets, data.sigma, theta, cal.base)}
+    if resume and ck is not None and not Path(str(ck) + ".sm.json").exists():
+        print(f"  no checkpoint {ck}.sm.json to resume from: starting the space mapping", file=sys.stderr)
     if resume and ck is not None and Path(str(ck) + ".sm.json").exists():
         st_ = json.loads(Path(str(ck) + ".sm.json").read_text())
+        C.check_resume(f"{ck}.sm.json", st_.get("run"), run)
         pending = st_.get("pending") or {}
         its = st_["iterations"]
         thetas = [{k: jnp.asarray(np.asarray(v, dtype=np.float64)) for k, v in th.items()} for th in st_["thetas"]]
@@ -255,7 +263,7 @@ def calibrate_cycle(data, base=None, *, iterations: int = 3, steps: int = 150, l
     def snapshot():
         if ck is not None:
             _save(ck, {"iterations": its, "thetas": [{k: np.asarray(v).tolist() for k, v in th.items()} for th in thetas],
-                       "pending": pending})
+                       "pending": pending, "run": run})
 
     k = len(its)
     fines = {}

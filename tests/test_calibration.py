@@ -170,6 +170,11 @@ def test_one_space_mapping_iteration_lowers_the_fine_loss(setup, short, tmp_path
                               fine_options=CAMBOX, cal=cal, progress=False, fast_compile=True, theta_start=short.theta,
                               checkpoint=tmp_path / "sm", resume=True)
     assert len(more.iterations) == 3 and more.iterations[1]["fine_loss"] == pytest.approx(f1, rel=1e-9)
+    # ... but not with other surrogate steps: the checkpoint records its fit
+    with pytest.raises(cr.ParameterError, match=r"sm.json is of another fit: steps 12 there, 13 now"):
+        CC.calibrate_cycle(data, base, iterations=2, steps=13, lr=0.02, fine_model="mean-value",
+                           fine_options=CAMBOX, cal=cal, progress=False, fast_compile=True, theta_start=short.theta,
+                           checkpoint=tmp_path / "sm", resume=True)
 
 
 @pytest.mark.slow
