@@ -133,8 +133,8 @@ TRACES = {
     "geometric_share": ("geometric_share", 1.0, "-"),
     "speed": ("speed_rpm", 1.0, "rpm"), "imv_current": ("imv_current", 1.0, "A"),
     "imv_area": ("imv_area", 1e6, "mm2"), "injection_time": ("injection_time", 1e3, "ms"),
-    "fuel_temperature": ("fuel_temperature", 1.0, "K"), "mdv_latch": ("mdv_latch", 1.0, "-"),
-}
+    "fuel_temperature": ("fuel_temperature", 1.0, "C"), "mdv_latch": ("mdv_latch", 1.0, "-"),
+}  # (fuel_temperature: K in the model, shown in °C as the inputs give it: _build subtracts 273.15)
 
 # Gauss-Legendre nodes on [-1, 1] for the pieces of the leakage trace (static numpy constants)
 _GL = {n: np.polynomial.legendre.leggauss(n) for n in (4, 6, 8, 12, 16, 24, 32)}
@@ -1162,8 +1162,8 @@ class MeanValueResult:
 
     def trace_columns(self) -> dict:
         cols = {"time_s": self.time_s}
-        for k, v in self.traces.items():
-            cols[f"{k}_{self.units[k].replace('/', '_')}"] = v
+        for k, v in self.traces.items():  # a dimensionless trace ("-") has no unit suffix
+            cols[k if self.units[k] == "-" else f"{k}_{self.units[k].replace('/', '_')}"] = v
         return cols
 
     def to_csv(self, path: str | Path) -> Path:
@@ -1250,6 +1250,7 @@ def _build(ys, codes, nacc, nrej, sched, name, fixed_rail, opts, lin, points, ba
     n_save = np.shape(ys["p_rail"])[-1]
     time_s = t0[..., None] + np.linspace(0.0, 1.0, n_save) * (t1 - t0)[..., None]
     traces = {k: np.asarray(ys[k]) * TRACES[k][1] for k in TRACES}
+    traces["fuel_temperature"] = traces["fuel_temperature"] - 273.15  # K -> °C, the unit of the inputs
     # an IMV commanded by area has no current (its schedule channel holds an unused 0): NaN, not 0 A
     by_area = np.asarray(sched.imv_by_area, dtype=float) > 0.5
     cur = traces["imv_current"]

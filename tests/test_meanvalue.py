@@ -110,6 +110,14 @@ def test_a_failed_point_of_a_batch_is_named_or_marked(batch, monkeypatch):
     assert batch.status == ["converged"] * 4
 
 
+def test_trace_columns_carry_file_units(batch):
+    """CSV columns as the inputs name them: the fuel temperature in °C (the model runs in K), and a
+    dimensionless trace without a unit suffix."""
+    cols = batch.point(2).trace_columns()
+    np.testing.assert_allclose(cols["fuel_temperature_C"], 40.0, rtol=1e-12)
+    assert "geometric_share" in cols and "mdv_latch" in cols and not any(c.endswith("_-") for c in cols)
+
+
 def _pt(batch, key):
     return batch.point(ORDER.index(key))
 
