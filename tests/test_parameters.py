@@ -235,3 +235,18 @@ def test_linear_leakage_coefficients_travel_with_the_set(tmp_path):
     (tmp_path / "mine.leakage.json").write_text('{"a1_g_s_per_A": 1.0}')
     with pytest.raises(P.ParameterError, match="a2_g_s_per_rpm"):
         P.load(f)
+
+
+def test_a_file_is_checked_whole(tmp_path):
+    """Every problem of a file in one error (a user pass found only the first one reported)."""
+    f = tmp_path / "bad.toml"
+    f.write_text('base = "xpi_default"\n[rail]\nfoo_mm = 1\nvolume_cm3 = 5000\n[injector]\nnozzle_effective_area_mm2 = "x"\n')
+    with pytest.raises(P.ParameterError) as e:
+        P.load(f)
+    msg = str(e.value)
+    assert msg.startswith(f"{f}: 3 problems:")
+    assert "unknown key 'rail.foo_mm'" in msg and "rail.volume_cm3: value 5000 is out of range" in msg
+    assert "injector.nozzle_effective_area_mm2: must be a number" in msg
+    f.write_text('base = "xpi_default"\n[rail]\nvolume_cm3 = 5000\n')  # one problem: the message as before
+    with pytest.raises(P.ParameterError, match=r"bad\.toml: rail\.volume_cm3: value 5000 is out of range"):
+        P.load(f)

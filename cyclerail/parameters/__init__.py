@@ -138,24 +138,38 @@ def _suggest(key: str, valid) -> str:
     return f" (did you mean '{close[0]}'?)" if close else ""
 
 
-def _flatten_file(doc: dict, origin: str) -> tuple[dict, dict]:
-    """TOML document -> ({'sec.key': value}, {'sec.key': source}); unknown keys rejected."""
-    values, sources = {}, {}
+def _problems(errors: list[str]) -> ParameterError:
+    """One error for every problem found (a file is checked whole, not up to its first mistake)."""
+    if len(errors) == 1:
+        return ParameterError(errors[0])
+    return ParameterError(f"{len(errors)} problems:\n  " + "\n  ".join(errors))
+
+
+def _flatten_file(doc: dict, origin: str) -> tuple[dict, dict, list]:
+    """TOML document -> ({'sec.key': value}, {'sec.key': source}, problems): unknown sections and
+    keys are problems (messages), collected rather than raised one at a time."""
+    values, sources, errors = {}, {}, []
     valid = set(all_keys())
     for sec, body in doc.items():
         if sec == "base":
             continue
         if not isinstance(body, dict):  # a top-level key = value: only 'base' is allowed there
-            raise ParameterError(f"{origin}: unknown top-level key '{sec}' (only 'base' may stand outside a "
-                                 f"[section]; a parameter goes in its section, e.g. [rail] volume_cm3 = 40)")
+            errors.append(f"{origin}: unknown top-level key '{sec}' (only 'base' may stand outside a "
+                          f"[section]; a parameter goes in its section, e.g. [rail] volume_cm3 = 40)")
+            continue
         if sec not in SCHEMA:
-            raise ParameterError(f"{origin}: unknown section [{sec}]{_suggest(sec, SCHEMA)}")
+            errors.append(f"{origin}: unknown section [{sec}]{_suggest(sec, SCHEMA)}")
+            continue
         for key, raw in body.items():
             full = f"{sec}.{key}"
             if full not in valid:
-                raise ParameterError(f"{origin}: unknown key '{full}'{_suggest(full, valid)}")
-            values[full], sources[full] = _split_value(raw, f"{origin}: {full}")
-    return values, sources
+                errors.append(f"{origin}: unknown key '{full}'{_suggest(full, valid)}")
+                continue
+            try:
+                values[full], sources[full] = _split_value(raw, f"{origin}: {full}")
+            except ParameterError as exc:
+                errors.append(str(exc))
+    return values, sources, errors
 
 
 def _check_number(full: str, f: Field, v):
@@ -277,19 +291,27 @@ class ParameterSet:
         return strong_float64(self.params)
 
     @classmethod
-    def from_values(cls, name: str, values: dict, sources: dict) -> "ParameterSet":
-        checked = {}
+    def from_values(cls, name: str, values: dict, sources: dict, problems: list | None = None) -> "ParameterSet":
+        """A validated set; every problem (``problems`` found before, missing keys, range and type
+        errors) is reported in one :class:`ParameterError`, then the relations between values."""
+        checked, errors = {}, list(problems or [])
         for sec, fields in SCHEMA.items():
             for f in fields:
                 full = f"{sec}.{f.key}"
                 if full not in values:
-                    raise ParameterError(f"{name}: missing key '{full}' ({f.doc})")
+                    errors.append(f"{name}: missing key '{full}' ({f.doc})")
+                    continue
                 v = values[full]
-                if isinstance(f, Static):
-                    checked[full] = _check_static(full, f, v)
-                else:
-                    _check_number(full, f, v)
-                    checked[full] = list(v) if f.shape == "table" else v
+                try:
+                    if isinstance(f, Static):
+                        checked[full] = _check_static(full, f, v)
+                    else:
+                        _check_number(full, f, v)
+                        checked[full] = list(v) if f.shape == "table" else v
+                except ParameterError as exc:
+                    errors.append(str(exc))
+        if errors:
+            raise _problems(errors)
         _cross_checks(checked)
         return cls(name=name, values=checked, sources=dict(sources), params=_build_params(checked))
 
@@ -442,7 +464,7 @@ def _load(name_or_path, overrides, chain: tuple) -> ParameterSet:
     if key in chain:
         raise ParameterError(f"{name}: 'base' makes a cycle: {' -> '.join(chain)} -> {key}")
     doc = _read_toml(path)
-    values, sources = _flatten_file(doc, name)
+    values, sources, problems = _flatten_file(doc, name)
     base = doc.get("base")
     if base is not None:
         if not isinstance(base, str):
@@ -470,7 +492,7 @@ def _load(name_or_path, overrides, chain: tuple) -> ParameterSet:
         sources = {k: (s or f"{name}") for k, s in sources.items()}
     own = read_linear_leakage(path)
     try:
-        ps = ParameterSet.from_values(name, values, sources)
+        ps = ParameterSet.from_values(name, values, sources, problems)
     except ParameterError as exc:  # a range or relation error: say which file it came from
         raise ParameterError(str(exc) if str(exc).startswith(name) else f"{name}: {exc}") from None
     ps = dataclasses.replace(ps, linear_leakage=own if own is not None else inherited_leakage)
