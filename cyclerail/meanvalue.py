@@ -1236,7 +1236,8 @@ def _failures(codes, ys) -> list:
     from cyclerail.simulation import failure_messages
 
     codes = np.atleast_1d(np.asarray(codes))
-    return failure_messages(codes, np.isfinite(np.asarray(ys["p_rail"]).reshape(codes.size, -1)).all(axis=1))
+    return failure_messages(codes, np.isfinite(np.asarray(ys["p_rail"]).reshape(codes.size, -1)).all(axis=1),
+                            "mean-value")
 
 
 def _build(ys, codes, nacc, nrej, sched, name, fixed_rail, opts, lin, points, batched, avg_start, failures=None):

@@ -402,24 +402,28 @@ def _summarize(ys: dict, theta_deg: np.ndarray, i0: int, p_vapor_bar, revs_avg: 
 _RESULT_NAMES = {int(item._value): name for name, item in diffrax.RESULTS._name_to_item.items()}
 
 
-def result_message(code: int) -> str:
-    """diffrax result code -> 'name: message' (for max_steps_reached, which option raises it)."""
+_STEP_LIMIT = {"cycle": "SolverOptions.max_steps_per_revolution",
+               "mean-value": "MeanValueOptions.max_steps"}  # the option behind max_steps_reached
+
+
+def result_message(code: int, model: str = "cycle") -> str:
+    """diffrax result code -> 'name: message' (for max_steps_reached, the ``model``'s option that
+    raises the limit)."""
     code = int(code)
     name = _RESULT_NAMES.get(code, code)
-    hint = (" (cyclerail: SolverOptions.max_steps_per_revolution for the cycle model, MeanValueOptions.max_steps "
-            "for the mean-value model)" if name == "max_steps_reached" else "")
+    hint = (f" (cyclerail: {_STEP_LIMIT[model]})" if name == "max_steps_reached" else "")
     return f"{name}: {diffrax.RESULTS._index_to_message[code]}{hint}"
 
 
 ON_FAILURE = ("raise", "status")  # what a batch does with a point whose solve failed
 
 
-def failure_messages(result_codes, finite) -> list:
+def failure_messages(result_codes, finite, model: str = "cycle") -> list:
     """Per point: ``None``, or why its solve failed (diffrax's result code, or non-finite values in
     a solution diffrax accepted). ``finite``: per point, whether its solution is finite."""
     codes = np.atleast_1d(np.asarray(result_codes))
     finite = np.atleast_1d(np.asarray(finite, dtype=bool))
-    return [f"diffrax result {result_message(c)}" if int(c) != 0
+    return [f"diffrax result {result_message(c, model)}" if int(c) != 0
             else (None if finite[i] else "non-finite values in the solution") for i, c in enumerate(codes)]
 
 

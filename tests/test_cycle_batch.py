@@ -138,6 +138,7 @@ def test_a_failed_point_is_named_or_marked_and_costs_the_batch_nothing(ps):
     res = cr.simulate_batch(ps, ops, on_failure="status", **kw)
     assert res.failed == [1] and res.status[0] == "converged"
     assert res.status[1].startswith("failed: diffrax result max_steps_reached")
+    assert res.status[1].endswith("(cyclerail: SolverOptions.max_steps_per_revolution)")
     alone = cr.simulate_batch(ps, cr.stack([fast]), **kw)
     for k, v in res.means.items():
         assert v[0] == alone.means[k][0], k

@@ -294,6 +294,7 @@ def test_a_failed_mean_value_solve_names_the_point_and_the_result():
     code = int(diffrax.RESULTS.max_steps_reached._value)
     failures = mv._failures(np.array([0, code, 0]), {"p_rail": np.array([[1.0, 2.0], [1.0, 2.0], [1.0, np.nan]])})
     assert failures[0] is None and failures[1].startswith("diffrax result max_steps_reached")
+    assert failures[1].endswith("(cyclerail: MeanValueOptions.max_steps)")  # the option behind the limit
     assert failures[2] == "non-finite values in the solution"  # a solve diffrax accepted, with NaN in it
     with pytest.raises(mv.SimulationError, match=r"point 1 \(1000 rpm.*\): diffrax result max_steps_reached"):
         raise_failures("mean-value", ["700 rpm", "1000 rpm, 1.3 A", "900 rpm"], failures, mv.SimulationError)
