@@ -42,7 +42,7 @@ from cyclerail import cycle
 from cyclerail.inputs import InputSchedule, read_inputs_csv
 from cyclerail.kernels import injector
 from cyclerail.parameters import ParameterError
-from cyclerail.simulation import (MEANS, SimulationError, SolverOptions, _as_params, result_message,
+from cyclerail.simulation import (MEANS, SimulationError, SolverOptions, _as_params, mdv_trip, result_message,
                                   strong_float64, write_columns_csv)
 
 __all__ = ["simulate_cycle_inputs", "TransientResult", "crank_angle"]
@@ -308,9 +308,7 @@ def _build(t, ys, sched, name, p, stats) -> TransientResult:
     summary = {"mean_p_rail_bar": float(np.sum(0.5 * (pr[1:] + pr[:-1]) * dt) / span),
                "min_p_rail_bar": float(pr.min()), "max_p_rail_bar": float(pr.max()),
                "final_p_rail_bar": float(pr[-1]),
-               "mdv_tripped": float(np.max(np.asarray(ys["mdv_latch"])) > 0.5),
-               "mdv_trip_time_s": (float(t[np.argmax(np.asarray(ys["mdv_latch"]) > 0.5)])
-                                   if np.max(np.asarray(ys["mdv_latch"])) > 0.5 else float("nan")),
+               **mdv_trip(ys["mdv_latch"], t),
                "simulated_s": float(span), "wall_s_per_simulated_s": float(stats["wall_s"] / span)}
     return TransientResult(time_s=t, pressures=pressures, flows=flows, means=means, summary=summary, stats=stats,
                            inputs=sched.describe(), params_name=name)

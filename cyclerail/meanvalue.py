@@ -99,7 +99,7 @@ from cyclerail.inputs import _CHANNELS as _SCHEDULE_CHANNELS
 from cyclerail.inputs import InputSchedule, _host_or_traced, constant_schedule, read_inputs_csv
 from cyclerail.kernels import contact, hpv, icv, imv, injector, leakage, mdv, ocv, orifice, smooth
 from cyclerail.operating import OperatingPoint
-from cyclerail.simulation import _as_params, write_columns_csv
+from cyclerail.simulation import _as_params, mdv_trip, write_columns_csv
 
 __all__ = [
     "MeanValueOptions", "LinearLeakage", "linear_leakage_of", "preferred_leakage", "default_options", "MeanValueResult", "simulate_mean_value", "simulate_mean_value_batch", "solve",
@@ -1226,8 +1226,7 @@ def _summarize(ys, time_s, i0, fixed_rail):
         "min_p_rail_bar": float(np.min(tr["p_rail"][sl]) / BAR), "max_p_rail_bar": float(np.max(tr["p_rail"][sl]) / BAR),
         "geometric_limit_share": wm(tr["geometric_share"] > 0.5),
         "final_p_hp_bar": float(tr["p_hp"][-1] / BAR),
-        "mdv_tripped": float(np.max(tr["mdv_latch"]) > 0.5),
-        "mdv_trip_time_s": float(t[np.argmax(tr["mdv_latch"] > 0.5)]) if np.max(tr["mdv_latch"]) > 0.5 else float("nan"),
+        **mdv_trip(tr["mdv_latch"], t),
     }
     return means, final, summary
 
@@ -1244,9 +1243,8 @@ def _build(ys, codes, nacc, nrej, sched, name, fixed_rail, opts, lin, points, ba
     from cyclerail.simulation import nan_where_failed, point_status
 
     failures = failures or [None] * len(points)
-    ys = jax.tree.map(np.asarray, ys)
-    if batched:  # a failed point reports no numbers, only its status
-        ys = nan_where_failed(ys, np.array([f is not None for f in failures]))
+    failed = np.array([f is not None for f in failures])
+    ys = nan_where_failed(jax.tree.map(np.asarray, ys), failed)  # a failed point reports no numbers, only its status
     t0, t1 = np.asarray(sched.time[..., 0]), np.asarray(sched.time[..., -1])
     n_save = np.shape(ys["p_rail"])[-1]
     time_s = t0[..., None] + np.linspace(0.0, 1.0, n_save) * (t1 - t0)[..., None]
@@ -1269,7 +1267,6 @@ def _build(ys, codes, nacc, nrej, sched, name, fixed_rail, opts, lin, points, ba
         means = {k: np.array([p[0][k] for p in per]) for k in per[0][0]}
         final = {k: np.array([p[1][k] for p in per]) for k in per[0][1]}
         summary = {k: np.array([p[2][k] for p in per]) for k in per[0][2]}
-        failed = np.array([f is not None for f in failures])
         means, final, summary = (nan_where_failed(d, failed) for d in (means, final, summary))
         avg = np.array(starts)
     else:
@@ -1665,8 +1662,13 @@ def _print(res: MeanValueResult) -> None:
     print(f"  rail pressure mean/min/max {s['mean_p_rail_bar']:.1f}/{s['min_p_rail_bar']:.1f}/{s['max_p_rail_bar']:.1f} bar, "
           f"before/after IMV {s['mean_p_lp1_bar']:.2f}/{s['mean_p_lp2_bar']:.2f} bar, "
           f"geometric limit {100 * s['geometric_limit_share']:.0f} % of the time")
-    if s["mdv_tripped"]:
-        print("  " + mdv_warning(res.params_name, s["mdv_trip_time_s"], _by_area(res)))
+    print_mdv_warning(res, _by_area(res))
+
+
+def print_mdv_warning(res, by_area: bool) -> None:
+    """Print :func:`mdv_warning` for a single run (either model) whose MDV tripped."""
+    if res.summary["mdv_tripped"]:
+        print("  " + mdv_warning(res.params_name, float(res.summary["mdv_trip_time_s"]), by_area))
 
 
 def _by_area(res: MeanValueResult) -> bool:
@@ -1674,9 +1676,14 @@ def _by_area(res: MeanValueResult) -> bool:
     return bool(np.all(np.isnan(np.asarray(res.traces["imv_current"]))))
 
 
-def mdv_warning(params_name: str, trip_time_s: float, by_area: bool, where: str = "") -> str:
-    """The CLI's warning for a run whose MDV tripped (``where``: e.g. "row 3: ")."""
+def mdv_warning(params_name: str, trip_time_s: float, by_area: bool, where: str = "", fixed_rail: bool = False) -> str:
+    """The CLI's warning for a run whose MDV tripped (``where``: e.g. "row 3: "); with the rail held
+    (``fixed_rail``) only a rail pressure above the trigger trips it."""
     from cyclerail.parameters import DEFAULT_SETS, REFERENCE_SET
+
+    if fixed_rail:
+        return (f"WARNING: {where}the MDV tripped at t = {trip_time_s:.3g} s: the fixed rail pressure is above its "
+                f"trigger (mdv.trigger_pressure_bar)")
 
     msg = (f"WARNING: {where}the MDV tripped at t = {trip_time_s:.3g} s (the rail reached the MDV's trigger "
            f"pressure, mdv.trigger_pressure_bar): the rail is in limp-home mode from then on. In open loop the "

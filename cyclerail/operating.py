@@ -20,6 +20,7 @@ from pathlib import Path
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from cyclerail.parameters import ParameterError
 
@@ -82,8 +83,6 @@ class OperatingPoint(eqx.Module):
             raise TypeError("a single operating point cannot be indexed (cr.stack([...]) makes a batch)")
         n = self.batch_shape[0]
         if isinstance(idx, (list, tuple)) or hasattr(idx, "shape"):  # an index array: checked (JAX would clamp)
-            import numpy as np
-
             arr = np.asarray(idx)
             if arr.dtype != bool and arr.size and (arr.min() < -n or arr.max() >= n):
                 raise IndexError(f"operating point index {arr.tolist()} out of range for a batch of {n}")

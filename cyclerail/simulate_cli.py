@@ -139,20 +139,18 @@ def check_option_combinations(a) -> None:
             raise ParameterError(f"{', '.join(map(flag, bad))}: cycle-model points and tables only (a "
                                  f"{'time-varying run' if a.inputs else 'mean-value run'} is set by "
                                  f"{'the inputs file and --save-dt-s' if a.inputs else '--duration-s and --save-dt-s'})")
+    for k, v in CYCLE_RUN.items():
+        if getattr(a, k, None) is None:
+            setattr(a, k, v)
     if a.model == "cycle" and not a.inputs:  # before the run's "simulating ..." line
         from cyclerail.simulation import _validate_run
 
-        _validate_run(CYCLE_RUN["revolutions"] if a.revolutions is None else a.revolutions,
-                      CYCLE_RUN["warmup_revolutions"] if a.warmup_revolutions is None else a.warmup_revolutions,
-                      CYCLE_RUN["save_step_deg"] if a.save_step_deg is None else a.save_step_deg)
+        _validate_run(a.revolutions, a.warmup_revolutions, a.save_step_deg)
     if a.inputs:
         from cyclerail.inputs import read_inputs_csv
 
         # the file's errors before any output; the run takes this schedule (read once)
         a.inputs_schedule = read_inputs_csv(a.inputs, fuel_temperature_C=a.fuel_temperature_C)
-    for k, v in CYCLE_RUN.items():
-        if getattr(a, k, None) is None:
-            setattr(a, k, v)
 
 
 def table_row(row: dict, rail_pressure_bar: float | None) -> dict:
@@ -183,11 +181,9 @@ def points_summary_rows(res, rows: list[dict], ops, rail_pressure_bar: float | N
         trip = float(res.summary["mdv_trip_time_s"][i])
         if st.startswith("failed"):
             print(f"  WARNING: row {i + 1} ({res.points[i]}): {st}", flush=True)
-        elif np.isfinite(trip) and fixed[i]:
-            print(f"  WARNING: row {i + 1}: the MDV tripped at t = {trip:.3g} s: the fixed rail pressure is above its "
-                  f"trigger (mdv.trigger_pressure_bar)", flush=True)
         elif np.isfinite(trip):
-            print("  " + mdv_warning(res.params_name, trip, bool(by_area[i]), where=f"row {i + 1}: "), flush=True)
+            print("  " + mdv_warning(res.params_name, trip, bool(by_area[i]), where=f"row {i + 1}: ",
+                                     fixed_rail=bool(fixed[i])), flush=True)
         out.append(row)
     return out
 
@@ -319,7 +315,9 @@ def _simulate(a) -> int:
             f"{k} {m[k]:.3f}" for k in ("hpp_inlet", "hpp_delivered", "hpp_leakage", "injected", "pilot")))
         print(f"rail pressure mean/min/max {res.summary['mean_p_rail_bar']:.1f}/{res.summary['min_p_rail_bar']:.1f}/"
               f"{res.summary['max_p_rail_bar']:.1f} bar")
-        _warn_mdv(res, by_area=float(np.asarray(sched.imv_by_area)) > 0.5)
+        from cyclerail.meanvalue import print_mdv_warning
+
+        print_mdv_warning(res, by_area=float(np.asarray(sched.imv_by_area)) > 0.5)
     elif a.points:
         ops, rows = operating.read_points_csv(a.points, rail_pressure_bar=a.rail_pressure_bar)
         n = ops.batch_shape[0]
@@ -363,13 +361,6 @@ def _simulate(a) -> int:
     return 0
 
 
-def _warn_mdv(res, by_area: bool) -> None:
-    if res.summary["mdv_tripped"]:
-        from cyclerail.meanvalue import mdv_warning
-
-        print("  " + mdv_warning(res.params_name, float(res.summary["mdv_trip_time_s"]), by_area))
-
-
 def _print_summary(res, by_area: bool) -> None:
     m, s = res.means, res.summary
     print(f"cycle means over revolutions {res.warmup_revolutions}..end (g/s):")
@@ -385,7 +376,9 @@ def _print_summary(res, by_area: bool) -> None:
     if not res.fixed_rail:
         print(f"  rail pressure mean {s['mean_p_rail_bar']:.1f} bar over those revolutions, final "
               f"{s['final_p_rail_bar']:.1f} bar")
-    _warn_mdv(res, by_area)
+    from cyclerail.meanvalue import print_mdv_warning
+
+    print_mdv_warning(res, by_area)
 
 
 def _write_rows(path: Path, rows: list[dict]) -> None:

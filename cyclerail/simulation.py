@@ -393,10 +393,16 @@ def _summarize(ys: dict, theta_deg: np.ndarray, i0: int, p_vapor_bar, revs_avg: 
         "mean_p_rail_bar": float(np.mean(np.asarray(ys["p_rail"])[sl]) / BAR),
         "final_p_rail_bar": float(np.asarray(ys["p_rail"])[-1] / BAR),
     }
-    latch = np.asarray(ys["state"]["mdv_latch"]) > 0.5
-    summary["mdv_tripped"] = float(latch.any())
-    summary["mdv_trip_time_s"] = float(theta_deg[np.argmax(latch)] * math.pi / 180 / omega) if latch.any() else math.nan
+    summary.update(mdv_trip(ys["state"]["mdv_latch"], np.asarray(theta_deg) * math.pi / 180 / omega))
     return means, summary
+
+
+def mdv_trip(latch, time_s) -> dict:
+    """``mdv_tripped`` (0/1) and ``mdv_trip_time_s`` (the first saved time with the MDV latch past
+    one half, thesis 1.1.1; NaN if it never got there) of a run's saved latch trace."""
+    on = np.asarray(latch) > 0.5
+    return {"mdv_tripped": float(on.any()),
+            "mdv_trip_time_s": float(np.asarray(time_s)[np.argmax(on)]) if on.any() else math.nan}
 
 
 _RESULT_NAMES = {int(item._value): name for name, item in diffrax.RESULTS._name_to_item.items()}
@@ -540,14 +546,13 @@ def _build(params, name, op, ys, codes, nacc, nrej, revolutions, warmup, save_st
     ys = jax.tree.map(np.asarray, ys)
     omega = np.asarray(op.speed)
     pv = np.asarray(jax.vmap(params.fluid.vapor_pressure)(jnp.atleast_1d(op.fuel_temperature))) / BAR
+    failures = failures or [None] * len(points)
+    failed = np.array([f is not None for f in failures])
+    ys = nan_where_failed(ys, failed)  # a failed point reports no numbers, only its status
     traces = {k: _display(k, ys[k]) for k in TRACES}
     units = {k: TRACES[k][2] for k in TRACES}
     revs_avg = revolutions - warmup
-    failures = failures or [None] * len(points)
     if batched:
-        failed = np.array([f is not None for f in failures])
-        ys = nan_where_failed(ys, failed)
-        traces = nan_where_failed(traces, failed)
         with np.errstate(invalid="ignore"):  # a failed point's NaN arrays
             per = [_summarize(jax.tree.map(lambda a: a[i], ys), theta, i0, pv[i], revs_avg, float(omega[i]))
                    for i in range(len(points))]

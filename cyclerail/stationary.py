@@ -426,9 +426,12 @@ def has_estimate(model: str, status: str) -> bool:
 
 def _nan_without_estimate(model: str, status: list, p_rail, flows: dict):
     """Rail pressure and flows with NaN in the rows that have no estimate (:func:`has_estimate`)."""
+    from cyclerail.simulation import nan_where_failed
+
     none = np.array([not has_estimate(model, s_) for s_ in status])
-    p_rail = np.where(none, np.nan, np.asarray(p_rail, dtype=float))
-    return p_rail, {k: np.where(none, np.nan, np.asarray(v, dtype=float)) for k, v in flows.items()}
+    d = nan_where_failed({"p_rail": np.asarray(p_rail, dtype=float),
+                          "flows": {k: np.asarray(v, dtype=float) for k, v in flows.items()}}, none)
+    return d["p_rail"], d["flows"]
 
 
 def _bucket(n: int) -> int:
