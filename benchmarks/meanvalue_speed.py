@@ -24,7 +24,12 @@ transient of the low-pressure volumes (LP1 starts at the relief valve's cracking
 half-way to tank): at the one-point case 96 + 7 steps in the first 2 ms, 101 + 7 in 0.5 s,
 103 + 7 in 50 s (2026-12-13). The adaptive Rosenbrock steps then grow without bound, so wall s
 per simulated s of a held point falls roughly as 1/duration; 0.5 s is the thesis' choice and
-is kept for the ratio to Table 3.1.
+is kept for the ratio to Table 3.1. Full mode therefore also times the one point and the batch
+with ``start="settled"`` (rows ``mv_single_settled``, ``mv_settled_batch``; their own goal rows):
+LP1, LP2 and the line start at their rail-held equilibrium (``meanvalue.settled_start``, whose
+Newton solve is inside the timed call), so the runs take 5 steps per point instead of ~100–150,
+and each row checks the final delivered flow against the cold start's. The cold-start rows stay
+the default's figures.
 """
 
 from __future__ import annotations
@@ -65,8 +70,31 @@ def case_single(ctx) -> list[dict]:
     res = m.pop("out")
     ctx.shared["mv_single_wall_s"] = m["wall_s"]
     acc, rej = _steps(res.stats)
-    return [_mv_row("mv_single", label, m, DURATION_S, acc, rej, points=1,
-                    delivered_g_s=float(res.means["hpp_delivered"]))]
+    out = [_mv_row("mv_single", label, m, DURATION_S, acc, rej, points=1,
+                   delivered_g_s=float(res.means["hpp_delivered"]))]
+    if not ctx.quick:
+        out.append(_settled_single(ctx, op, float(res.final["hpp_delivered"])))
+    return out
+
+
+def _settled_single(ctx, op, cold_final_g_s) -> dict:
+    """The same call with ``start="settled"`` (LP1, LP2 and line start at their rail-held
+    equilibrium; the Newton solve of ``meanvalue.settled_start`` is inside the timed call, its
+    compilation in ``compile_s``), with the final delivered flow checked against the cold start's."""
+    from cyclerail import meanvalue as mv
+
+    label = (f"mean-value model, 1 point (1500 rpm, 50 % IMV, rail fixed 1500 bar), {DURATION_S:g} s, "
+             f"settled start (start='settled', settle solve included)")
+    try:
+        m = measure(lambda: mv.simulate_mean_value(ctx.params, op, duration_s=DURATION_S, fixed_rail=True,
+                                                   n_save=N_SAVE, start="settled"), ctx.repeats)
+    except Exception as exc:
+        return failed("mv_single_settled", 3, label, exc)
+    res = m.pop("out")
+    acc, rej = _steps(res.stats)
+    fin = float(res.final["hpp_delivered"])
+    return _mv_row("mv_single_settled", label, m, DURATION_S, acc, rej, points=1, start=res.meta["start"],
+                   final_delivered_g_s=fin, final_rel_dev_vs_cold=abs(fin / cold_final_g_s - 1.0))
 
 
 def case_batch(ctx) -> list[dict]:
@@ -101,6 +129,21 @@ def case_batch(ctx) -> list[dict]:
         out.append(failed("mv_batch", 3, label, exc))
     if ctx.quick:
         return out
+    label = (f"mean-value model, {npts}-point batch, simulate_mean_value_batch (vmap, {w_user} thread(s)), "
+             f"{DURATION_S:g} s each, settled start (start='settled', the vmapped settle solve included)")
+    ctx.progress(f"  {label}")
+    try:
+        m = measure(lambda: mv.simulate_mean_value_batch(ctx.params, ops, duration_s=DURATION_S, fixed_rail=True,
+                                                         n_save=N_SAVE, start="settled"), ctx.batch_repeats)
+        res_s = m.pop("out")
+        acc, rej = _steps(res_s.stats)
+        dev = np.abs(res_s.final["hpp_delivered"] / res.final["hpp_delivered"] - 1.0)
+        # (id without the "mv_batch" prefix: not a candidate of the cold-start goal row mv_batch_best)
+        out.append(_mv_row("mv_settled_batch", label, m, sim_total, acc, rej, points=npts, workers=w_user,
+                           batch_mode="vmap", settled_points=sum(k == "settled" for k in res_s.meta["start"]),
+                           final_max_rel_dev_vs_cold=float(np.nanmax(dev))))
+    except Exception as exc:
+        out.append(failed("mv_settled_batch", 3, label, exc))
 
     # the differentiable core, vmapped, by one thread and by one thread per core (one device)
     from cyclerail import simulation as sim

@@ -934,10 +934,14 @@ def vector_field(t, y, args):
 
 
 def initial_state(params, sched: InputSchedule, fixed_rail, opts: MeanValueOptions,
-                  lin: LinearLeakage | None = None, rail_pressure=None, linear=None) -> dict:
+                  lin: LinearLeakage | None = None, rail_pressure=None, linear=None, start=None) -> dict:
     """Start of a run (solver units): LP1 at the relief valve's cracking pressure, LP2 half-way to
     tank (as the cycle model), line and rail at ``rail_pressure`` (Pa; default the first row's
-    ``rail_pressure``), MDV armed, HPV coil at rest, pump lag state at its equilibrium."""
+    ``rail_pressure``), MDV armed, HPV coil at rest, pump lag state at its equilibrium.
+
+    ``start``: None (that "cold" start) or a dict ``use`` (0/1, traced), ``p_lp1``, ``p_lp2``,
+    ``p_line`` (solver units): where ``use`` is 1, LP1, LP2 and the line start at those values
+    (the settled start, :func:`settled_start`)."""
     P, S = params, params.structure
     p_tank = P.environment.tank_pressure
     p_lp1 = p_tank + P.relief.preload / P.relief.inlet_area
@@ -945,6 +949,10 @@ def initial_state(params, sched: InputSchedule, fixed_rail, opts: MeanValueOptio
     p0 = sched.rail_pressure[0] if rail_pressure is None else jnp.asarray(rail_pressure, dtype=jnp.float64)
     f = jnp.zeros(())
     y = dict(p_lp1=p_lp1 / BAR, p_lp2=p_lp2 / BAR, p_line=p0 / BAR, p_rail=p0 / BAR, mdv_latch=f)
+    if start is not None:
+        use = start["use"] > 0.5
+        for k in ("p_lp1", "p_lp2", "p_line"):
+            y[k] = jnp.where(use, start[k], y[k])
     if S.hpv_enabled:
         y["hpv_i"] = f
         if opts.hpv_ball == "dynamic":
@@ -1022,7 +1030,7 @@ def _solve_one(params, sched, lin, rail0, sw, *, n_save: int, opts: MeanValueOpt
     ``sw``: dynamic switches ``fixed_rail``, ``linear`` (0/1) and the end time ``t1``."""
     t0, t1 = sched.time[0], sw["t1"]
     ts = (t0 + jnp.linspace(0.0, 1.0, n_save) * (t1 - t0)).at[-1].set(t1)  # (t0 + (t1 − t0) may round past t1)
-    y0tree = initial_state(params, sched, sw["fixed_rail"], opts, lin, rail0, sw["linear"])
+    y0tree = initial_state(params, sched, sw["fixed_rail"], opts, lin, rail0, sw["linear"], sw.get("start"))
     y0, unravel = jax.flatten_util.ravel_pytree(y0tree)
     ctrl = diffrax.PIDController(rtol=opts.rtol, atol=opts.atol, pcoeff=opts.pcoeff, icoeff=opts.icoeff)
     ctrl = diffrax.ClipStepSizeController(ctrl, step_ts=sched.time)
@@ -1041,6 +1049,60 @@ def _solve_one(params, sched, lin, rail0, sw, *, n_save: int, opts: MeanValueOpt
 def _compile_key(opts: MeanValueOptions) -> MeanValueOptions:
     """Options that change the compiled program (the leakage choice is a traced switch)."""
     return dataclasses.replace(opts, leakage="physical")
+
+
+START_MODES = ("cold", "settled")
+
+
+def settled_start(params, sched: InputSchedule, rail0, opts: MeanValueOptions, lin: LinearLeakage, linear):
+    """The settled start of a run (traced, one point): LP1, LP2 and the line at their stationary
+    state at the schedule's first row with the rail held at ``rail0`` (Pa) — the rail-held Newton
+    solve of :func:`cyclerail.stationary.mean_value_stationary_core` (``fixed_rail=1``; the balances
+    of (2.43)-type time-averaged flows, thesis 2.6). Returns the ``start`` dict of
+    :func:`initial_state` (``use`` = 1 where Newton converged to a finite state, else 0: that point
+    starts cold). A held operating point then has no start-up transient of the low-pressure side:
+    the cold start spends ~95 % of a held point's steps there (~100 of ~108 steps at the benchmark
+    point, nearly all in the first 2 ms). Differentiable in ``params`` (implicit adjoint)."""
+    from cyclerail import stationary
+
+    op = eqx.tree_at(lambda o: o.rail_pressure, sched.at(sched.time[0]), jnp.asarray(rail0, dtype=jnp.float64))
+    x, _, code, _, _ = stationary.mean_value_stationary_core(params, op, opts=opts, lin=lin, linear=linear,
+                                                             fixed_rail=1.0)
+    ok = (code == 0) & jnp.isfinite(x["p_lp1"]) & jnp.isfinite(x["p_lp2"]) & jnp.isfinite(x["p_line"])
+    z = lambda v: jnp.where(ok, v, 0.0)  # noqa: E731  (no NaN into the run's where)
+    return dict(use=jnp.where(ok, 1.0, 0.0), p_lp1=z(x["p_lp1"]), p_lp2=z(x["p_lp2"]), p_line=z(x["p_line"]))
+
+
+def _cold_start(batch=None) -> dict:
+    shape = () if batch is None else (batch,)
+    return {k: np.zeros(shape) for k in ("use", "p_lp1", "p_lp2", "p_line")}
+
+
+@functools.lru_cache(maxsize=8)
+def _settle_compiled(opts: MeanValueOptions, batched: bool):
+    f = lambda p, s, r, lin, linear: settled_start(p, s, r, opts, lin, linear)  # noqa: E731
+    return jax.jit(jax.vmap(f, in_axes=(None, 0, 0, None, 0)) if batched else f)
+
+
+def _check_start(start) -> None:
+    if start not in START_MODES:
+        from cyclerail.parameters import ParameterError
+
+        raise ParameterError(f"start: one of {START_MODES} (cold: LP1 at the relief cracking pressure, LP2 "
+                             f"half-way, line at the rail; settled: LP1, LP2 and line at their rail-held "
+                             f"equilibrium), got {start!r}")
+
+
+def _start_switch(start, params, sched, rail0, opts, lin, sw, batch=None):
+    """``sw["start"]`` for the run and the per-point record (``res.meta["start"]``)."""
+    if start == "cold":
+        sw["start"] = _cold_start(batch)
+        return ["cold"] * (1 if batch is None else batch)
+    st = _settle_compiled(_compile_key(opts), batch is not None)(params, sched, rail0, lin, sw["linear"])
+    st = jax.tree.map(np.asarray, st)
+    sw["start"] = st
+    return ["settled" if u > 0.5 else "cold (no rail-held equilibrium of LP1, LP2 and the line found)"
+            for u in np.atleast_1d(st["use"])]
 
 
 @functools.lru_cache(maxsize=32)
@@ -1328,7 +1390,8 @@ def _n_save(sched, n_save, save_dt_s):
 def simulate_mean_value(params, inputs, duration_s: float | None = None, *, fixed_rail: bool = False,
                         options: MeanValueOptions | None = None, linear_leakage: LinearLeakage | None = None,
                         rail_pressure_bar: float | None = None, n_save: int | None = None,
-                        save_dt_s: float | None = None, averaging_start_s: float | None = None) -> MeanValueResult:
+                        save_dt_s: float | None = None, averaging_start_s: float | None = None,
+                        start: str = "cold") -> MeanValueResult:
     """Run the mean-value model for one operating point or one time-varying input.
 
     Args:
@@ -1346,10 +1409,16 @@ def simulate_mean_value(params, inputs, duration_s: float | None = None, *, fixe
         n_save / save_dt_s: saved time grid (default ≤ 2001 points over the run).
         averaging_start_s: start of the window of ``means`` (default: the second half of a
             constant-point run, the whole run for time-varying inputs).
+        start: ``"cold"`` (default; :func:`initial_state`) or ``"settled"``: LP1, LP2 and the line
+            start at their equilibrium with the rail held at its initial pressure
+            (:func:`settled_start`, a separately compiled Newton solve, ~15 s to compile once per
+            process; a point without such an equilibrium starts cold, ``res.meta["start"]`` says
+            which). A held point then skips the low-pressure start-up transient (~95 % of its steps).
     Returns:
         :class:`MeanValueResult`. Raises :class:`SimulationError` if the solve fails.
     """
     _check_options(options)
+    _check_start(start)
     options = default_options(params) if options is None else options
     p, name = _as_params(params)
     sched = _as_schedule(inputs, duration_s)
@@ -1360,31 +1429,38 @@ def simulate_mean_value(params, inputs, duration_s: float | None = None, *, fixe
     fn = _compiled(ns, _compile_key(options), False)
     lin = linear_leakage_of(params, linear_leakage)
     sw = _switches(sched, bool(fixed_rail), options.leakage == "linear")
-    ys, code, nacc, nrej = fn(p, _pad(sched, _bucket_rows(sched.n_rows)), lin,
-                              rail0 if rail0 is not None else sched.rail_pressure[0], sw)
+    rail0 = rail0 if rail0 is not None else sched.rail_pressure[0]
+    started = _start_switch(start, p, sched, rail0, options, lin, sw)
+    ys, code, nacc, nrej = fn(p, _pad(sched, _bucket_rows(sched.n_rows)), lin, rail0, sw)
     points = [sched.describe() if sched.n_rows > 2 or isinstance(inputs, (str, Path)) else _describe_op(sched)]
     from cyclerail.simulation import raise_failures
 
     raise_failures("mean-value", points, _failures(code, ys), SimulationError)
     res = _build(ys, code, nacc, nrej, sched, name, bool(fixed_rail), options, lin, points, False, averaging_start_s)
     res.meta["inputs"] = points[0]
+    res.meta["start"] = started[0]
     return res
 
 
 def solve(params, sched: InputSchedule, *, n_save: int, fixed_rail: bool = False, leakage: str | None = None,
           rail_pressure=None, options: MeanValueOptions = MeanValueOptions(),
-          linear_leakage: LinearLeakage | None = None):
+          linear_leakage: LinearLeakage | None = None, start: str = "cold"):
     """Differentiable core of one run: ``(saved, result_code)`` — jit/grad/vmap-able in ``params``,
     ``sched`` and ``linear_leakage`` (``n_save``, the switches and ``options`` are static Python values).
 
     ``saved`` has every trace of :data:`TRACES` in SI on the ``n_save``-point time grid, ``cum``
     (g) and ``state`` (solver units). ``rail_pressure``: initial line/rail pressure (Pa; default
-    the first row's). Example: ``jax.grad(lambda P: solve(P, s, n_save=2)[0]["p_rail"][-1])``.
+    the first row's). ``start``: as :func:`simulate_mean_value` (``"settled"``: the rail-held
+    Newton solve of :func:`settled_start` runs inside the traced function, differentiable).
+    Example: ``jax.grad(lambda P: solve(P, s, n_save=2)[0]["p_rail"][-1])``.
     """
+    _check_start(start)
     lin = LinearLeakage() if linear_leakage is None else linear_leakage
     sw = _switches(sched, bool(fixed_rail), (leakage or options.leakage) == "linear")
     sw["linear"] = (leakage or options.leakage) == "linear"  # static here: only the chosen leakage is traced
     rail0 = sched.rail_pressure[0] if rail_pressure is None else jnp.asarray(rail_pressure, dtype=jnp.float64)
+    if start == "settled":
+        sw["start"] = settled_start(params, sched, rail0, _compile_key(options), lin, sw["linear"])
     ys, code, _, _ = _solve_one(params, _pad(sched, _bucket_rows(sched.n_rows)), lin, rail0, sw, n_save=n_save,
                                 opts=_compile_key(options))
     return ys, code
@@ -1397,12 +1473,22 @@ def _describe_op(sched, i=None):
     return op.describe() + f", {float(s.time[-1] - s.time[0]):g} s"
 
 
+def _describe_ops(sched) -> list[str]:
+    """:func:`_describe_op` of every point of a batched constant schedule (one host copy, one
+    batched OperatingPoint: ~0.3 ms per point less than building one per point)."""
+    s = jax.tree.map(np.asarray, sched)
+    op = OperatingPoint(imv_by_area=s.imv_by_area, **{k: getattr(s, k)[:, 0] for k in _SCHEDULE_CHANNELS})
+    span = s.time[:, -1] - s.time[:, 0]
+    return [op.describe(i) + f", {float(span[i]):g} s" for i in range(span.shape[0])]
+
+
 def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *, fixed_rail=False,
                               options: MeanValueOptions | None = None,
                               linear_leakage: LinearLeakage | None = None, rail_pressure_bar=None,
                               n_save: int | None = None, save_dt_s: float | None = None,
                               averaging_start_s: float | None = None, leakage=None,
-                              workers: int | None = None, on_failure: str = "raise") -> MeanValueResult:
+                              workers: int | None = None, on_failure: str = "raise",
+                              start: str = "cold") -> MeanValueResult:
     """A batch of runs in one ``vmap``-ed, jit-compiled solve (leading axis of ``inputs``).
 
     On CPU the batch is dealt into ``workers`` parts (default
@@ -1417,12 +1503,14 @@ def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *
     point: they are traced switches, one compilation serves every mix. Other arguments as
     :func:`simulate_mean_value` (``options=None``: :func:`default_options`). ``on_failure``: as
     :func:`cyclerail.simulation.simulate_batch` (``"raise"``, or ``"status"``: failed points NaN,
-    ``res.status[i]`` says why).
+    ``res.status[i]`` says why). ``start``: as :func:`simulate_mean_value` (the settled start is
+    one ``vmap``-ed Newton solve of all points before the run).
     """
     from cyclerail.simulation import check_on_failure, raise_failures
 
     check_on_failure(on_failure)
     _check_options(options)
+    _check_start(start)
     options = default_options(params) if options is None else options
     p, name = _as_params(params)
     sched = _as_schedule(inputs, duration_s)
@@ -1441,6 +1529,7 @@ def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *
     if len(leak) != nb or len(fixed) != nb or any(k not in _LEAKAGE_RECORD for k in leak):
         raise ParameterError(f"leakage / fixed_rail: one value per point ({nb}); leakage in {sorted(_LEAKAGE_RECORD)}")
     sw = _switches(sched, fixed, [k == "linear" for k in leak], batch=nb)
+    started = _start_switch(start, p, sched, rail0, options, lin, sw, batch=nb)
     from cyclerail.simulation import resolve_workers
 
     workers = resolve_workers(workers, nb)
@@ -1449,13 +1538,14 @@ def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *
         ys, code, nacc, nrej = fn(p, batched[0], lin, batched[1], batched[2])
     else:
         ys, code, nacc, nrej = _threaded(ns, _compile_key(options), workers)((p, lin), batched)
-    points = [(_describe_op(sched, i) if sched.n_rows == 2 else sched.describe(i)) for i in range(nb)]
+    points = _describe_ops(sched) if sched.n_rows == 2 else [sched.describe(i) for i in range(nb)]
     failures = _failures(code, ys)
     if on_failure == "raise":
         raise_failures("mean-value", points, failures, SimulationError)
     res = _build(ys, code, nacc, nrej, sched, name, fixed if np.ndim(fixed_rail) else bool(fixed_rail), options, lin,
                  points, True, averaging_start_s, failures)
     res.meta["leakage_model"] = [_LEAKAGE_RECORD[k] for k in leak]
+    res.meta["start"] = started
     if "linear" in leak:
         res.meta["linear_leakage"] = lin.as_dict()
     return res
@@ -1587,6 +1677,11 @@ def add_mean_value_args(parser) -> None:
     g.add_argument("--save-dt-s", type=float, default=None,
                    help="spacing of the saved time grid (mean-value model, and cycle-model --inputs runs)")
     g.add_argument("--pump-lag-ms", type=float, default=None, help="paper (8) first-order pump dynamics, tau in ms")
+    g.add_argument("--start", choices=START_MODES, default=None,
+                   help="initial state: cold (default; LP1 at the relief cracking pressure, LP2 half-way, line at "
+                        "the rail) or settled (LP1, LP2 and line at their equilibrium with the rail held at its "
+                        "initial pressure: no low-pressure start-up transient; a separate Newton solve, "
+                        "~15 s more compile on the first run)")
 
 
 def run_mean_value(a, ps, out: Path) -> tuple[MeanValueResult, list[Path], dict]:
@@ -1605,6 +1700,7 @@ def run_mean_value(a, ps, out: Path) -> tuple[MeanValueResult, list[Path], dict]
     opts = MeanValueOptions(leakage=a.leakage or preferred_leakage(ps),
                             pump_lag_s=None if a.pump_lag_ms is None else a.pump_lag_ms * 1e-3,
                             **({} if getattr(a, "rtol", None) is None else {"rtol": a.rtol, "atol": a.rtol}))
+    start = getattr(a, "start", None) or "cold"
     out.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
     t_start = _time.perf_counter()
@@ -1613,7 +1709,7 @@ def run_mean_value(a, ps, out: Path) -> tuple[MeanValueResult, list[Path], dict]
         fixed = False
         print(f"mean-value model, {sched.describe()} (free rail) ...", flush=True)
         res = simulate_mean_value(ps, sched, options=opts, rail_pressure_bar=a.rail_pressure_bar,
-                                  save_dt_s=a.save_dt_s, averaging_start_s=float(sched.time[0]))
+                                  save_dt_s=a.save_dt_s, averaging_start_s=float(sched.time[0]), start=start)
         paths.append(res.to_csv(out / "traces.csv"))
         if not a.no_plots:
             paths += res.plot(out)
@@ -1626,9 +1722,13 @@ def run_mean_value(a, ps, out: Path) -> tuple[MeanValueResult, list[Path], dict]
         print(f"mean-value model, {n} points from {a.points} ({'fixed' if fixed else 'free'} rail, {dur:g} s each) ...",
               flush=True)
         res = simulate_mean_value_batch(ps, ops, dur, fixed_rail=fixed, options=opts, save_dt_s=a.save_dt_s,
-                                        on_failure="status")
+                                        on_failure="status", start=start)
         from cyclerail.simulate_cli import _write_batch_traces, _write_rows, points_summary_rows
 
+        cold = [i for i, k in enumerate(res.meta["start"]) if start == "settled" and k != "settled"]
+        if cold:
+            print(f"settled start: no rail-held equilibrium of LP1, LP2 and the line at row(s) "
+                  f"{', '.join(map(str, cold))}; they started cold")
         _write_rows(out / "summary.csv", points_summary_rows(res, rows, ops, a.rail_pressure_bar))
         _write_batch_traces(out / "traces.csv", res)
         paths += [out / "summary.csv", out / "traces.csv"]
@@ -1639,19 +1739,21 @@ def run_mean_value(a, ps, out: Path) -> tuple[MeanValueResult, list[Path], dict]
         op = point_from_args(a)
         dur = a.duration_s or (2.0 if fixed else 20.0)
         print(f"mean-value model, {op.describe()} ({'fixed' if fixed else 'free'} rail, {dur:g} s) ...", flush=True)
-        res = simulate_mean_value(ps, op, dur, fixed_rail=fixed, options=opts, save_dt_s=a.save_dt_s)
+        res = simulate_mean_value(ps, op, dur, fixed_rail=fixed, options=opts, save_dt_s=a.save_dt_s, start=start)
         paths.append(res.to_csv(out / "traces.csv"))
         if not a.no_plots:
             paths += res.plot(out)
         _print(res)
     wall = _time.perf_counter() - t_start
     record = {"model": "mean-value", "fixed_rail": fixed, "leakage_model": res.meta["leakage_model"],
-              "options": opts.__dict__, "wall_time_s": wall}
+              "options": opts.__dict__, "start": res.meta["start"], "wall_time_s": wall}
     return res, paths, record
 
 
 def _print(res: MeanValueResult) -> None:
     m, s = res.means, res.summary
+    if res.meta.get("start", "cold") != "cold":
+        print(f"start: {res.meta['start']}")
     print(f"mean flows from t = {float(res.averaging_start_s):g} s to the end (g/s), leakage: {res.meta['leakage_model']}")
     for k in ("hpp_inlet", "hpp_delivered", "hpp_leakage", "imv", "air_bleed", "venturi", "injected", "pilot",
               "total_flow", "total_return"):

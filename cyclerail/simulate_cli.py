@@ -57,7 +57,7 @@ def add_simulate_parser(sub) -> None:
     s.add_argument("--no-plots", action="store_true")
     from cyclerail.meanvalue import add_mean_value_args
 
-    add_mean_value_args(s)  # --inputs, --duration-s, --save-dt-s (both models), --leakage, --pump-lag-ms
+    add_mean_value_args(s)  # --inputs, --duration-s, --save-dt-s (both models), --leakage, --pump-lag-ms, --start
     s.set_defaults(func=cmd_simulate)
 
 
@@ -115,7 +115,7 @@ def check_option_combinations(a) -> None:
 
         check_tolerances(a.rtol, a.rtol)
     if a.model == "cycle":
-        bad = given("leakage", "pump_lag_ms", "duration_s")
+        bad = given("leakage", "pump_lag_ms", "duration_s", "start")
         if bad:
             raise ParameterError(f"{', '.join(map(flag, bad))}: mean-value model only (--model mean-value)"
                                  + ("; the cycle model's run length is --revolutions, or the inputs file's time span"

@@ -184,6 +184,7 @@ def test_cli_mean_value_points_table_warns_of_a_tripped_mdv(tmp_path, capsys):
     (["--model", "mean-value", "--inputs", "PTS", "--rail-pressure-bar", "-5"], r"--rail-pressure-bar: in \[1, 3000\]"),
     (["--model", "mean-value", "--pump-lag-ms", "-3"], r"--pump-lag-ms: in \[0.01, 10000\] ms, got -3.0"),
     (["--pump-lag-ms", "5"], r"--pump-lag-ms: mean-value model only"),
+    (["--start", "settled"], r"--start: mean-value model only"),
     (["--save-dt-s", "0.1"], r"--save-dt-s: the cycle model saves on a crank-angle grid"),
     (["--points", "PTS", "--injection-time-ms", "2"], r"--injection-time-ms with --points: the table's columns"),
     (["--model", "mean-value", "--points", "PTS", "--speed-rpm", "900", "--fuel-temperature-C", "80"],
