@@ -167,16 +167,21 @@ def points_summary_rows(res, rows: list[dict], ops, rail_pressure_bar: float | N
     (:func:`table_row`), the point's summary numbers and its ``status``
     (:func:`cyclerail.simulation.point_status`); a number that does not exist (a failed point's, or
     ``mdv_trip_time_s`` where the MDV did not trip) is an empty cell. Prints a warning for every
-    row whose solve failed or whose MDV tripped."""
+    row whose solve failed or whose MDV tripped. An input column named like an output column (a
+    summary.csv read back as the table) is kept as ``input_<name>``, not overwritten."""
     from cyclerail.meanvalue import mdv_warning
 
     by_area = np.asarray(ops.imv_by_area) > 0.5
     fixed = np.broadcast_to(np.asarray(res.fixed_rail, dtype=bool), (len(rows),))
     out = []
+    clash: list[str] = []
     for i, row in enumerate(rows):
         row = table_row(row, rail_pressure_bar)
         st = res.status[i]
-        row.update({k: (f"{v:.6g}" if np.isfinite(v) else "") for k, v in res.point(i).summary_row().items()})
+        numbers = res.point(i).summary_row()
+        clash = [k for k in row if k in numbers or k == "status"]
+        row = {(f"input_{k}" if k in clash else k): v for k, v in row.items()}
+        row.update({k: (f"{v:.6g}" if np.isfinite(v) else "") for k, v in numbers.items()})
         row["status"] = st
         trip = float(res.summary["mdv_trip_time_s"][i])
         if st.startswith("failed"):
@@ -185,6 +190,9 @@ def points_summary_rows(res, rows: list[dict], ops, rail_pressure_bar: float | N
             print("  " + mdv_warning(res.params_name, trip, bool(by_area[i]), where=f"row {i + 1}: ",
                                      fixed_rail=bool(fixed[i])), flush=True)
         out.append(row)
+    if clash:
+        print(f"  note: input column(s) {', '.join(clash)} are named like output columns; kept as "
+              f"{', '.join('input_' + k for k in clash)}", flush=True)
     return out
 
 

@@ -161,11 +161,13 @@ def test_cli_simulate_points_table(tmp_path, capsys):
 def test_cli_mean_value_points_table_warns_of_a_tripped_mdv(tmp_path, capsys):
     """`cyclerail simulate --model mean-value --points`: one summary row per point with its status;
     a row whose MDV tripped says so in its status and in a warning that fits an area command; a
-    table column that --rail-pressure-bar overrode shows the value the point ran with."""
+    table column that --rail-pressure-bar overrode shows the value the point ran with; input columns
+    named like output columns are kept as input_<name>."""
     import csv
 
     pts = tmp_path / "pts.csv"
-    pts.write_text("case,engine_speed_rpm,imv_area_percent,rail_pressure_bar\na,500,20,900\nb,1000,40,900\n")
+    pts.write_text("case,engine_speed_rpm,imv_area_percent,rail_pressure_bar,status,mdv_tripped\n"
+                   "a,500,20,900,old,x\nb,1000,40,900,old,y\n")
     out = tmp_path / "mv"
     assert cli.main(["simulate", "--model", "mean-value", "--points", str(pts), "--free-rail", "--duration-s", "0.2",
                      "--rail-pressure-bar", "1000", "--no-plots", "--out", str(out)]) == 0
@@ -176,6 +178,8 @@ def test_cli_mean_value_points_table_warns_of_a_tripped_mdv(tmp_path, capsys):
     assert [r["case"] for r in rows] == ["a", "b"] and [r["rail_pressure_bar"] for r in rows] == ["1000", "1000"]
     assert rows[0]["status"] == "converged" and rows[1]["status"].startswith("converged; MDV tripped at t = ")
     assert float(rows[0]["mdv_tripped"]) == 0 and float(rows[1]["mdv_tripped"]) == 1
+    assert [(r["input_status"], r["input_mdv_tripped"]) for r in rows] == [("old", "x"), ("old", "y")]
+    assert "kept as input_status, input_mdv_tripped" in printed
 
 
 @pytest.mark.parametrize("argv,pattern", [
