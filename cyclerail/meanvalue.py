@@ -1259,35 +1259,42 @@ class MeanValueResult:
 
 
 def _summarize(ys, time_s, i0, fixed_rail):
-    t = np.asarray(time_s)
-    dt = t[-1] - t[i0]
+    """Means over ``[time_s[i0], end]``, final flows and summary scalars of one run (``time_s``
+    (N,), ``i0`` an int: floats) or of a batch at once (``time_s`` (B, N), ``i0`` (B,): arrays)."""
+    t = np.asarray(time_s, dtype=float)
+    i0 = np.asarray(i0)
+    at = lambda a, i: np.take_along_axis(np.asarray(a), np.asarray(i)[..., None], axis=-1)[..., 0]  # noqa: E731
+    out = (lambda v: float(v)) if t.ndim == 1 else (lambda v: np.asarray(v, dtype=float))  # noqa: E731
+    dt = t[..., -1] - at(t, i0)
     cum = ys["cum"]
     means, final = {}, {}
-    for name, key in MEANS.items():
-        c = np.asarray(cum[key])
-        means[name] = float((c[-1] - c[i0]) / dt) if dt > 0 else float("nan")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for name, key in MEANS.items():
+            c = np.asarray(cum[key])
+            means[name] = np.where(dt > 0, (c[..., -1] - at(c, i0)) / np.where(dt > 0, dt, 1.0), np.nan)
     tr = {k: np.asarray(v) for k, v in ys.items() if k not in ("cum", "state")}
     fin_keys = {"hpp_inlet": "m_hpp_inlet", "hpp_delivered": "m_hpp_delivered", "hpp_leakage": "m_hpp_leakage",
                 "imv": "m_imv", "orifice": "m_orifice", "injected": "m_injected", "pilot": "m_pilot",
                 "static_leakage": "m_static_leak", "mdv": "m_mdv", "hpv": "m_hpv", "geometric": "m_geometric",
                 "icv_limit": "m_icv_limit"}
     for name, key in fin_keys.items():
-        final[name] = float(tr[key][-1] / GRAM)
-    for m in (means,):
-        m["total_flow"] = m["imv"] + m["air_bleed"]
-        m["total_return"] = (m["pilot"] + m["static_leakage"] + m["hpp_leakage"] + m["air_bleed"] + m["venturi"]
-                             + m["mdv"] + m["hpv"])
-    sl = slice(i0, None)
-    w = np.gradient(t) if t.size > 1 else np.ones(1)
-    wm = lambda a: float(np.sum(np.asarray(a)[sl] * w[sl]) / np.sum(w[sl]))  # noqa: E731
+        final[name] = out(tr[key][..., -1] / GRAM)
+    means["total_flow"] = means["imv"] + means["air_bleed"]
+    means["total_return"] = (means["pilot"] + means["static_leakage"] + means["hpp_leakage"] + means["air_bleed"]
+                             + means["venturi"] + means["mdv"] + means["hpv"])
+    means = {k: out(v) for k, v in means.items()}
+    window = np.arange(t.shape[-1]) >= i0[..., None]  # the averaging window [i0, end]
+    w = (np.gradient(t, axis=-1) if t.shape[-1] > 1 else np.ones_like(t)) * window
+    wm = lambda a: out(np.sum(np.asarray(a) * w, axis=-1) / np.sum(w, axis=-1))  # noqa: E731
     summary = {
-        "mean_p_lp1_bar": wm(tr["p_lp1"]) / BAR, "mean_p_lp2_bar": wm(tr["p_lp2"]) / BAR,
-        "mean_p_line_bar": wm(tr["p_line"]) / BAR, "mean_p_rail_bar": wm(tr["p_rail"]) / BAR,
-        "final_p_lp1_bar": float(tr["p_lp1"][-1] / BAR), "final_p_lp2_bar": float(tr["p_lp2"][-1] / BAR),
-        "final_p_line_bar": float(tr["p_line"][-1] / BAR), "final_p_rail_bar": float(tr["p_rail"][-1] / BAR),
-        "min_p_rail_bar": float(np.min(tr["p_rail"][sl]) / BAR), "max_p_rail_bar": float(np.max(tr["p_rail"][sl]) / BAR),
+        "mean_p_lp1_bar": wm(tr["p_lp1"] / BAR), "mean_p_lp2_bar": wm(tr["p_lp2"] / BAR),
+        "mean_p_line_bar": wm(tr["p_line"] / BAR), "mean_p_rail_bar": wm(tr["p_rail"] / BAR),
+        "final_p_lp1_bar": out(tr["p_lp1"][..., -1] / BAR), "final_p_lp2_bar": out(tr["p_lp2"][..., -1] / BAR),
+        "final_p_line_bar": out(tr["p_line"][..., -1] / BAR), "final_p_rail_bar": out(tr["p_rail"][..., -1] / BAR),
+        "min_p_rail_bar": out(np.min(np.where(window, tr["p_rail"], np.inf), axis=-1) / BAR),
+        "max_p_rail_bar": out(np.max(np.where(window, tr["p_rail"], -np.inf), axis=-1) / BAR),
         "geometric_limit_share": wm(tr["geometric_share"] > 0.5),
-        "final_p_hp_bar": float(tr["p_hp"][-1] / BAR),
+        "final_p_hp_bar": out(tr["p_hp"][..., -1] / BAR),
         **mdv_trip(tr["mdv_latch"], t),
     }
     return means, final, summary
@@ -1317,20 +1324,13 @@ def _build(ys, codes, nacc, nrej, sched, name, fixed_rail, opts, lin, points, ba
     cur = traces["imv_current"]
     traces["imv_current"] = np.where(by_area.reshape(by_area.shape + (1,) * (cur.ndim - by_area.ndim)), np.nan, cur)
     units = {k: TRACES[k][2] for k in TRACES}
-    if batched:
-        per, starts = [], []
-        for i in range(len(points)):
-            yi = jax.tree.map(lambda a: a[i], ys)
-            a0 = float(t0[i] + 0.5 * (t1[i] - t0[i]) if avg_start is None else avg_start)
-            i0 = int(np.clip(np.searchsorted(time_s[i], a0 - 1e-12), 0, n_save - 2))
-            starts.append(time_s[i][i0])
-            with np.errstate(invalid="ignore"):  # a failed point's NaN arrays
-                per.append(_summarize(yi, time_s[i], i0, fixed_rail))
-        means = {k: np.array([p[0][k] for p in per]) for k in per[0][0]}
-        final = {k: np.array([p[1][k] for p in per]) for k in per[0][1]}
-        summary = {k: np.array([p[2][k] for p in per]) for k in per[0][2]}
+    if batched:  # all points at once (one point at a time cost ~0.17 ms each on the host)
+        a0 = t0 + 0.5 * (t1 - t0) if avg_start is None else np.broadcast_to(float(avg_start), t0.shape)
+        i0 = np.clip(np.sum(time_s < (a0 - 1e-12)[:, None], axis=-1), 0, n_save - 2)  # searchsorted per row
+        with np.errstate(invalid="ignore"):  # a failed point's NaN arrays
+            means, final, summary = _summarize(ys, time_s, i0, fixed_rail)
         means, final, summary = (nan_where_failed(d, failed) for d in (means, final, summary))
-        avg = np.array(starts)
+        avg = np.take_along_axis(time_s, i0[:, None], axis=-1)[:, 0]
     else:
         a0 = float(t0 + 0.5 * (t1 - t0) if avg_start is None else avg_start)
         i0 = int(np.clip(np.searchsorted(time_s, a0 - 1e-12), 0, n_save - 2))

@@ -399,10 +399,15 @@ def _summarize(ys: dict, theta_deg: np.ndarray, i0: int, p_vapor_bar, revs_avg: 
 
 def mdv_trip(latch, time_s) -> dict:
     """``mdv_tripped`` (0/1) and ``mdv_trip_time_s`` (the first saved time with the MDV latch past
-    one half, thesis 1.1.1; NaN if it never got there) of a run's saved latch trace."""
+    one half, thesis 1.1.1; NaN if it never got there) of a run's saved latch trace: floats for
+    one run (``(N,)`` traces), ``(B,)`` arrays for a batch's ``(B, N)`` traces."""
     on = np.asarray(latch) > 0.5
-    return {"mdv_tripped": float(on.any()),
-            "mdv_trip_time_s": float(np.asarray(time_s)[np.argmax(on)]) if on.any() else math.nan}
+    t = np.broadcast_to(np.asarray(time_s, dtype=float), on.shape)
+    tripped = on.any(axis=-1)
+    when = np.where(tripped, np.take_along_axis(t, np.argmax(on, axis=-1)[..., None], axis=-1)[..., 0], math.nan)
+    if on.ndim == 1:
+        return {"mdv_tripped": float(tripped), "mdv_trip_time_s": float(when)}
+    return {"mdv_tripped": tripped.astype(float), "mdv_trip_time_s": when}
 
 
 _RESULT_NAMES = {int(item._value): name for name, item in diffrax.RESULTS._name_to_item.items()}
