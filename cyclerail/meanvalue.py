@@ -1768,9 +1768,11 @@ def _print(res: MeanValueResult) -> None:
 
 
 def print_mdv_warning(res, by_area: bool) -> None:
-    """Print :func:`mdv_warning` for a single run (either model) whose MDV tripped."""
+    """Print :func:`mdv_warning` for a single run (either model) whose MDV tripped (with the rail
+    held, the fixed-rail wording, as the rows of a table)."""
     if res.summary["mdv_tripped"]:
-        print("  " + mdv_warning(res.params_name, float(res.summary["mdv_trip_time_s"]), by_area))
+        print("  " + mdv_warning(res.params_name, float(res.summary["mdv_trip_time_s"]), by_area,
+                                 fixed_rail=getattr(res, "fixed_rail", False) is True))
 
 
 def _by_area(res: MeanValueResult) -> bool:

@@ -402,15 +402,22 @@ def test_an_imv_commanded_by_area_has_no_current_trace(batch, tmp_path):
     assert {r["imv_current_A"] for r in rows} == {"nan"}
 
 
-def test_the_mdv_warning_gives_the_advice_that_fits_the_run(batch):
+def test_the_mdv_warning_gives_the_advice_that_fits_the_run(batch, capsys):
     """The CLI's MDV-trip warning: for an IMV commanded by area it does not blame the IMV curve;
-    for currents on the uncalibrated reference set it names the calibrated sets."""
+    for currents on the uncalibrated reference set it names the calibrated sets; a single run with
+    the rail held gets the fixed-rail wording, as a table row does."""
     assert mv._by_area(_pt(batch, "geo")) and not mv._by_area(_pt(batch, "tv"))
     area = mv.mdv_warning("xpi_default", 0.06, True, where="row 2: ")
     assert area.startswith("WARNING: row 2: the MDV tripped at t = 0.06 s") and "IMV curve" not in area
     ref = mv.mdv_warning("xpi_default", 0.1, False)
     assert "xpi_calibrated_linear" in ref and "not the uncalibrated reference set xpi_default" in ref
     assert "IMV curve" not in mv.mdv_warning("xpi_calibrated_linear", 0.1, False)
+    from types import SimpleNamespace
+
+    for fixed, text in ((True, "the fixed rail pressure is above its trigger"), (False, "In open loop")):
+        mv.print_mdv_warning(SimpleNamespace(summary={"mdv_tripped": 1.0, "mdv_trip_time_s": 0.02},
+                                             params_name="xpi_default", fixed_rail=fixed), False)
+        assert text in capsys.readouterr().out
 
 
 def test_time_varying_inputs_are_interpolated_between_rows(batch):
