@@ -118,6 +118,7 @@ def case_batch(ctx) -> list[dict]:
     label = (f"mean-value model, {npts}-point batch, simulate_mean_value_batch (vmap, {w_user} thread(s)), "
              f"{DURATION_S:g} s each")
     ctx.progress(f"  {label}")
+    res = None
     try:
         m = measure(lambda: mv.simulate_mean_value_batch(ctx.params, ops, duration_s=DURATION_S, fixed_rail=True,
                                                          n_save=N_SAVE), ctx.batch_repeats)
@@ -137,7 +138,8 @@ def case_batch(ctx) -> list[dict]:
                                                          n_save=N_SAVE, start="settled"), ctx.batch_repeats)
         res_s = m.pop("out")
         acc, rej = _steps(res_s.stats)
-        dev = np.abs(res_s.final["hpp_delivered"] / res.final["hpp_delivered"] - 1.0)
+        dev = (np.abs(res_s.final["hpp_delivered"] / res.final["hpp_delivered"] - 1.0) if res is not None
+               else np.array([np.nan]))  # (res: the cold batch's result, None if that row failed)
         # (id without the "mv_batch" prefix: not a candidate of the cold-start goal row mv_batch_best)
         out.append(_mv_row("mv_settled_batch", label, m, sim_total, acc, rej, points=npts, workers=w_user,
                            batch_mode="vmap", settled_points=sum(k == "settled" for k in res_s.meta["start"]),

@@ -958,6 +958,10 @@ def initial_state(params, sched: InputSchedule, fixed_rail, opts: MeanValueOptio
         if opts.hpv_ball == "dynamic":
             y["hpv_x"] = f
             y["hpv_v"] = f
+        if start is not None:  # the settled start: the HPV at rest (coil at V/R, ball at its lift)
+            for k in ("hpv_i", "hpv_x"):
+                if k in y:
+                    y[k] = jnp.where(start["use"] > 0.5, start[k], y[k])
     if opts.pump_lag_s is not None:
         y["pump_flow"] = f
         opts0 = MeanValueOptions(**{**opts.__dict__, "pump_lag_s": None})
@@ -1054,34 +1058,57 @@ def _compile_key(opts: MeanValueOptions) -> MeanValueOptions:
 START_MODES = ("cold", "settled")
 
 
-def settled_start(params, sched: InputSchedule, rail0, opts: MeanValueOptions, lin: LinearLeakage, linear):
+_START_KEYS = ("use", "p_lp1", "p_lp2", "p_line", "hpv_i", "hpv_x")
+
+
+def settled_start(params, sched: InputSchedule, rail0, opts: MeanValueOptions, lin: LinearLeakage, linear,
+                  fixed_rail=0.0):
     """The settled start of a run (traced, one point): LP1, LP2 and the line at their stationary
-    state at the schedule's first row with the rail held at ``rail0`` (Pa) — the rail-held Newton
-    solve of :func:`cyclerail.stationary.mean_value_stationary_core` (``fixed_rail=1``; the balances
-    of (2.43)-type time-averaged flows, thesis 2.6). Returns the ``start`` dict of
-    :func:`initial_state` (``use`` = 1 where Newton converged to a finite state, else 0: that point
-    starts cold). A held operating point then has no start-up transient of the low-pressure side:
-    the cold start spends ~95 % of a held point's steps there (~100 of ~108 steps at the benchmark
-    point, nearly all in the first 2 ms). Differentiable in ``params`` (implicit adjoint)."""
+    state at the schedule's first row with the rail held — at the schedule's rail pressure where
+    ``fixed_rail`` is 1 (the pressure the run holds), else at the run's initial ``rail0`` (Pa). It
+    is the rail-held Newton solve of :func:`cyclerail.stationary.mean_value_stationary_core`
+    (``fixed_rail=1``: the mean-value mass balances of LP1, LP2 and the line at d/dt = 0, thesis
+    2.6–2.7), with the HPV (where the set has one) at rest: coil current V/R (paper (12)) and the
+    dynamic ball at its solved lift. Returns the ``start`` dict of :func:`initial_state`: ``use`` = 1
+    where Newton converged to a finite state whose net flows are within
+    :data:`cyclerail.stationary.RESIDUAL_TOL_G_S`, else 0 (that point starts cold). A held
+    operating point then has no start-up transient of the low-pressure side: the cold start
+    spends ~95 % of a held point's steps there (~100 of ~108 steps at the benchmark point, nearly
+    all in the first 2 ms). Differentiable in ``params`` (implicit adjoint), e.g. through
+    :func:`solve`."""
     from cyclerail import stationary
 
-    op = eqx.tree_at(lambda o: o.rail_pressure, sched.at(sched.time[0]), jnp.asarray(rail0, dtype=jnp.float64))
-    x, _, code, _, _ = stationary.mean_value_stationary_core(params, op, opts=opts, lin=lin, linear=linear,
-                                                             fixed_rail=1.0)
-    ok = (code == 0) & jnp.isfinite(x["p_lp1"]) & jnp.isfinite(x["p_lp2"]) & jnp.isfinite(x["p_line"])
+    p_hold = jnp.where(jnp.asarray(fixed_rail) > 0.5, sched.rail_pressure[0], jnp.asarray(rail0, dtype=jnp.float64))
+    op = eqx.tree_at(lambda o: o.rail_pressure, sched.at(sched.time[0]), p_hold)
+    x, _, code, _, resid = stationary.mean_value_stationary_core(params, op, opts=opts, lin=lin, linear=linear,
+                                                                 fixed_rail=1.0)
+    y = stationary._full_state(x, params, op, opts)
+    ok = (code == 0) & (resid <= stationary.RESIDUAL_TOL_G_S)
+    for k in ("p_lp1", "p_lp2", "p_line"):
+        ok = ok & jnp.isfinite(x[k])
     z = lambda v: jnp.where(ok, v, 0.0)  # noqa: E731  (no NaN into the run's where)
-    return dict(use=jnp.where(ok, 1.0, 0.0), p_lp1=z(x["p_lp1"]), p_lp2=z(x["p_lp2"]), p_line=z(x["p_line"]))
+    zero = jnp.zeros(())
+    return dict(use=jnp.where(ok, 1.0, 0.0), p_lp1=z(x["p_lp1"]), p_lp2=z(x["p_lp2"]), p_line=z(x["p_line"]),
+                hpv_i=z(y.get("hpv_i", zero)), hpv_x=z(y.get("hpv_x", zero)))
 
 
 def _cold_start(batch=None) -> dict:
     shape = () if batch is None else (batch,)
-    return {k: np.zeros(shape) for k in ("use", "p_lp1", "p_lp2", "p_line")}
+    return {k: np.zeros(shape) for k in _START_KEYS}
+
+
+def _settle_key(opts: MeanValueOptions) -> MeanValueOptions:
+    """The options the settle solve depends on (the physics ones): solver settings, the pump lag
+    (unit DC gain) and the leakage choice (a traced switch) do not recompile it."""
+    return MeanValueOptions(hpv_ball=opts.hpv_ball, inlet_min_width=opts.inlet_min_width,
+                            icv_chamber=opts.icv_chamber, quad_points=opts.quad_points,
+                            ramp_quad_points=opts.ramp_quad_points)
 
 
 @functools.lru_cache(maxsize=8)
 def _settle_compiled(opts: MeanValueOptions, batched: bool):
-    f = lambda p, s, r, lin, linear: settled_start(p, s, r, opts, lin, linear)  # noqa: E731
-    return jax.jit(jax.vmap(f, in_axes=(None, 0, 0, None, 0)) if batched else f)
+    f = lambda p, s, r, lin, linear, fixed: settled_start(p, s, r, opts, lin, linear, fixed)  # noqa: E731
+    return jax.jit(jax.vmap(f, in_axes=(None, 0, 0, None, 0, 0)) if batched else f)
 
 
 def _check_start(start) -> None:
@@ -1094,11 +1121,13 @@ def _check_start(start) -> None:
 
 
 def _start_switch(start, params, sched, rail0, opts, lin, sw, batch=None):
-    """``sw["start"]`` for the run and the per-point record (``res.meta["start"]``)."""
+    """``sw["start"]`` for the run and the per-point record (``res.meta["start"]``). ``sched``: the
+    padded schedule the run gets (one settle program per row bucket, as the run)."""
     if start == "cold":
         sw["start"] = _cold_start(batch)
         return ["cold"] * (1 if batch is None else batch)
-    st = _settle_compiled(_compile_key(opts), batch is not None)(params, sched, rail0, lin, sw["linear"])
+    st = _settle_compiled(_settle_key(opts), batch is not None)(params, sched, rail0, lin, sw["linear"],
+                                                                  sw["fixed_rail"])
     st = jax.tree.map(np.asarray, st)
     sw["start"] = st
     return ["settled" if u > 0.5 else "cold (no rail-held equilibrium of LP1, LP2 and the line found)"
@@ -1285,7 +1314,7 @@ def _summarize(ys, time_s, i0, fixed_rail):
     means = {k: out(v) for k, v in means.items()}
     window = np.arange(t.shape[-1]) >= i0[..., None]  # the averaging window [i0, end]
     w = (np.gradient(t, axis=-1) if t.shape[-1] > 1 else np.ones_like(t)) * window
-    wm = lambda a: out(np.sum(np.asarray(a) * w, axis=-1) / np.sum(w, axis=-1))  # noqa: E731
+    wm = lambda a: out(np.sum(np.where(window, a, 0.0) * w, axis=-1) / np.sum(w, axis=-1))  # noqa: E731
     summary = {
         "mean_p_lp1_bar": wm(tr["p_lp1"] / BAR), "mean_p_lp2_bar": wm(tr["p_lp2"] / BAR),
         "mean_p_line_bar": wm(tr["p_line"] / BAR), "mean_p_rail_bar": wm(tr["p_rail"] / BAR),
@@ -1425,13 +1454,14 @@ def simulate_mean_value(params, inputs, duration_s: float | None = None, *, fixe
     if averaging_start_s is None and not isinstance(inputs, OperatingPoint):
         averaging_start_s = float(sched.time[0])  # time-varying inputs: mean over the whole run
     ns = _n_save(sched, n_save, save_dt_s)
-    rail0 = None if rail_pressure_bar is None else jnp.asarray(rail_pressure_bar * BAR)
+    rail0 = None if rail_pressure_bar is None else np.float64(rail_pressure_bar * BAR)  # strong type: no recompile
     fn = _compiled(ns, _compile_key(options), False)
     lin = linear_leakage_of(params, linear_leakage)
     sw = _switches(sched, bool(fixed_rail), options.leakage == "linear")
     rail0 = rail0 if rail0 is not None else sched.rail_pressure[0]
-    started = _start_switch(start, p, sched, rail0, options, lin, sw)
-    ys, code, nacc, nrej = fn(p, _pad(sched, _bucket_rows(sched.n_rows)), lin, rail0, sw)
+    padded = _pad(sched, _bucket_rows(sched.n_rows))
+    started = _start_switch(start, p, padded, rail0, options, lin, sw)
+    ys, code, nacc, nrej = fn(p, padded, lin, rail0, sw)
     points = [sched.describe() if sched.n_rows > 2 or isinstance(inputs, (str, Path)) else _describe_op(sched)]
     from cyclerail.simulation import raise_failures
 
@@ -1460,15 +1490,15 @@ def solve(params, sched: InputSchedule, *, n_save: int, fixed_rail: bool = False
     sw["linear"] = (leakage or options.leakage) == "linear"  # static here: only the chosen leakage is traced
     rail0 = sched.rail_pressure[0] if rail_pressure is None else jnp.asarray(rail_pressure, dtype=jnp.float64)
     if start == "settled":
-        sw["start"] = settled_start(params, sched, rail0, _compile_key(options), lin, sw["linear"])
+        sw["start"] = settled_start(params, sched, rail0, _settle_key(options), lin, sw["linear"], sw["fixed_rail"])
     ys, code, _, _ = _solve_one(params, _pad(sched, _bucket_rows(sched.n_rows)), lin, rail0, sw, n_save=n_save,
                                 opts=_compile_key(options))
     return ys, code
 
 
-def _describe_op(sched, i=None):
-    """Description of a constant schedule (of point ``i`` of a batch): its first row, on the host."""
-    s = jax.tree.map(lambda a: np.asarray(a) if i is None else np.asarray(a)[i], sched)
+def _describe_op(sched):
+    """Description of a constant schedule: its first row, on the host."""
+    s = jax.tree.map(np.asarray, sched)
     op = OperatingPoint(imv_by_area=s.imv_by_area, **{k: getattr(s, k)[0] for k in _SCHEDULE_CHANNELS})
     return op.describe() + f", {float(s.time[-1] - s.time[0]):g} s"
 
@@ -1529,11 +1559,12 @@ def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *
     if len(leak) != nb or len(fixed) != nb or any(k not in _LEAKAGE_RECORD for k in leak):
         raise ParameterError(f"leakage / fixed_rail: one value per point ({nb}); leakage in {sorted(_LEAKAGE_RECORD)}")
     sw = _switches(sched, fixed, [k == "linear" for k in leak], batch=nb)
-    started = _start_switch(start, p, sched, rail0, options, lin, sw, batch=nb)
+    padded = _pad(sched, _bucket_rows(sched.n_rows))
+    started = _start_switch(start, p, padded, rail0, options, lin, sw, batch=nb)
     from cyclerail.simulation import resolve_workers
 
     workers = resolve_workers(workers, nb)
-    batched = (_pad(sched, _bucket_rows(sched.n_rows)), rail0, sw)
+    batched = (padded, rail0, sw)
     if workers == 1:
         ys, code, nacc, nrej = fn(p, batched[0], lin, batched[1], batched[2])
     else:
@@ -1725,7 +1756,7 @@ def run_mean_value(a, ps, out: Path) -> tuple[MeanValueResult, list[Path], dict]
                                         on_failure="status", start=start)
         from cyclerail.simulate_cli import _write_batch_traces, _write_rows, points_summary_rows
 
-        cold = [i for i, k in enumerate(res.meta["start"]) if start == "settled" and k != "settled"]
+        cold = [i + 1 for i, k in enumerate(res.meta["start"]) if start == "settled" and k != "settled"]
         if cold:
             print(f"settled start: no rail-held equilibrium of LP1, LP2 and the line at row(s) "
                   f"{', '.join(map(str, cold))}; they started cold")

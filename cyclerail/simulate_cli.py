@@ -180,7 +180,7 @@ def points_summary_rows(res, rows: list[dict], ops, rail_pressure_bar: float | N
         st = res.status[i]
         numbers = res.point(i).summary_row()
         clash = [k for k in row if k in numbers or k == "status"]
-        row = {(f"input_{k}" if k in clash else k): v for k, v in row.items()}
+        row = {_free_name(k, row, numbers) if k in clash else k: v for k, v in row.items()}
         row.update({k: (f"{v:.6g}" if np.isfinite(v) else "") for k, v in numbers.items()})
         row["status"] = st
         trip = float(res.summary["mdv_trip_time_s"][i])
@@ -191,9 +191,20 @@ def points_summary_rows(res, rows: list[dict], ops, rail_pressure_bar: float | N
                                      fixed_rail=bool(fixed[i])), flush=True)
         out.append(row)
     if clash:
+        kept = [_free_name(k, table_row(rows[-1], rail_pressure_bar), res.point(len(rows) - 1).summary_row())
+                for k in clash]
         print(f"  note: input column(s) {', '.join(clash)} are named like output columns; kept as "
-              f"{', '.join('input_' + k for k in clash)}", flush=True)
+              f"{', '.join(kept)}", flush=True)
     return out
+
+
+def _free_name(k: str, row: dict, numbers: dict) -> str:
+    """``input_<k>`` (``input_input_<k>``, … where that is taken too): the name an input column that
+    clashes with an output column is kept under."""
+    name = f"input_{k}"
+    while name in row or name in numbers:
+        name = f"input_{name}"
+    return name
 
 
 def raise_if_points_failed(res) -> None:

@@ -437,6 +437,25 @@ def test_time_varying_inputs_are_interpolated_between_rows(batch):
     assert float(TV.at(5.0).injection_time) == pytest.approx(5e-3)  # held after the last row
 
 
+def test_batch_summary_is_the_point_by_point_summary(batch):
+    """A batch's means, final flows and summary (computed for all points at once) equal those of
+    each point's traces summarised alone (the single-run path), for two averaging windows; the
+    batch holds fixed- and free-rail points and both leakage laws."""
+    ys = {k: np.asarray(batch.traces[k]) / mv.TRACES[k][1] for k in mv.TRACES if k != "fuel_temperature"}
+    ys["cum"] = {k: np.asarray(v) / mv.GRAM for k, v in batch.cum.items()}
+    t = batch.time_s
+    for i0 in (np.full(len(ORDER), N_SAVE // 2), np.array([0, 3, 150, N_SAVE - 2])):
+        whole = mv._summarize(ys, t, i0, None)
+        for i in range(len(ORDER)):
+            one = mv._summarize(jax.tree.map(lambda a: a[i], ys), t[i], int(i0[i]), None)
+            for d_all, d_one in zip(whole, one):
+                assert set(d_all) == set(d_one)
+                for k, v in d_one.items():
+                    assert isinstance(v, float)
+                    np.testing.assert_allclose(d_all[k][i], v, rtol=1e-12, atol=0, err_msg=f"point {i} {k}")
+    np.testing.assert_array_equal(whole[2]["mdv_tripped"], batch.summary["mdv_tripped"])
+
+
 def test_vmap_batch_equals_separate_runs(batch):
     """A point's result does not depend on its batch neighbours or position."""
     other = _run(("tv", "icv", "geo", "tvp"))

@@ -72,7 +72,7 @@ def test_settled_batch_equals_single_runs_and_frees_the_rail_after_the_start(run
     moves (the held rail is the start only)."""
     ops = cr.stack([OP, LOW])
     res = mv.simulate_mean_value_batch(PS, ops, 0.5, fixed_rail=[True, False], n_save=N_SAVE, options=OPTS,
-                                       start="settled", workers=1)
+                                       start="settled", workers=2)  # the CPU default on 2 cores
     assert res.meta["start"] == ["settled", "settled"]
     a = runs["settled"]
     np.testing.assert_allclose(res.point(0).traces["m_hpp_delivered"], a.traces["m_hpp_delivered"], rtol=1e-9)
@@ -82,6 +82,11 @@ def test_settled_batch_equals_single_runs_and_frees_the_rail_after_the_start(run
     assert _relative_rates(free, LOW) < 1e-6  # settled against the initial rail pressure
     assert float(free.state["p_rail"][0]) == pytest.approx(1200.0, rel=1e-12)
     assert abs(free.summary["final_p_rail_bar"] - 1200.0) > 10.0  # the rail is free after the start
+    # a fixed rail holds the point's pressure, whatever initial pressure is given: the start is
+    # settled against the pressure held
+    held = mv.simulate_mean_value(PS, OP, 0.5, fixed_rail=True, rail_pressure_bar=900.0, n_save=N_SAVE,
+                                  options=OPTS, start="settled")
+    assert held.meta["start"] == "settled" and _relative_rates(held, OP) < 1e-6
 
 
 def test_a_point_without_a_held_equilibrium_starts_cold(runs, monkeypatch):
