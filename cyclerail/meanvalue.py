@@ -1439,10 +1439,11 @@ def simulate_mean_value(params, inputs, duration_s: float | None = None, *, fixe
         averaging_start_s: start of the window of ``means`` (default: the second half of a
             constant-point run, the whole run for time-varying inputs).
         start: ``"cold"`` (default; :func:`initial_state`) or ``"settled"``: LP1, LP2 and the line
-            start at their equilibrium with the rail held at its initial pressure
-            (:func:`settled_start`, a separately compiled Newton solve, ~15 s to compile once per
-            process; a point without such an equilibrium starts cold, ``res.meta["start"]`` says
-            which). A held point then skips the low-pressure start-up transient (~95 % of its steps).
+            start at their equilibrium with the rail held (at the pressure a fixed rail holds, else
+            at the initial rail pressure): :func:`settled_start`, a separately compiled Newton
+            solve, ~10–15 s to compile once per process and schedule-row bucket. A point without
+            such an equilibrium starts cold; ``res.meta["start"]`` says which start each point had.
+            A held point then skips the low-pressure start-up transient (~95 % of its steps).
     Returns:
         :class:`MeanValueResult`. Raises :class:`SimulationError` if the solve fails.
     """
