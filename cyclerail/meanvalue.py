@@ -940,8 +940,9 @@ def initial_state(params, sched: InputSchedule, fixed_rail, opts: MeanValueOptio
     ``rail_pressure``), MDV armed, HPV coil at rest, pump lag state at its equilibrium.
 
     ``start``: None (that "cold" start) or a dict ``use`` (0/1, traced), ``p_lp1``, ``p_lp2``,
-    ``p_line`` (solver units): where ``use`` is 1, LP1, LP2 and the line start at those values
-    (the settled start, :func:`settled_start`)."""
+    ``p_line``, ``hpv_i``, ``hpv_x`` (solver units): where ``use`` is 1, LP1, LP2, the line and
+    (with an HPV) its coil current and ball lift start at those values (the settled start,
+    :func:`settled_start`); the pump lag state then starts at its equilibrium there."""
     P, S = params, params.structure
     p_tank = P.environment.tank_pressure
     p_lp1 = p_tank + P.relief.preload / P.relief.inlet_area
@@ -1711,9 +1712,9 @@ def add_mean_value_args(parser) -> None:
     g.add_argument("--pump-lag-ms", type=float, default=None, help="paper (8) first-order pump dynamics, tau in ms")
     g.add_argument("--start", choices=START_MODES, default=None,
                    help="initial state: cold (default; LP1 at the relief cracking pressure, LP2 half-way, line at "
-                        "the rail) or settled (LP1, LP2 and line at their equilibrium with the rail held at its "
-                        "initial pressure: no low-pressure start-up transient; a separate Newton solve, "
-                        "~15 s more compile on the first run)")
+                        "the rail) or settled (LP1, LP2 and line at their equilibrium with the rail held at the "
+                        "fixed-rail pressure or, free rail, at the initial one: no low-pressure start-up "
+                        "transient; a separate Newton solve, ~10-15 s more compile on the first run)")
 
 
 def run_mean_value(a, ps, out: Path) -> tuple[MeanValueResult, list[Path], dict]:
