@@ -131,7 +131,7 @@ def case_batch(ctx) -> list[dict]:
     if ctx.quick:
         return out
     label = (f"mean-value model, {npts}-point batch, simulate_mean_value_batch (vmap, {w_user} thread(s)), "
-             f"{DURATION_S:g} s each, settled start (start='settled', the vmapped settle solve included)")
+             f"{DURATION_S:g} s each, settled start (start='settled', the settle solve of all points included)")
     ctx.progress(f"  {label}")
     try:
         m = measure(lambda: mv.simulate_mean_value_batch(ctx.params, ops, duration_s=DURATION_S, fixed_rail=True,

@@ -318,7 +318,7 @@ def notes(result) -> list[str]:
             out.append(
                 f"mean-value model, settled start, {m['points']} point(s): {m['wall_per_sim_s']:.3g} s per op-point-s = "
                 f"{1e3 * m['wall_s']:.3g} ms per call for {m['steps']} Rosenbrock steps in all (the cold start's "
-                f"start-up transient is gone), so the call is the settle solve (Newton; vmapped for a batch), the run's "
+                f"start-up transient is gone), so the call is the settle solve (Newton; lax.map over a batch), the run's "
                 f"fixed cost (linearisation, saved traces) and the host work of the public function; the goal "
                 f"allows {1e3 * 1e-3 * m['simulated_s']:.3g} ms.")
     w = b.get("compile_warm")

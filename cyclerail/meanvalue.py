@@ -1108,8 +1108,15 @@ def _settle_key(opts: MeanValueOptions) -> MeanValueOptions:
 
 @functools.lru_cache(maxsize=8)
 def _settle_compiled(opts: MeanValueOptions, batched: bool):
+    """The settle solve, jitted; a batch runs its points one after the other (``lax.map``), not
+    as one ``vmap``: measured on the 31 training points (2026-12-18, one process), 4.4 against
+    7.5 s to trace (vmap re-traces optimistix's Newton loop for the batch) and 7.3 against 11.4 ms
+    per call (the loop of small buffers runs in XLA:CPU's sequential mode), same results to 2e-13."""
     f = lambda p, s, r, lin, linear, fixed: settled_start(p, s, r, opts, lin, linear, fixed)  # noqa: E731
-    return jax.jit(jax.vmap(f, in_axes=(None, 0, 0, None, 0, 0)) if batched else f)
+    if not batched:
+        return jax.jit(f)
+    return jax.jit(lambda p, s, r, lin, linear, fixed: jax.lax.map(
+        lambda a: f(p, a[0], a[1], lin, a[2], a[3]), (s, r, linear, fixed)))
 
 
 def _check_start(start) -> None:
@@ -1536,7 +1543,7 @@ def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *
     :func:`simulate_mean_value` (``options=None``: :func:`default_options`). ``on_failure``: as
     :func:`cyclerail.simulation.simulate_batch` (``"raise"``, or ``"status"``: failed points NaN,
     ``res.status[i]`` says why). ``start``: as :func:`simulate_mean_value` (the settled start is
-    one ``vmap``-ed Newton solve of all points before the run).
+    one compiled Newton solve of all points, ``lax.map``, before the run).
     """
     from cyclerail.simulation import check_on_failure, raise_failures
 
