@@ -950,19 +950,16 @@ def initial_state(params, sched: InputSchedule, fixed_rail, opts: MeanValueOptio
     p0 = sched.rail_pressure[0] if rail_pressure is None else jnp.asarray(rail_pressure, dtype=jnp.float64)
     f = jnp.zeros(())
     y = dict(p_lp1=p_lp1 / BAR, p_lp2=p_lp2 / BAR, p_line=p0 / BAR, p_rail=p0 / BAR, mdv_latch=f)
-    if start is not None:
-        use = start["use"] > 0.5
-        for k in ("p_lp1", "p_lp2", "p_line"):
-            y[k] = jnp.where(use, start[k], y[k])
     if S.hpv_enabled:
         y["hpv_i"] = f
         if opts.hpv_ball == "dynamic":
             y["hpv_x"] = f
             y["hpv_v"] = f
-        if start is not None:  # the settled start: the HPV at rest (coil at V/R, ball at its lift)
-            for k in ("hpv_i", "hpv_x"):
-                if k in y:
-                    y[k] = jnp.where(start["use"] > 0.5, start[k], y[k])
+    if start is not None:  # the settled start (the HPV at rest: coil at V/R, ball at its lift)
+        use = start["use"] > 0.5
+        for k in ("p_lp1", "p_lp2", "p_line", "hpv_i", "hpv_x"):
+            if k in y:
+                y[k] = jnp.where(use, start[k], y[k])
     if opts.pump_lag_s is not None:
         y["pump_flow"] = f
         opts0 = MeanValueOptions(**{**opts.__dict__, "pump_lag_s": None})
@@ -1471,7 +1468,7 @@ def simulate_mean_value(params, inputs, duration_s: float | None = None, *, fixe
     padded = _pad(sched, _bucket_rows(sched.n_rows))
     started = _start_switch(start, p, padded, rail0, options, lin, sw)
     ys, code, nacc, nrej = fn(p, padded, lin, rail0, sw)
-    points = [sched.describe() if sched.n_rows > 2 or isinstance(inputs, (str, Path)) else _describe_op(sched)]
+    points = [sched.describe() if sched.n_rows > 2 or isinstance(inputs, (str, Path)) else _describe_ops(sched)[0]]
     from cyclerail.simulation import raise_failures
 
     raise_failures("mean-value", points, _failures(code, ys), SimulationError)
@@ -1505,17 +1502,12 @@ def solve(params, sched: InputSchedule, *, n_save: int, fixed_rail: bool = False
     return ys, code
 
 
-def _describe_op(sched):
-    """Description of a constant schedule: its first row, on the host."""
-    s = jax.tree.map(np.asarray, sched)
-    op = OperatingPoint(imv_by_area=s.imv_by_area, **{k: getattr(s, k)[0] for k in _SCHEDULE_CHANNELS})
-    return op.describe() + f", {float(s.time[-1] - s.time[0]):g} s"
-
-
 def _describe_ops(sched) -> list[str]:
-    """:func:`_describe_op` of every point of a batched constant schedule (one host copy, one
-    batched OperatingPoint: ~0.3 ms per point less than building one per point)."""
+    """Description of every point of a constant schedule, single or batched: its first row, on the
+    host (one host copy, one batched OperatingPoint: ~0.3 ms per point less than one per point)."""
     s = jax.tree.map(np.asarray, sched)
+    if not sched.batch_shape:
+        s = jax.tree.map(lambda a: a[None], s)
     op = OperatingPoint(imv_by_area=s.imv_by_area, **{k: getattr(s, k)[:, 0] for k in _SCHEDULE_CHANNELS})
     span = s.time[:, -1] - s.time[:, 0]
     return [op.describe(i) + f", {float(span[i]):g} s" for i in range(span.shape[0])]

@@ -174,13 +174,13 @@ def points_summary_rows(res, rows: list[dict], ops, rail_pressure_bar: float | N
     by_area = np.asarray(ops.imv_by_area) > 0.5
     fixed = np.broadcast_to(np.asarray(res.fixed_rail, dtype=bool), (len(rows),))
     out = []
-    clash: list[str] = []
+    kept: dict[str, str] = {}  # input column -> the name it is kept under (the same in every row)
     for i, row in enumerate(rows):
         row = table_row(row, rail_pressure_bar)
         st = res.status[i]
         numbers = res.point(i).summary_row()
-        clash = [k for k in row if k in numbers or k == "status"]
-        row = {_free_name(k, row, numbers) if k in clash else k: v for k, v in row.items()}
+        kept = {k: _free_name(k, row, numbers) for k in row if k in numbers or k == "status"}
+        row = {kept.get(k, k): v for k, v in row.items()}
         row.update({k: (f"{v:.6g}" if np.isfinite(v) else "") for k, v in numbers.items()})
         row["status"] = st
         trip = float(res.summary["mdv_trip_time_s"][i])
@@ -190,11 +190,9 @@ def points_summary_rows(res, rows: list[dict], ops, rail_pressure_bar: float | N
             print("  " + mdv_warning(res.params_name, trip, bool(by_area[i]), where=f"row {i + 1}: ",
                                      fixed_rail=bool(fixed[i])), flush=True)
         out.append(row)
-    if clash:
-        kept = [_free_name(k, table_row(rows[-1], rail_pressure_bar), res.point(len(rows) - 1).summary_row())
-                for k in clash]
-        print(f"  note: input column(s) {', '.join(clash)} are named like output columns; kept as "
-              f"{', '.join(kept)}", flush=True)
+    if kept:
+        print(f"  note: input column(s) {', '.join(kept)} are named like output columns; kept as "
+              f"{', '.join(kept.values())}", flush=True)
     return out
 
 
