@@ -84,6 +84,7 @@ __all__ = [
     "plant_state_from_stationary", "plant_rhs", "initial_state", "closed_loop_field", "simulate_closed_loop",
     "solve_closed_loop", "scenario_from_rows", "scenario_from_spec", "read_scenario_csv", "constant_scenario",
     "step_metrics", "metrics_table", "tune_pi", "default_controller", "plot_closed_loop", "SCENARIO_COLUMNS",
+    "plant_of",
 ]
 
 MODES = ("open", "imv", "hpv", "both")
@@ -97,7 +98,11 @@ class ControlOptions:
     """Static settings of a closed-loop / open-loop plant run (changing them recompiles).
 
     - ``imv_actuator``: ``"current"`` | ``"spool"`` | ``"voltage"`` (module docstring)
-    - ``mv``: :class:`cyclerail.meanvalue.MeanValueOptions` of the plant (leakage, pump lag, …)
+    - ``mv``: :class:`cyclerail.meanvalue.MeanValueOptions` of the plant (leakage, pump lag, …);
+      ``None`` (default): the parameter set's own, :func:`cyclerail.meanvalue.default_options`
+      (the leakage law the set was calibrated with: (2.42) for ``xpi_calibrated_linear``, with
+      its fitted coefficients; the physical law (2.33)–(2.41) for every other set). Resolved by
+      :func:`plant_of` at every entry point
     - ``rtol``, ``atol`` (solver units: bar, A, mm, …), ``dt0`` (s), ``max_steps``
     - ``adjoint``: ``"forward"`` (diffrax ``ForwardMode``: ``jax.jacfwd`` through the solve, the
       cheap choice for a few gains) or ``"reverse"`` (``RecursiveCheckpointAdjoint``)
@@ -105,7 +110,7 @@ class ControlOptions:
     """
 
     imv_actuator: str = "current"
-    mv: mv.MeanValueOptions = mv.MeanValueOptions()
+    mv: mv.MeanValueOptions | None = None
     rtol: float = 1e-6
     atol: float = 1e-6
     dt0: float = 1e-4
@@ -393,6 +398,27 @@ class _FixedInputs(eqx.Module):
         return self.op
 
 
+def plant_of(params, opts: ControlOptions) -> tuple:
+    """``(P, leakage, opts)`` of a control plant, resolved once at an entry point.
+
+    ``P``: the SI pytree (``params.params`` for a ParameterSet); ``leakage``: the (2.42)
+    coefficients the set carries (:func:`cyclerail.meanvalue.linear_leakage_of`: a calibrated
+    set's ``NAME.leakage.json``, else the representative defaults); ``opts`` with ``mv``
+    filled in where it is ``None`` (:func:`cyclerail.meanvalue.default_options`). Given the bare
+    SI pytree, the law is the physical one and the coefficients the defaults: pass the
+    ParameterSet to keep a calibrated set's leakage law.
+    """
+    P = getattr(params, "params", params)
+    lin = mv.linear_leakage_of(params)
+    if opts.mv is None:
+        opts = dataclasses.replace(opts, mv=mv.default_options(params))
+    return P, lin, opts
+
+
+def _mv_options(opts: ControlOptions) -> mv.MeanValueOptions:
+    return mv.MeanValueOptions() if opts.mv is None else opts.mv
+
+
 def _need_hpv(params, what: str) -> None:
     if not params.structure.hpv_enabled:
         raise ParameterError(f"{what} needs the HPV: set structure.hpv_enabled = true in the parameter set "
@@ -407,8 +433,14 @@ def _imv_effective_current(params, plant: dict, u_imv, actuator: str):
     return im.spool_spring_rate * plant["imv_x"] * MM / im.force_constant
 
 
-def plant_rhs(t, plant: dict, u_imv, u_hpv, cond: dict, params, opts: ControlOptions) -> dict:
+def plant_rhs(t, plant: dict, u_imv, u_hpv, cond: dict, params, opts: ControlOptions,
+              leakage: mv.LinearLeakage | None = None) -> dict:
     """``d plant/dt`` (solver units/s) of the mean-value plant with the IMV actuator.
+
+    ``params``: the SI pytree; ``leakage``: the (2.42) coefficients where ``opts.mv.leakage`` is
+    ``"linear"`` (default: the representative ones); ``opts.mv`` ``None`` means the defaults of
+    :class:`cyclerail.meanvalue.MeanValueOptions` here (the entry points resolve the set's own
+    with :func:`plant_of`).
 
     ``plant``: mean-value states (no ``cum``) and, for the spool/voltage actuators, ``imv_i``
     (A), ``imv_x`` (mm), ``imv_v`` (m/s). ``u_imv``: IMV command (A or V), ``u_hpv``: HPV voltage
@@ -424,7 +456,8 @@ def plant_rhs(t, plant: dict, u_imv, u_hpv, cond: dict, params, opts: ControlOpt
                         injection_time=cond["injection_time"], fuel_temperature=cond["fuel_temperature"],
                         rail_pressure=plant["p_rail"] * BAR, hpv_voltage=u_hpv)
     y = {k: v for k, v in plant.items() if not k.startswith("imv_")}
-    d = mv.vector_field(t, y, (P, _FixedInputs(op), mv.LinearLeakage(), 0.0, opts.mv))
+    lin = mv.LinearLeakage() if leakage is None else leakage
+    d = mv.vector_field(t, y, (P, _FixedInputs(op), lin, 0.0, _mv_options(opts)))
     d.pop("cum")
     if act != "current":
         im = P.imv
@@ -443,6 +476,7 @@ def plant_state_from_stationary(params, stationary_state: dict, u_imv, opts: Con
     """Plant state (solver units) at a stationary point: the mean-value states of
     :func:`cyclerail.stationary.mean_value_stationary` (``.state``, ``cum`` dropped) plus the IMV
     actuator at rest for the command ``u_imv`` (coil ``V/R``, spool ``K_e i/K``)."""
+    params, _, opts = plant_of(params, opts)
     y = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in stationary_state.items() if k != "cum"}
     if opts.mv.pump_lag_s is not None and "pump_flow" not in y:
         raise ParameterError("stationary state has no pump_flow: solve it with the same MeanValueOptions (pump_lag_s)")
@@ -498,10 +532,11 @@ def _commands(t, y, ctrl: Controller, scen: Scenario):
 
 
 def closed_loop_field(t, y: dict, args) -> dict:
-    """``dy/dt`` of the closed loop. ``args = (params, ctrl, scen, opts)``."""
-    params, ctrl, scen, opts = args
+    """``dy/dt`` of the closed loop. ``args = (params, ctrl, scen, opts[, leakage])`` (SI pytree;
+    ``leakage`` as :func:`plant_rhs`)."""
+    params, ctrl, scen, opts = args[:4]
     c = _commands(t, y, ctrl, scen)
-    dp = plant_rhs(t, y["plant"], c["u_imv"], c["u_hpv"], c["cond"], params, opts)
+    dp = plant_rhs(t, y["plant"], c["u_imv"], c["u_hpv"], c["cond"], params, opts, args[4] if len(args) > 4 else None)
     on = (t >= opts.cost_start_s).astype(jnp.float64)
     return {"plant": dp, "ctrl": c["dctrl"], "cost": on * c["e"] ** 2}
 
@@ -516,7 +551,7 @@ def initial_state(params, plant0: dict, ctrl: Controller) -> dict:
 
 
 def _save(t, y, args):
-    params, ctrl, scen, opts = args
+    params, ctrl, scen, opts = args[:4]
     c = _commands(t, y, ctrl, scen)
     plant = y["plant"]
     out = {"p_rail_bar": plant["p_rail"], "setpoint_bar": c["r"], "u_imv": c["u_imv"], "u_hpv": c["u_hpv"],
@@ -527,17 +562,18 @@ def _save(t, y, args):
     return out
 
 
-def solve_closed_loop(params, ctrl: Controller, scen: Scenario, plant0: dict, *, n_save: int,
-                      opts: ControlOptions = ControlOptions(), t1=None):
+def solve_closed_loop(params, ctrl: Controller, scen: Scenario, plant0: dict, leakage: mv.LinearLeakage | None = None,
+                      *, n_save: int, opts: ControlOptions = ControlOptions(), t1=None):
     """Differentiable core: ``(saved, result_code, n_steps)``; ``saved`` on ``n_save`` uniform
-    times over [scen.time[0], t1] (default ``scen.t_end``, the last row before any padding). jit/vmap/grad-able in ``params``,
-    ``ctrl`` (gains), ``scen`` and ``plant0``; ``n_save`` and ``opts`` are static."""
+    times over [scen.time[0], t1] (default ``scen.t_end``, the last row before any padding). jit/vmap/grad-able in ``params``
+    (SI pytree), ``ctrl`` (gains), ``scen``, ``plant0`` and ``leakage`` (as :func:`plant_rhs`);
+    ``n_save`` and ``opts`` are static (``opts.mv`` resolved, :func:`plant_of`)."""
     t0 = scen.time[0]
     t1 = scen.t_end if t1 is None else t1
     ts = t0 + jnp.linspace(0.0, 1.0, n_save) * (t1 - t0)
     y0tree = initial_state(params, plant0, ctrl)
     y0, unravel = jax.flatten_util.ravel_pytree(y0tree)
-    args = (params, ctrl, scen, opts)
+    args = (params, ctrl, scen, opts, mv.LinearLeakage() if leakage is None else leakage)
 
     def f(t, yf, a):
         return jax.flatten_util.ravel_pytree(closed_loop_field(t, unravel(yf), a))[0]
@@ -561,7 +597,7 @@ def solve_closed_loop(params, ctrl: Controller, scen: Scenario, plant0: dict, *,
 def _compiled(n_save: int, opts: ControlOptions, batched: bool):
     f = functools.partial(solve_closed_loop, n_save=n_save, opts=opts)
     if batched:
-        f = jax.vmap(f, in_axes=(None, 0, 0, 0))
+        f = jax.vmap(f, in_axes=(None, 0, 0, 0, None))
     return jax.jit(f)
 
 
@@ -614,13 +650,13 @@ def simulate_closed_loop(params, ctrl: Controller, scen: Scenario, plant0: dict,
     Returns :class:`ClosedLoopResult` with the metrics of every
     setpoint change. Raises :class:`cyclerail.meanvalue.SimulationError` on a failed solve.
     """
-    p = getattr(params, "params", params)
+    p, lin, opts = plant_of(params, opts)
     _check_inputs(p, ctrl, scen, opts)
     fn = _compiled(int(n_save), opts, False)
     n_pad = _bucket(scen.n_rows) if pad_rows is None else int(pad_rows)
     if n_pad < scen.n_rows:
         raise ParameterError(f"pad_rows: >= the scenario's {scen.n_rows} rows, got {n_pad}")
-    saved, code, steps = fn(p, ctrl, scen.padded(n_pad), plant0)
+    saved, code, steps = fn(p, ctrl, scen.padded(n_pad), plant0, lin)
     saved = jax.tree.map(np.asarray, saved)
     if int(code) != 0 or not np.all(np.isfinite(saved["p_rail_bar"])):
         raise mv.SimulationError(f"closed-loop solve failed (diffrax result {int(code)}, "
@@ -628,7 +664,8 @@ def simulate_closed_loop(params, ctrl: Controller, scen: Scenario, plant0: dict,
     t = saved.pop("time_s")
     traces = saved
     res = ClosedLoopResult(time_s=t, traces=traces, metrics=[], cost_bar2_s=float(traces["cost"][-1]),
-                           steps=int(steps), mode=ctrl.mode, meta={"imv_actuator": opts.imv_actuator})
+                           steps=int(steps), mode=ctrl.mode, meta={"imv_actuator": opts.imv_actuator,
+                                                                   **mv.leakage_record(opts.mv, lin)})
     res.metrics = step_metrics(t, traces["p_rail_bar"], traces["setpoint_bar"], np.asarray(scen.time),
                                np.asarray(scen.setpoint) / BAR)
     return res
@@ -720,13 +757,13 @@ def tune_pi(params, ctrl: Controller, scen: Scenario, plant0: dict, *, actuator:
 
     if actuator not in ("imv", "hpv"):
         raise ParameterError(f"actuator: 'imv' or 'hpv', got {actuator!r}")
-    p = getattr(params, "params", params)
+    p, lin, opts = plant_of(params, opts)
     _check_inputs(p, ctrl, scen, opts)
     scen_p = scen.padded(_bucket(scen.n_rows) if pad_rows is None else int(pad_rows))
     vg_ = _value_and_grad(actuator, n_save, opts)
 
     def vg(th, c):
-        return vg_(th, c, p, scen_p, plant0)
+        return vg_(th, c, p, scen_p, plant0, lin)
     pid = getattr(ctrl, actuator)
     theta = jnp.log(jnp.stack([pid.kp_per_bar, pid.ki_per_bar_s]))
     opt = optax.adam(learning_rate)
@@ -755,18 +792,19 @@ def _with_gains(ctrl: Controller, actuator: str, theta) -> Controller:
 def _value_and_grad(actuator: str, n_save: int, opts: ControlOptions):
     loss = tuning_loss(actuator, n_save, opts)
     if opts.adjoint == "forward":
-        return jax.jit(lambda th, c, a, b, d: (loss(th, c, a, b, d), jax.jacfwd(loss)(th, c, a, b, d)))
+        return jax.jit(lambda th, c, a, b, d, e: (loss(th, c, a, b, d, e), jax.jacfwd(loss)(th, c, a, b, d, e)))
     return jax.jit(jax.value_and_grad(loss))
 
 
 @functools.lru_cache(maxsize=8)
 def tuning_loss(actuator: str, n_save: int, opts: ControlOptions):
-    """``loss(theta, ctrl, params, scen, plant0)``: the cost ∫e² dt (bar²·s) at the end of the
-    scenario with ``(kp, ki) = exp(theta)`` of ``actuator``. For :func:`tune_pi` and tests."""
+    """``loss(theta, ctrl, params, scen, plant0[, leakage])``: the cost ∫e² dt (bar²·s) at the end
+    of the scenario with ``(kp, ki) = exp(theta)`` of ``actuator`` (arguments as
+    :func:`solve_closed_loop`). For :func:`tune_pi` and tests."""
 
-    def loss(theta, ctrl, params, scen, plant0):
+    def loss(theta, ctrl, params, scen, plant0, leakage=None):
         c = _with_gains(ctrl, actuator, theta)
-        saved, _, _ = solve_closed_loop(params, c, scen, plant0, n_save=n_save, opts=opts)
+        saved, _, _ = solve_closed_loop(params, c, scen, plant0, leakage, n_save=n_save, opts=opts)
         return saved["cost"][-1]
 
     return loss

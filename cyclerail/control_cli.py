@@ -100,12 +100,18 @@ def _op(a, from_string: str | None = None):
     return operating.operating_point(**kw)
 
 
-def _opts(a):
+def _opts(a, ps):
+    """Control options of the CLI: the set's own leakage law (:func:`cyclerail.control.plant_of`),
+    with ``--pump-lag-ms``."""
+    import dataclasses
+
     from cyclerail import control
     from cyclerail import meanvalue as mv
 
-    return control.ControlOptions(imv_actuator=a.imv_actuator,
-                                  mv=mv.MeanValueOptions(pump_lag_s=None if a.pump_lag_ms is None else a.pump_lag_ms * 1e-3))
+    o = mv.default_options(ps)
+    if a.pump_lag_ms is not None:
+        o = dataclasses.replace(o, pump_lag_s=a.pump_lag_ms * 1e-3)
+    return control.ControlOptions(imv_actuator=a.imv_actuator, mv=o)
 
 
 def cmd_linearize(a) -> int:
@@ -115,7 +121,7 @@ def cmd_linearize(a) -> int:
 
     ps = _load(a)
     op = _op(a, a.op)
-    opts = _opts(a)
+    opts = _opts(a, ps)
     out = Path(a.out)
     hpv = bool(ps.params.structure.hpv_enabled)
     inputs = (("imv", "hpv") if hpv else ("imv",)) if a.inputs is None else tuple(
@@ -126,12 +132,12 @@ def cmd_linearize(a) -> int:
         raise ParameterError("--inputs hpv: the set has no HPV; add --set structure.hpv_enabled=true")
     if a.target_bar is not None:
         a.trim_input = a.trim_input or ("hpv" if hpv else "imv")
-        op, st = L.trim(ps.params, op, a.target_bar, input=a.trim_input, opts=opts)
+        op, st = L.trim(ps, op, a.target_bar, input=a.trim_input, opts=opts)
         print(f"trimmed {a.trim_input} to {float(op.hpv_voltage if a.trim_input == 'hpv' else op.imv_current):.6g} "
               f"for {a.target_bar:g} bar")
     else:
-        st = L.stationary_point(ps.params, op, opts)
-    lin = L.linearize(ps.params, op, stationary=st, inputs=inputs, opts=opts)
+        st = L.stationary_point(ps, op, opts)
+    lin = L.linearize(ps, op, stationary=st, inputs=inputs, opts=opts)
     paths = lin.save(out)
     print(f"stationary point of {lin.point} (that rail pressure: the solver's initial guess): rail "
           f"{lin.y0['p_rail_bar']:.2f} bar, pump flow {lin.y0['pump_flow_g_s']:.3f} g/s")
@@ -154,11 +160,11 @@ def cmd_closed_loop(a) -> int:
     from cyclerail.parameters import ParameterError
 
     ps = _load(a)
-    opts = _opts(a)
+    opts = _opts(a, ps)
     imv_col = "imv_voltage_V" if opts.imv_actuator == "voltage" else "imv_current_A"
     imv_cmd = a.imv_current_A * (float(ps.params.imv.resistance) if opts.imv_actuator == "voltage" else 1.0)
     op = _op(a)
-    st = L.stationary_point(ps.params, op, opts)
+    st = L.stationary_point(ps, op, opts)
     if a.scenario_csv:
         scen = control.read_scenario_csv(a.scenario_csv)
     else:
@@ -168,7 +174,7 @@ def cmd_closed_loop(a) -> int:
                                           fuel_temperature_C=a.fuel_temperature_C, imv_column=imv_col)
     ctrl = control.default_controller(a.mode, opts.imv_actuator)
     if a.design_lambda_s is not None:
-        lin = L.linearize(ps.params, op, stationary=st, inputs=("imv", "hpv") if ps.params.structure.hpv_enabled
+        lin = L.linearize(ps, op, stationary=st, inputs=("imv", "hpv") if ps.params.structure.hpv_enabled
                           else ("imv",), opts=opts)
         for name in [n for n in ("imv", "hpv") if a.mode in (n, "both")]:
             g = L.design_pi(lin, name, a.design_lambda_s)
@@ -181,11 +187,11 @@ def cmd_closed_loop(a) -> int:
             v = getattr(a, f"{name}_{k}")
             if v is not None:
                 ctrl = control.eqx.tree_at(lambda c: getattr(getattr(c, name), f), ctrl, control.jnp.asarray(v))
-    plant0 = control.plant_state_from_stationary(ps.params, st.state, imv_cmd, opts)
+    plant0 = control.plant_state_from_stationary(ps, st.state, imv_cmd, opts)
     span = float(scen.time[-1] - scen.time[0])
     if not (1e-4 <= a.save_dt_s <= span):
         raise ParameterError(f"--save-dt-s: in [1e-4, {span:g}] s, got {a.save_dt_s!r}")
-    res = control.simulate_closed_loop(ps.params, ctrl, scen, plant0, opts=opts,
+    res = control.simulate_closed_loop(ps, ctrl, scen, plant0, opts=opts,
                                        n_save=int(round(span / a.save_dt_s)) + 1)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -167,8 +167,8 @@ def identify_mean_value(params, op: OperatingPoint, *, input: str = "hpv", ampli
     _check_input(input)
     if input == "hpv":
         control._need_hpv(P, "identification input 'hpv'")
-    st = linearize.stationary_point(P, op, opts) if stationary is None else stationary
-    lin = linear if linear is not None else linearize.linearize(P, op, stationary=st, inputs=_inputs(P), opts=opts)
+    st = linearize.stationary_point(params, op, opts) if stationary is None else stationary
+    lin = linear if linear is not None else linearize.linearize(params, op, stationary=st, inputs=_inputs(P), opts=opts)
     if amplitude is None:
         amplitude = 0.02 if (input == "hpv" or opts.imv_actuator == "voltage") else 0.005
     bt, bv = prbs(order, bit_time_s, amplitude, periods)
@@ -187,10 +187,10 @@ def identify_mean_value(params, op: OperatingPoint, *, input: str = "hpv", ampli
                      "fuel_temperature_C": float(op.fuel_temperature) - 273.15,
                      "hpv_voltage_V": u_hpv0 + (v if input == "hpv" else 0.0)})
     scen = control.scenario_from_rows(rows, where="PRBS scenario")
-    plant0 = control.plant_state_from_stationary(P, st.state, u_imv0, opts)
+    plant0 = control.plant_state_from_stationary(params, st.state, u_imv0, opts)
     ctrl = control.default_controller("open", opts.imv_actuator)
     ns = int(round(t_end / dt_s)) + 1 if n_save is None else int(n_save)
-    res = control.simulate_closed_loop(P, ctrl, scen, plant0, opts=opts, n_save=ns, pad_rows=pad_rows)
+    res = control.simulate_closed_loop(params, ctrl, scen, plant0, opts=opts, n_save=ns, pad_rows=pad_rows)
     t = res.time_s
     fs = 1.0 / (t[1] - t[0])
     u = res.traces[f"u_{input}"] - (u_hpv0 if input == "hpv" else u_imv0)
@@ -242,8 +242,8 @@ def identify_cycle(params, op: OperatingPoint, *, input: str = "hpv", amplitude:
         control._need_hpv(P, "identification input 'hpv'")
     if opts.imv_actuator != "current":
         raise ParameterError("identify_cycle: the cycle model takes the IMV current (imv_actuator='current')")
-    st = linearize.stationary_point(P, op, opts) if stationary is None else stationary
-    lin = linearize.linearize(P, op, stationary=st, inputs=_inputs(P), opts=opts)
+    st = linearize.stationary_point(params, op, opts) if stationary is None else stationary
+    lin = linearize.linearize(params, op, stationary=st, inputs=_inputs(P), opts=opts)
     if amplitude is None:
         amplitude = 0.05 if input == "hpv" else 0.01
     bt, bv = prbs(order, bit_time_s, amplitude, periods)
@@ -318,7 +318,6 @@ def paper_figures(params, out_dir, *, speed_rpm: float = 800.0, pressures_bar=(2
     the last pressure). Writes ``fig9_10_hpv.png``, ``fig11_imv.png`` and returns the results."""
     from cyclerail import operating
 
-    P = getattr(params, "params", params)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     base = operating.operating_point(speed_rpm=speed_rpm, imv_current_A=imv_current_A,
@@ -326,16 +325,16 @@ def paper_figures(params, out_dir, *, speed_rpm: float = 800.0, pressures_bar=(2
                                      rail_pressure_bar=pressures_bar[0])
     hpv_res = []
     for p in pressures_bar:
-        o, st = linearize.trim(P, base, p, input="hpv", opts=opts)
-        hpv_res.append(identify_mean_value(P, o, input="hpv", stationary=st, opts=opts, order=order, periods=periods))
+        o, st = linearize.trim(params, base, p, input="hpv", opts=opts)
+        hpv_res.append(identify_mean_value(params, o, input="hpv", stationary=st, opts=opts, order=order, periods=periods))
         if cycle:
-            hpv_res.append(identify_cycle(P, o, input="hpv", stationary=st, opts=opts))
+            hpv_res.append(identify_cycle(params, o, input="hpv", stationary=st, opts=opts))
     paths = [plot_identification(hpv_res, out / "fig9_10_hpv.png", w_max=1000.0,
                                  title=f"HPV voltage → rail pressure, {speed_rpm:g} rpm (paper Figs 9–10)")]
     b2 = dataclasses.replace(base, hpv_voltage=jnp.asarray(24.0), injection_time=jnp.asarray(3e-3),
                              imv_current=jnp.asarray(1.55))
-    o, st = linearize.trim(P, b2, pressures_bar[-1], input="imv", opts=opts, bracket=(1.4, 1.8))
-    imv_res = [identify_mean_value(P, o, input="imv", stationary=st, opts=opts, order=order, periods=periods)]
+    o, st = linearize.trim(params, b2, pressures_bar[-1], input="imv", opts=opts, bracket=(1.4, 1.8))
+    imv_res = [identify_mean_value(params, o, input="imv", stationary=st, opts=opts, order=order, periods=periods)]
     paths.append(plot_identification(imv_res, out / "fig11_imv.png", w_max=1000.0,
                                      title=f"IMV current → rail pressure, {speed_rpm:g} rpm (cf. paper Fig. 11)"))
     return {"hpv": hpv_res, "imv": imv_res, "paths": paths}

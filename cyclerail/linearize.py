@@ -182,17 +182,21 @@ def stationary_point(params, op: OperatingPoint, opts: control.ControlOptions = 
     (:func:`cyclerail.meanvalue.simulate_mean_value`, rail starting at ``op.rail_pressure``),
     whose final state warm-starts the root find again. Raises :class:`ParameterError` if
     neither converges (the message carries the solver's status).
+
+    ``params``: a ParameterSet (its leakage law and (2.42) coefficients, :func:`cyclerail.control.plant_of`)
+    or the SI pytree.
     """
     from cyclerail.stationary import mean_value_stationary
 
-    st = mean_value_stationary(params, op, opts=opts.mv, y0=y0)
+    _, lin, opts = control.plant_of(params, opts)
+    st = mean_value_stationary(params, op, opts=opts.mv, y0=y0, linear_leakage=lin)
     if bool(np.asarray(st.converged)):
         return st
     first = st.status[0]
     o = dataclasses.replace(opts.mv, pump_lag_s=None)
-    res = mv.simulate_mean_value(params, op, transient_s, options=o, n_save=2)
+    res = mv.simulate_mean_value(params, op, transient_s, options=o, linear_leakage=lin, n_save=2)
     yf = {k: np.asarray(v)[-1] for k, v in res.state.items()}
-    st = mean_value_stationary(params, op, opts=opts.mv, y0=yf)
+    st = mean_value_stationary(params, op, opts=opts.mv, y0=yf, linear_leakage=lin)
     if not bool(np.asarray(st.converged)):
         raise ParameterError(f"no stationary point at {op.describe()}: {first}; after a {transient_s:g} s transient: "
                              f"{st.status[0]}")
@@ -213,7 +217,7 @@ def _u0(params, op: OperatingPoint, opts: control.ControlOptions) -> dict:
 def _jacobians(opts: control.ControlOptions, names: tuple, inputs: tuple):
     """Jitted ``(x, u, plant_fixed, params, cond) -> (A, B, C, D, y0)``."""
 
-    def pieces(x, u, fixed, params, cond):
+    def pieces(x, u, fixed, params, cond, lin):
         plant = dict(fixed)
         plant.update({k: x[j] for j, k in enumerate(names)})
         ud = dict(zip(inputs, [u[j] for j in range(len(inputs))]))
@@ -222,7 +226,7 @@ def _jacobians(opts: control.ControlOptions, names: tuple, inputs: tuple):
         c["speed"] = cond["speed"] + 2 * math.pi / 60 * ud.get("speed", 0.0)
         u_imv = cond["u_imv"] + ud.get("imv", 0.0)
         u_hpv = cond["u_hpv"] + ud.get("hpv", 0.0)
-        d = control.plant_rhs(0.0, plant, u_imv, u_hpv, c, params, opts)
+        d = control.plant_rhs(0.0, plant, u_imv, u_hpv, c, params, opts, lin)
         dx = jnp.stack([d[k] for k in names])
         # outputs: rail pressure (bar), HPP delivered flow (g/s)
         i_eff = control._imv_effective_current(params, plant, u_imv, opts.imv_actuator)
@@ -231,14 +235,14 @@ def _jacobians(opts: control.ControlOptions, names: tuple, inputs: tuple):
                             injection_time=c["injection_time"], fuel_temperature=c["fuel_temperature"],
                             rail_pressure=plant["p_rail"] * BAR, hpv_voltage=u_hpv)
         ymv = {k: v for k, v in plant.items() if not k.startswith("imv_")}
-        e = mv.evaluate(0.0, ymv, params, control._FixedInputs(op), 0.0, opts.mv)
+        e = mv.evaluate(0.0, ymv, params, control._FixedInputs(op), 0.0, opts.mv, lin)
         y = jnp.stack([plant["p_rail"], e["m_ocv"] / GRAM])
         return dx, y
 
-    def jac(x, u, fixed, params, cond):
-        (A, B) = jax.jacfwd(lambda xx, uu: pieces(xx, uu, fixed, params, cond)[0], argnums=(0, 1))(x, u)
-        (C, D) = jax.jacfwd(lambda xx, uu: pieces(xx, uu, fixed, params, cond)[1], argnums=(0, 1))(x, u)
-        dx0, y0 = pieces(x, u, fixed, params, cond)
+    def jac(x, u, fixed, params, cond, lin):
+        (A, B) = jax.jacfwd(lambda xx, uu: pieces(xx, uu, fixed, params, cond, lin)[0], argnums=(0, 1))(x, u)
+        (C, D) = jax.jacfwd(lambda xx, uu: pieces(xx, uu, fixed, params, cond, lin)[1], argnums=(0, 1))(x, u)
+        dx0, y0 = pieces(x, u, fixed, params, cond, lin)
         return A, B, C, D, dx0, y0
 
     return jax.jit(jac)
@@ -253,7 +257,9 @@ def linearize(params, op: OperatingPoint | None = None, *, stationary=None, inpu
     """Tangent linearization of the mean-value plant at a stationary point (module docstring).
 
     Args:
-        params: ParameterSet or SI pytree. ``"hpv"`` among the inputs needs ``structure.hpv_enabled``.
+        params: ParameterSet or SI pytree. A ParameterSet brings its leakage law and (2.42)
+            coefficients (:func:`cyclerail.control.plant_of`; the SI pytree alone: the physical
+            law). ``"hpv"`` among the inputs needs ``structure.hpv_enabled``.
         op: operating point (IMV by current; ``hpv_voltage`` the HPV command). Its stationary
             point is solved with :func:`cyclerail.stationary.mean_value_stationary` unless
             ``stationary`` (a ``StationaryResult`` at ``op``) is given.
@@ -263,7 +269,7 @@ def linearize(params, op: OperatingPoint | None = None, *, stationary=None, inpu
         :class:`LinearModel`; ``meta["max_rate_at_point"]`` is the largest |ẋ| at the point (a
         check that it is stationary, solver units/s).
     """
-    P = getattr(params, "params", params)
+    P, lin, opts = control.plant_of(params, opts)
     inputs = tuple(inputs)
     for k in inputs:
         if k not in INPUTS:
@@ -272,7 +278,7 @@ def linearize(params, op: OperatingPoint | None = None, *, stationary=None, inpu
         control._need_hpv(P, "linearize input 'hpv'")
     if op is None:
         raise ParameterError("linearize: give the operating point op")
-    st = stationary_point(P, op, opts) if stationary is None else stationary
+    st = stationary_point(params, op, opts) if stationary is None else stationary
     u0 = _u0(P, op, opts)
     plant = control.plant_state_from_stationary(P, st.state, u0["imv"], opts)
     names = tuple(k for k in plant if k != "mdv_latch")
@@ -281,7 +287,7 @@ def linearize(params, op: OperatingPoint | None = None, *, stationary=None, inpu
     u = jnp.zeros((len(inputs),))
     cond = {"speed": op.speed, "injection_time": op.injection_time, "fuel_temperature": op.fuel_temperature,
             "u_imv": jnp.asarray(u0["imv"]), "u_hpv": jnp.asarray(u0["hpv"])}
-    A, B, C, D, dx0, y0 = (np.asarray(a) for a in _jacobians(opts, names, inputs)(x, u, fixed, P, cond))
+    A, B, C, D, dx0, y0 = (np.asarray(a) for a in _jacobians(opts, names, inputs)(x, u, fixed, P, cond, lin))
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
         raise mv.SimulationError(f"linearize: non-finite Jacobian at {op.describe()}")
     return LinearModel(A=A, B=B, C=C, D=D, state_names=list(names), state_units=[_UNITS.get(k, "-") for k in names],
@@ -291,7 +297,8 @@ def linearize(params, op: OperatingPoint | None = None, *, stationary=None, inpu
                        point=op.describe(), meta={"max_rate_at_point": float(np.max(np.abs(dx0))),
                                                   "imv_actuator": opts.imv_actuator,
                                                   "mean_value_options": {k: v for k, v in
-                                                                         dataclasses.asdict(opts.mv).items()}})
+                                                                         dataclasses.asdict(opts.mv).items()},
+                                                  **mv.leakage_record(opts.mv, lin)})
 
 
 def trim(params, op: OperatingPoint, target_bar: float, *, input: str = "hpv", bracket=None,
@@ -306,7 +313,7 @@ def trim(params, op: OperatingPoint, target_bar: float, *, input: str = "hpv", b
     """
     from scipy.optimize import brentq
 
-    P = getattr(params, "params", params)
+    P, lin, opts = control.plant_of(params, opts)
     if input == "hpv":
         control._need_hpv(P, "trim input 'hpv'")
     elif input != "imv":
@@ -321,12 +328,12 @@ def trim(params, op: OperatingPoint, target_bar: float, *, input: str = "hpv", b
 
         o = dataclasses.replace(o0, **{field_: jnp.asarray(float(u))})
         if not known:
-            st = stationary_point(P, o, opts)
+            st = stationary_point(params, o, opts)
         else:
             near = min(known, key=lambda k: abs(k[0] - u))[1]
-            st = mean_value_stationary(P, o, opts=opts.mv, y0=near.state)
+            st = mean_value_stationary(P, o, opts=opts.mv, y0=near.state, linear_leakage=lin)
             if not bool(np.asarray(st.converged)):
-                st = stationary_point(P, o, opts, y0=near.state)
+                st = stationary_point(params, o, opts, y0=near.state)
         known.append((float(u), st))
         return o, st
 

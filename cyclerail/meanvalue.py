@@ -1189,6 +1189,15 @@ _LEAKAGE_RECORD = {"physical": "physical: cycle-average of the plunger leakage, 
                    "linear": "linear fit, thesis (2.42)"}
 
 
+def leakage_record(opts: MeanValueOptions, lin: LinearLeakage | None = None) -> dict:
+    """The leakage law of a run for its record: ``leakage_model`` and, for (2.42), the
+    coefficients ``linear_leakage`` (file units)."""
+    out = {"leakage_model": _LEAKAGE_RECORD[opts.leakage]}
+    if opts.leakage == "linear":
+        out["linear_leakage"] = (lin or LinearLeakage()).as_dict()
+    return out
+
+
 @dataclass
 class MeanValueResult:
     """Traces over time, time-mean flows and summary of one mean-value run (or a batch: leading axis).
@@ -1370,9 +1379,7 @@ def _build(ys, codes, nacc, nrej, sched, name, fixed_rail, opts, lin, points, ba
         i0 = int(np.clip(np.searchsorted(time_s, a0 - 1e-12), 0, n_save - 2))
         means, final, summary = _summarize(ys, time_s, i0, fixed_rail)
         avg = float(time_s[i0])
-    meta = {"leakage_model": _LEAKAGE_RECORD[opts.leakage], "options": {k: v for k, v in opts.__dict__.items()}}
-    if opts.leakage == "linear":
-        meta["linear_leakage"] = (lin or LinearLeakage()).as_dict()
+    meta = {**leakage_record(opts, lin), "options": {k: v for k, v in opts.__dict__.items()}}
     return MeanValueResult(
         time_s=time_s, traces=traces, units=units, means=means, final=final, summary=summary,
         cum={k: np.asarray(v) * GRAM for k, v in ys["cum"].items()}, state=ys["state"],

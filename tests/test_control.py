@@ -94,6 +94,42 @@ def test_linearization_poles_and_dc_gains(ps, pts):
     assert np.all(lin.D[0] == 0)
 
 
+def test_a_parameter_set_brings_its_leakage_law_and_coefficients(ps, pts):
+    """A set calibrated with the linear leakage (2.42), given as a ParameterSet, is linearized and
+    run with that law and its own coefficients, as ``cyclerail stationary`` solves it (before,
+    the control functions used the physical law, or the representative coefficients)."""
+    import dataclasses
+
+    from cyclerail import stationary
+
+    coef = cr.load_params("xpi_calibrated_linear").linear_leakage  # the shipped fit's (2.42) coefficients
+    ps_lin = dataclasses.replace(ps, linear_leakage=coef)  # same parameter structure as the other tests
+    op = pts["imv"][0]
+    ref = stationary.mean_value_stationary(ps_lin, op)  # the set's law, as `cyclerail stationary`
+    assert bool(np.asarray(ref.converged))
+    st = L.stationary_point(ps_lin, op)
+    assert float(st.rail_pressure_bar) == pytest.approx(float(ref.rail_pressure_bar), rel=1e-9)
+    # the physical law (the SI pytree alone, pts) puts the same point elsewhere: the law matters here
+    assert abs(float(st.rail_pressure_bar) / float(pts["imv"][1].rail_pressure_bar) - 1) > 0.05
+    lin = L.linearize(ps_lin, op, stationary=st, inputs=("imv", "hpv"))
+    assert lin.meta["leakage_model"].startswith("linear") and lin.meta["linear_leakage"] == pytest.approx(
+        {k: coef[k] for k in lin.meta["linear_leakage"]})
+    # the plant of the Jacobian is the one that is stationary there (with other coefficients its
+    # line pressure would drift: the (2.42) leakage leaves the line)
+    assert lin.meta["max_rate_at_point"] < 1e-6
+    P, lin_c, opts = C.plant_of(ps_lin, C.ControlOptions())
+    plant = C.plant_state_from_stationary(ps_lin, st.state, float(op.imv_current), opts)
+    cond = {"speed": op.speed, "injection_time": op.injection_time, "fuel_temperature": op.fuel_temperature}
+    rate = lambda lk: max(abs(float(v)) for v in C.plant_rhs(0.0, plant, op.imv_current, op.hpv_voltage, cond, P,  # noqa: E731
+                                                              opts, lk).values())
+    assert rate(lin_c) < 1e-6 and rate(None) > 1.0  # bar/s: the representative coefficients are not stationary there
+    # and the closed-loop field passes them on (open loop at the point: at rest)
+    y0 = C.initial_state(P, plant, C.default_controller("open"))
+    scen = _rows(op, st, [], 1.0)
+    d = C.closed_loop_field(jnp.asarray(0.0), y0, (P, C.default_controller("open"), scen, opts, lin_c))
+    assert max(abs(float(v)) for v in d["plant"].values()) < 1e-6
+
+
 def test_step_response_matches_small_step_nonlinear(ps, pts):
     """Linearized step response vs the nonlinear mean-value plant for a small step on each input."""
     for name, key, du in (("hpv", "hpv_voltage_V", 0.02), ("imv", "imv_current_A", -0.002)):
