@@ -318,23 +318,33 @@ def trim(params, op: OperatingPoint, target_bar: float, *, input: str = "hpv", b
         control._need_hpv(P, "trim input 'hpv'")
     elif input != "imv":
         raise ParameterError(f"trim input: 'hpv' or 'imv', got {input!r}")
+    trig = float(np.asarray(P.mdv.trigger_pressure)) / BAR if bool(P.structure.mdv_enabled) else math.inf
+    if not (isinstance(target_bar, (int, float)) and 2.0 < target_bar < min(trig, 3000.0)):
+        raise ParameterError(f"trim target_bar (CLI --target-bar): in (2, {min(trig, 3000.0):.0f}) bar (below "
+                             f"mdv.trigger_pressure, where the MDV would trip), got {target_bar!r}")
     lo, hi = bracket if bracket is not None else ((0.0, 24.0) if input == "hpv" else (0.0, 2.2))
     field_ = "hpv_voltage" if input == "hpv" else "imv_current"
     o0 = dataclasses.replace(op, rail_pressure=jnp.asarray(target_bar * BAR))
     known = []  # converged points (u, StationaryResult): warm starts for the next (continuation in u)
+    seen = {}  # u -> (op, StationaryResult): brentq evaluates the bracket's ends again
 
     def solve(u):
+        """The stationary point at command ``u``: converged, or "mdv tripped" (its pressure above
+        the trigger still brackets the target); raises where there is none."""
+        if float(u) not in seen:
+            seen[float(u)] = _solve(u)
+        return seen[float(u)]
+
+    def _solve(u):
         from cyclerail.stationary import mean_value_stationary
 
         o = dataclasses.replace(o0, **{field_: jnp.asarray(float(u))})
-        if not known:
-            st = stationary_point(params, o, opts)
-        else:
-            near = min(known, key=lambda k: abs(k[0] - u))[1]
-            st = mean_value_stationary(P, o, opts=opts.mv, y0=near.state, linear_leakage=lin)
-            if not bool(np.asarray(st.converged)):
-                st = stationary_point(params, o, opts, y0=near.state)
-        known.append((float(u), st))
+        near = min(known, key=lambda k: abs(k[0] - u))[1].state if known else None
+        st = mean_value_stationary(params, o, opts=opts.mv, y0=near, linear_leakage=lin)
+        if not bool(np.asarray(st.converged)) and not st.status[0].startswith("mdv tripped"):
+            st = stationary_point(params, o, opts, y0=near)
+        if bool(np.asarray(st.converged)):
+            known.append((float(u), st))
         return o, st
 
     grid = np.linspace(lo, hi, 9)

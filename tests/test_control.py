@@ -130,6 +130,21 @@ def test_a_parameter_set_brings_its_leakage_law_and_coefficients(ps, pts):
     assert max(abs(float(v)) for v in d["plant"].values()) < 1e-6
 
 
+def test_trim_brackets_across_an_mdv_tripped_command(ps, pts):
+    """The trim's grid over the IMV current (0-2.2 A, 9 nodes) has a node (1.375 A) whose stationary
+    point lies above the MDV trigger: it still brackets the target (before, it was dropped and the
+    trim reported 1200 bar unreachable with a range that left out the point's own 911 bar)."""
+    op, st0, _ = pts["imv"]
+    o, st = L.trim(ps, op, 1200.0, input="imv")
+    assert st.status[0] == "converged" and float(st.rail_pressure_bar) == pytest.approx(1200.0, rel=1e-5)  # xtol 1e-6 A
+    # more current closes the IMV: less pressure, so 1200 bar needs less than the 1.55 A of 911 bar
+    assert float(st0.rail_pressure_bar) < 1200.0 and 1.375 < float(o.imv_current) < 1.55
+    with pytest.raises(ParameterError, match="target_bar"):
+        L.trim(ps, op, -1.0, input="imv")  # named, before any solve
+    with pytest.raises(ParameterError, match="mdv.trigger_pressure"):
+        L.trim(ps, op, 3050.0, input="imv")  # above the 3000-bar operating range (trigger 3100 bar)
+
+
 def test_step_response_matches_small_step_nonlinear(ps, pts):
     """Linearized step response vs the nonlinear mean-value plant for a small step on each input."""
     for name, key, du in (("hpv", "hpv_voltage_V", 0.02), ("imv", "imv_current_A", -0.002)):
