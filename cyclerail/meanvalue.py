@@ -53,7 +53,9 @@ The pump, time-averaged (this module)
     :func:`fit_linear_leakage`).
 
   The result records which (``res.meta["leakage_model"]``).
-* Delivered (OCV) flow = inlet − leakage (thesis 2.6.2), optionally through paper (8) first-order
+* Delivered (OCV) flow = inlet − leakage (thesis 2.6.2), at least 0 (the OCV is one-way: where a
+  leakage law asks for more than the inlet, the leakage is the inlet; :data:`DELIVERY_WIDTH`),
+  optionally through paper (8) first-order
   pump dynamics ``G(s) = 1/(1 + τ s)`` (``MeanValueOptions.pump_lag_s``; state ``pump_flow``).
 * Injectors: time-averaged, thesis (2.43) × the closed-form masses per injection of
   :mod:`cyclerail.kernels.injector` (exactly the time integrals of the cycle model's injector at
@@ -82,6 +84,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, ClassVar
@@ -96,7 +99,7 @@ import numpy as np
 from cyclerail import cycle
 from cyclerail.cycle import BAR, GRAM, MM
 from cyclerail.inputs import _CHANNELS as _SCHEDULE_CHANNELS
-from cyclerail.inputs import InputSchedule, _host_or_traced, constant_schedule, read_inputs_csv
+from cyclerail.inputs import InputSchedule, _host_or_traced, check_hpv_inputs, constant_schedule, read_inputs_csv
 from cyclerail.kernels import contact, hpv, icv, imv, injector, leakage, mdv, ocv, orifice, smooth
 from cyclerail.operating import OperatingPoint
 from cyclerail.simulation import _as_params, mdv_trip, write_columns_csv
@@ -740,6 +743,9 @@ def mean_plunger_leakage(params, speed, T0, p_hp, p_in, m_stroke, rho_lp, mu_lp,
     return mean
 
 
+DELIVERY_WIDTH = 1e-5  # kg/s (0.01 g/s): the mean delivered flow is max(inlet − leakage, 0), C¹ below this
+
+
 def hpp_mean_flows(params, op: OperatingPoint, p_lp2, p_line, c: dict, opts: "MeanValueOptions",
                    lin: LinearLeakage | None = None, linear=None) -> dict:
     """Time-averaged HPP flows (kg/s) and pressures (Pa) at gallery pressure ``p_lp2`` and line
@@ -748,7 +754,8 @@ def hpp_mean_flows(params, op: OperatingPoint, p_lp2, p_line, c: dict, opts: "Me
     ``c`` = :func:`cyclerail.cycle.precompute` ``(params, op)``; ``linear``: None (use
     ``opts.leakage``), a bool, or a traced 0/1 switch for the linear fit (2.42). Returns a dict with ``p_open,
     p_hp, rho_hp, m_geometric, m_icv_limit, m_icv`` (inlet), ``geometric_share`` (0…1: 1 where
-    the geometric flow limits), ``p_intake, m_leak, m_target`` (= inlet − leakage).
+    the geometric flow limits), ``p_intake, m_leak, m_target`` (delivered = inlet − leakage, at
+    least 0: where the leakage law exceeds the inlet, ``m_leak`` is the inlet).
     """
     P, fl = params, params.fluid
     T0 = op.fuel_temperature
@@ -775,8 +782,14 @@ def hpp_mean_flows(params, op: OperatingPoint, p_lp2, p_line, c: dict, opts: "Me
     else:  # traced switch (one compilation serves both options); a branch, so a single run with
         # the linear fit does not pay for the quadrature (under vmap with a batched switch: both)
         m_leak = jax.lax.cond(jnp.asarray(linear) > 0.5, linear_fit, physical)
+    # The OCV is a one-way valve (2.29): where the leakage law asks for more than the inlet brings
+    # (a nearly closed IMV at a high line pressure; the fit (2.42) is not bounded by the inlet, and
+    # the cycle-average (2.33)-(2.41) is taken over a full chamber), the pump delivers nothing and
+    # leaks what comes in; it draws no fuel back from the line. Exact wherever it delivers more
+    # than DELIVERY_WIDTH.
+    m_del = smooth.positive_part(m_in - m_leak, DELIVERY_WIDTH)
     return dict(p_open=p_open, p_hp=p_hp, rho_hp=rho_hp, m_geometric=m_geo, m_icv_limit=m_lim, m_icv=m_in,
-                geometric_share=share, p_intake=p_in, m_leak=m_leak, m_target=m_in - m_leak)
+                geometric_share=share, p_intake=p_in, m_leak=m_in - m_del, m_target=m_del)
 
 
 # --------------------------------------------------------------------------------------------
@@ -1464,6 +1477,8 @@ def simulate_mean_value(params, inputs, duration_s: float | None = None, *, fixe
     options = default_options(params) if options is None else options
     p, name = _as_params(params)
     sched = _as_schedule(inputs, duration_s)
+    if not isinstance(inputs, OperatingPoint):
+        check_hpv_inputs(p, sched)
     if averaging_start_s is None and not isinstance(inputs, OperatingPoint):
         averaging_start_s = float(sched.time[0])  # time-varying inputs: mean over the whole run
     ns = _n_save(sched, n_save, save_dt_s)
@@ -1740,6 +1755,11 @@ def run_mean_value(a, ps, out: Path) -> tuple[MeanValueResult, list[Path], dict]
                             pump_lag_s=None if a.pump_lag_ms is None else a.pump_lag_ms * 1e-3,
                             **({} if getattr(a, "rtol", None) is None else {"rtol": a.rtol, "atol": a.rtol}))
     start = getattr(a, "start", None) or "cold"
+    from cyclerail.cli import _parse_sets
+
+    note = unused_leakage_overrides(_parse_sets(a.set), opts.leakage)
+    if note:
+        print(note, file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
     t_start = _time.perf_counter()
@@ -1804,6 +1824,18 @@ def _print(res: MeanValueResult) -> None:
           f"before/after IMV {s['mean_p_lp1_bar']:.2f}/{s['mean_p_lp2_bar']:.2f} bar, "
           f"geometric limit {100 * s['geometric_limit_share']:.0f} % of the time")
     print_mdv_warning(res, _by_area(res))
+
+
+def unused_leakage_overrides(overrides: dict | None, leakage: str,
+                             how: str = "--leakage physical, or a set calibrated with it such as xpi_calibrated"
+                             ) -> str | None:
+    """A note for ``--set leakage.*`` overrides under the linear law (2.42), which reads none of the
+    plunger-gap parameters of (2.33)-(2.41): the edit would change nothing."""
+    keys = sorted(k for k in (overrides or {}) if k.startswith("leakage."))
+    if leakage != "linear" or not keys:
+        return None
+    return (f"note: {', '.join(keys)} change(s) nothing here: the HPP leakage is the linear fit (2.42) the set was "
+            f"calibrated with, which does not read the plunger-gap parameters; they act under the physical law ({how})")
 
 
 def print_mdv_warning(res, by_area: bool) -> None:
