@@ -181,7 +181,9 @@ def cmd_compare(a) -> int:
     ps = parameters.load(a.params, overrides=_parse_sets(a.set) or None)
     pts = a.points or DEFAULT_POINTS
     if not Path(pts).exists():
-        raise SystemExit(f"error: --points: no such file {pts}")
+        from cyclerail.parameters import ParameterError
+
+        raise ParameterError(f"--points: no such file {pts}")  # exit status 2, as every input error
     print(f"comparing the cycle and mean-value models at the points of {pts} ...", flush=True)
     rows = compare_models(ps, pts, revolutions=a.revolutions, warmup_revolutions=a.warmup_revolutions,
                           progress=lambda d, t: print(f"  cycle model {d}/{t} points", flush=True))

@@ -96,7 +96,11 @@ def _op(a, from_string: str | None = None):
             k, v = (s.strip() for s in item.split("=", 1))
             if k not in kw:
                 raise ParameterError(f"--op: unknown key {k!r}; allowed {sorted(kw)}")
-            kw[k] = float(v)
+            try:
+                kw[k] = float(v)
+            except ValueError:
+                raise ParameterError(f"--op: {k}: a number, got {v!r} (items are separated by commas, "
+                                     "e.g. speed_rpm=800,imv_current_A=1.5)") from None
     return operating.operating_point(**kw)
 
 
@@ -154,6 +158,14 @@ def cmd_linearize(a) -> int:
     return 0
 
 
+def _check_save_dt(a, scen) -> None:
+    from cyclerail.parameters import ParameterError
+
+    span = float(scen.time[-1] - scen.time[0])
+    if not (1e-4 <= a.save_dt_s <= span):
+        raise ParameterError(f"--save-dt-s: in [1e-4, {span:g}] s (the scenario's span), got {a.save_dt_s!r}")
+
+
 def cmd_closed_loop(a) -> int:
     from cyclerail import control
     from cyclerail import linearize as L
@@ -164,15 +176,34 @@ def cmd_closed_loop(a) -> int:
     imv_col = "imv_voltage_V" if opts.imv_actuator == "voltage" else "imv_current_A"
     imv_cmd = a.imv_current_A * (float(ps.params.imv.resistance) if opts.imv_actuator == "voltage" else 1.0)
     op = _op(a)
-    st = L.stationary_point(ps, op, opts)
-    if a.scenario_csv:
-        scen = control.read_scenario_csv(a.scenario_csv)
-    else:
-        spec = a.scenario or f"p0:0:{float(st.rail_pressure_bar):.6g},step:0.2:{1.1 * float(st.rail_pressure_bar):.6g},end:2"
-        scen = control.scenario_from_spec(spec, speed_rpm=a.speed_rpm, imv_cmd=imv_cmd,
+    ctrl = control.default_controller(a.mode, opts.imv_actuator)
+    if a.mode in ("hpv", "both"):  # the checks that need no stationary point come before it (~25 s to compile)
+        control._need_hpv(ps.params, f"--mode {a.mode}")
+    idle = [f"--{n}-{k}" for n in ("imv", "hpv") if a.mode not in (n, "both") for k in ("kp", "ki", "kd")
+            if getattr(a, f"{n}_{k}") is not None]
+    if idle:
+        raise ParameterError(f"{', '.join(idle)}: gains of a controller that --mode {a.mode} does not run "
+                             f"(modes: imv, hpv, both; open runs none)")
+
+    def spec_scenario(spec):
+        return control.scenario_from_spec(spec, speed_rpm=a.speed_rpm, imv_cmd=imv_cmd,
                                           injection_time_ms=a.injection_time_ms, hpv_voltage_V=a.hpv_voltage_V,
                                           fuel_temperature_C=a.fuel_temperature_C, imv_column=imv_col)
-    ctrl = control.default_controller(a.mode, opts.imv_actuator)
+
+    scen = control.read_scenario_csv(a.scenario_csv) if a.scenario_csv else (
+        spec_scenario(a.scenario) if a.scenario else None)
+    if scen is not None:
+        _check_save_dt(a, scen)
+    st = L.stationary_point(ps, op, opts)
+    if scen is None:
+        p_st = float(st.rail_pressure_bar)
+        scen = spec_scenario(f"p0:0:{p_st:.6g},step:0.2:{1.1 * p_st:.6g},end:2")
+        _check_save_dt(a, scen)
+    r0 = float(scen.setpoint[0]) / 1e5
+    if abs(r0 / float(st.rail_pressure_bar) - 1) > control.TOLERANCE:
+        print(f"note: the scenario's first setpoint ({r0:.1f} bar) is not the plant's start, the stationary point "
+              f"at the feedforward commands ({float(st.rail_pressure_bar):.1f} bar): the run starts with a "
+              f"{r0 - float(st.rail_pressure_bar):+.1f} bar step, which the first metrics row covers", file=sys.stderr)
     if a.design_lambda_s is not None:
         lin = L.linearize(ps, op, stationary=st, inputs=("imv", "hpv") if ps.params.structure.hpv_enabled
                           else ("imv",), opts=opts)
@@ -189,8 +220,6 @@ def cmd_closed_loop(a) -> int:
                 ctrl = control.eqx.tree_at(lambda c: getattr(getattr(c, name), f), ctrl, control.jnp.asarray(v))
     plant0 = control.plant_state_from_stationary(ps, st.state, imv_cmd, opts)
     span = float(scen.time[-1] - scen.time[0])
-    if not (1e-4 <= a.save_dt_s <= span):
-        raise ParameterError(f"--save-dt-s: in [1e-4, {span:g}] s, got {a.save_dt_s!r}")
     res = control.simulate_closed_loop(ps, ctrl, scen, plant0, opts=opts,
                                        n_save=int(round(span / a.save_dt_s)) + 1)
     out = Path(a.out)

@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cyclerail import cycle
-from cyclerail.inputs import InputSchedule, read_inputs_csv
+from cyclerail.inputs import InputSchedule, check_hpv_inputs, read_inputs_csv
 from cyclerail.kernels import injector
 from cyclerail.parameters import ParameterError
 from cyclerail.simulation import (MEANS, SimulationError, SolverOptions, _as_params, mdv_trip, result_message,
@@ -210,7 +210,7 @@ class TransientResult:
         return [p]
 
 
-def simulate_cycle_inputs(params, inputs, *, options: SolverOptions = SolverOptions(), save_dt_s: float = 0.05,
+def simulate_cycle_inputs(params, inputs, *, options: SolverOptions = SolverOptions(), save_dt_s: float | None = None,
                           chunk_s: float = 0.5, rail_pressure_bar: float | None = None,
                           progress=None) -> TransientResult:
     """Run the cycle model (rail free) over time-varying inputs.
@@ -219,7 +219,9 @@ def simulate_cycle_inputs(params, inputs, *, options: SolverOptions = SolverOpti
         params: ParameterSet (or its SI pytree).
         inputs: an :class:`~cyclerail.inputs.InputSchedule` or the path of an inputs CSV.
         options: :class:`~cyclerail.simulation.SolverOptions`.
-        save_dt_s: spacing of the saved states (the flows are means over these intervals).
+        save_dt_s: spacing of the saved states (the flows are means over these intervals);
+            default 0.05 s, or a hundredth of a shorter run (the summary's pressure mean, min and
+            max are taken over the saved states); at most the run's span.
         chunk_s: simulated time per compiled solve (progress and memory granularity).
         rail_pressure_bar: initial line/rail pressure (default the schedule's first row).
         progress: ``callable(done_s, total_s)`` after each chunk (the CLI prints a line).
@@ -231,10 +233,14 @@ def simulate_cycle_inputs(params, inputs, *, options: SolverOptions = SolverOpti
     # strongly typed float64 leaves: a weakly typed one (a schedule built from Python floats)
     # would compile the chunk solve again for an otherwise identical call
     sched = strong_float64(sched)
-    if not (1e-4 <= save_dt_s <= 10.0):
-        raise ParameterError(f"save_dt_s: in [1e-4, 10] s, got {save_dt_s!r}")
+    check_hpv_inputs(p, sched)
     t_a, t_b = float(sched.time[0]), float(sched.time[-1])
     span = t_b - t_a
+    if save_dt_s is None:
+        save_dt_s = max(1e-4, min(0.05, span / 100))
+    if not (1e-4 <= save_dt_s <= min(10.0, span)):
+        raise ParameterError(f"save_dt_s (CLI --save-dt-s): in [1e-4, {min(10.0, span):.6g}] s (at most the "
+                             f"inputs' span of {span:.6g} s), got {save_dt_s!r}")
     n_chunks = max(1, math.ceil(span / chunk_s - 1e-9))
     per_chunk = max(1, round(span / n_chunks / save_dt_s))
     dt_save = span / (n_chunks * per_chunk)

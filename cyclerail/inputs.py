@@ -209,6 +209,15 @@ def _num(path, line, col, text):
     return v
 
 
+def check_hpv_inputs(params, sched: "InputSchedule", what: str = "inputs") -> None:
+    """An HPV voltage in the inputs needs a set with the HPV: without one it would be ignored."""
+    P = getattr(params, "params", params)
+    if not bool(P.structure.hpv_enabled) and bool(np.any(np.asarray(sched.hpv_voltage) != 0.0)):
+        raise ParameterError(f"{what}: hpv_voltage_V is set (up to {float(np.max(np.asarray(sched.hpv_voltage))):g} V) "
+                             "but the parameter set has no HPV (structure.hpv_enabled = false), so it would be "
+                             "ignored: drop the column or enable the HPV (--set structure.hpv_enabled=true)")
+
+
 def read_inputs_csv(path: str | Path, fuel_temperature_C: float | None = None,
                     rail_pressure_bar: float | None = None, hpv_voltage_V: float = 0.0) -> InputSchedule:
     """Read and validate a time-varying input table (columns: module docstring).
@@ -230,8 +239,12 @@ def read_inputs_csv(path: str | Path, fuel_temperature_C: float | None = None,
         raise ParameterError(f"{path}: needs at least 2 rows, has {len(rows)}")
     if len(rows) > MAX_ROWS:
         raise ParameterError(f"{path}: at most {MAX_ROWS} rows, has {len(rows)}")
-    cols = [c.strip() for c in (rows[0].keys() if rows else [])]
+    cols = [(c or "").strip() for c in (rows[0].keys() if rows else [])]
     cset = set(cols)
+    unknown = sorted(c for c in cset if c not in INPUT_COLUMNS and c != "time_s")
+    if unknown:  # a misspelled optional column would otherwise be left out, its default used
+        raise ParameterError(f"{path}: unknown column(s) {', '.join(repr(c) for c in unknown)}; the columns of an "
+                             f"inputs file are time_s, {', '.join(INPUT_COLUMNS)}")
 
     def need(options, what):
         have = [c for c in options if c in cset]
@@ -254,6 +267,8 @@ def read_inputs_csv(path: str | Path, fuel_temperature_C: float | None = None,
                 else rail_pressure_bar, "hpv_voltage_V": hpv_voltage_V}
     data: dict[str, list[float]] = {k: [] for k in ("time",) + _CHANNELS}
     for line, row in enumerate(rows, start=2):
+        if None in row:  # csv.DictReader: the fields beyond the header's
+            raise ParameterError(f"{path}:{line}: {len(cols) + len(row[None])} fields, the header has {len(cols)}")
         row = {(k or "").strip(): v for k, v in row.items()}
         vals = {}
         for col in used:

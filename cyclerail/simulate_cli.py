@@ -320,7 +320,7 @@ def _simulate(a) -> int:
 
         sched = a.inputs_schedule
         print(f"cycle model, {sched.describe()} (free rail) ...", flush=True)
-        res = simulate_cycle_inputs(ps, sched, options=opts, save_dt_s=a.save_dt_s or 0.05,
+        res = simulate_cycle_inputs(ps, sched, options=opts, save_dt_s=a.save_dt_s,
                                     rail_pressure_bar=a.rail_pressure_bar,
                                     progress=lambda d, tot: print(f"  {d:.2f}/{tot:.2f} s simulated", flush=True))
         record["fixed_rail"] = False

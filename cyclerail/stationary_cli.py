@@ -83,7 +83,7 @@ def cmd_stationary(a) -> int:
     if a.model == "cycle" and not 0.01 <= a.precision_percent <= 50:
         print(f"error: --precision-percent: in [0.01, 50], got {a.precision_percent}", file=sys.stderr)
         return 2
-    from cyclerail.cli import _load_params as _load_with_sets
+    from cyclerail.cli import _load_params as _load_with_sets, _parse_sets
 
     ps = _load_with_sets(a.params or DEFAULT_PARAMS[a.model], a.set)
     ops, rows = read_points_csv(a.points, required=("injection_time_ms",))
@@ -106,6 +106,10 @@ def cmd_stationary(a) -> int:
         opts = mv.MeanValueOptions(leakage=mv.preferred_leakage(ps))
         if ps.linear_leakage is not None:
             print(f"  HPP leakage: thesis (2.42) linear fit ({ps.linear_leakage['source']})", flush=True)
+        note = mv.unused_leakage_overrides(_parse_sets(a.set), opts.leakage,
+                                           "a set calibrated with it: --params xpi_calibrated")
+        if note:
+            print(note, file=sys.stderr)
         res = st.mean_value_stationary(ps, ops, opts=opts, progress=prog)
     else:
         from cyclerail import simulation as sim

@@ -333,6 +333,30 @@ def test_cli_linearize_asks_for_the_hpv_before_solving(tmp_path, capsys):
     assert main(["linearize", "--inputs", "imv,hpv", "--out", str(tmp_path / "unused")]) == 2
     assert "--set structure.hpv_enabled=true" in capsys.readouterr().err
     assert not (tmp_path / "unused").exists()
+    # a malformed --op value: named, exit 2 (before: a ValueError traceback)
+    assert main(["linearize", "--op", "speed_rpm=800;imv_current_A=1", "--out", str(tmp_path / "unused")]) == 2
+    assert "--op: speed_rpm: a number, got '800;imv_current_A=1'" in capsys.readouterr().err
+    # a trim target outside the range: named before the trim's solves
+    assert main(["linearize", "--target-bar", "-1", "--out", str(tmp_path / "unused")]) == 2
+    assert "target_bar (CLI --target-bar)" in capsys.readouterr().err
+
+
+def test_cli_closed_loop_rejects_bad_input_before_solving(tmp_path, capsys, monkeypatch):
+    """Input errors of `cyclerail closed-loop` come before its stationary solve (~25 s to compile)."""
+    from cyclerail.cli import main
+
+    def no_solve(*a, **k):
+        raise AssertionError("the stationary point was solved before the input was checked")
+
+    monkeypatch.setattr(L, "stationary_point", no_solve)
+
+    for args, msg in ((["--mode", "hpv"], "--mode hpv needs the HPV"),
+                      (["--mode", "imv", "--hpv-kp", "1"], "--hpv-kp: gains of a controller that --mode imv does not run"),
+                      (["--scenario", "bogus:0.1:3"], "must start with p0:0:BAR"),
+                      (["--scenario", "p0:0:900,end:0.5", "--save-dt-s", "1"], "in [1e-4, 0.5] s (the scenario's span)")):
+        assert main(["closed-loop", *args, "--out", str(tmp_path / "unused")]) == 2, args
+        assert msg in capsys.readouterr().err, args
+    assert not (tmp_path / "unused").exists()
 
 
 @pytest.mark.slow

@@ -74,6 +74,9 @@ def test_bad_inputs_named():
     with pytest.raises(cr.ParameterError, match="save_dt_s"):
         op = cr.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
         simulate_cycle_inputs(PS, constant_schedule(op, 0.1), save_dt_s=100.0)
+    # a spacing longer than the run would save its two ends only (a "mean" pressure of two samples)
+    with pytest.raises(cr.ParameterError, match="span of 0.1 s"):
+        simulate_cycle_inputs(PS, constant_schedule(op, 0.1), save_dt_s=0.2)
 
 
 # Windows of the shipped 20-minute drive cycle (start s, end s) for the slow lane. Measured cost

@@ -637,6 +637,16 @@ def test_inputs_csv_reader_validates_at_the_edge(tmp_path):
     both = "time_s,engine_speed_rpm,imv_current_A,injection_time_ms,fuel_temperature_C\n0,1000,1,1,40\n1,1000,1,1,50\n"
     with pytest.raises(ParameterError, match=r"in.csv: has a fuel_temperature_C column, and a fuel temperature of 80"):
         inputs.read_inputs_csv(_write(tmp_path, both), fuel_temperature_C=80.0)
+    # a misspelled optional column is an error, not a silently used default (40 C here)
+    with pytest.raises(ParameterError, match=r"unknown column\(s\) 'fuel_temp_C'; .* fuel_temperature_C"):
+        inputs.read_inputs_csv(_write(tmp_path, both.replace("fuel_temperature_C", "fuel_temp_C")))
+    with pytest.raises(ParameterError, match=r"in.csv:3: 5 fields, the header has 4"):
+        inputs.read_inputs_csv(_write(tmp_path, ok.replace("10,2000,1.0,3", "10,2000,1.0,3,7")))
+    # an HPV voltage for a set without the HPV would be ignored: an error, before anything is compiled
+    hpv = inputs.read_inputs_csv(_write(tmp_path, "time_s,engine_speed_rpm,imv_current_A,injection_time_ms,"
+                                                  "hpv_voltage_V\n0,1000,1,1,5\n1,1000,1,1,5\n"))
+    with pytest.raises(ParameterError, match=r"hpv_voltage_V is set \(up to 5 V\).*structure.hpv_enabled"):
+        mv.simulate_mean_value(cr.load_params("xpi_default"), hpv)
 
 
 def test_shipped_20min_drive_cycle_is_the_generator_output_inside_the_envelope(tmp_path):
@@ -658,3 +668,12 @@ def test_shipped_20min_drive_cycle_is_the_generator_output_inside_the_envelope(t
     assert float(cut.time[-1]) == pytest.approx(120.0)
     for x in (0.0, 17.3, 119.9):
         assert float(cut.at(x).speed) == pytest.approx(float(s.at(60.0 + x).speed), rel=1e-12)
+
+
+def test_a_leakage_override_that_the_linear_law_ignores_is_named():
+    """``--set leakage.*`` under the linear fit (2.42) changes nothing: the CLIs print this note."""
+    note = mv.unused_leakage_overrides({"leakage.clearance_um": 8.0, "rail.volume_cm3": 40.0}, "linear")
+    assert "leakage.clearance_um" in note and "rail.volume_cm3" not in note and "(2.42)" in note
+    assert mv.unused_leakage_overrides({"leakage.clearance_um": 8.0}, "physical") is None
+    assert mv.unused_leakage_overrides({"rail.volume_cm3": 40.0}, "linear") is None
+    assert mv.unused_leakage_overrides(None, "linear") is None

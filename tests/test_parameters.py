@@ -250,3 +250,24 @@ def test_a_file_is_checked_whole(tmp_path):
     f.write_text('base = "xpi_default"\n[rail]\nvolume_cm3 = 5000\n')  # one problem: the message as before
     with pytest.raises(P.ParameterError, match=r"bad\.toml: rail\.volume_cm3: value 5000 is out of range"):
         P.load(f)
+
+
+def test_every_problem_of_a_file_in_one_message(tmp_path):
+    """Unknown keys, range errors and the relations between values are reported together (before,
+    the relations waited until every range error was fixed, and stopped at the first)."""
+    f = tmp_path / "t1.toml"
+    f.write_text('base = "xpi_default"\n[rail]\nvolume_m3 = 3\n[icv]\nspring_rate_N_per_mm = -1\n'
+                 "[structure]\nfiring_order = [1, 2, 3]\n[leakage]\nlength_min_mm = 40.0\n")
+    with pytest.raises(P.ParameterError) as e:
+        P.load(f)
+    msg = str(e.value)
+    assert msg.startswith(f"{f}: 4 problems")
+    for part in ("unknown key 'rail.volume_m3'", "t1.toml: icv.spring_rate_N_per_mm: value -1 is out of range",
+                 "structure.firing_order: must be a permutation of 1..6", "leakage.length_max_mm must be >= "):
+        assert part in msg, part
+    # a file without its base set: one line that says so, not a hundred missing keys
+    g = tmp_path / "t2.toml"
+    g.write_text("[rail]\nvolume_cm3 = 40\n")
+    with pytest.raises(P.ParameterError, match=r"keys missing .*base = \"xpi_default\"") as e:
+        P.load(g)
+    assert "\n" not in str(e.value)

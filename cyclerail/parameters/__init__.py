@@ -213,38 +213,48 @@ def _check_static(full: str, f: Static, v):
     return v
 
 
-def _cross_checks(v: dict):
-    """Relations between fields (each error names the fields involved)."""
+def _cross_checks(v: dict) -> list[str]:
+    """Relations between fields (each message names the fields involved), all of them: a relation
+    is checked when every field it involves passed its own check (is in ``v``)."""
+    errors = []
 
-    def need(cond, msg):
-        if not cond:
-            raise ParameterError(msg)
+    def need(keys, cond, msg):
+        if all(k in v for k in keys) and not cond():
+            errors.append(msg() if callable(msg) else msg)
 
-    ncyl = v["structure.n_cylinders"]
-    fo = v["structure.firing_order"]
-    need(sorted(fo) == list(range(1, ncyl + 1)),
-         f"structure.firing_order: must be a permutation of 1..{ncyl} (n_cylinders), got {list(fo)}")
-    act = v["structure.active_cylinders"]
-    need(len(act) >= 1 and len(set(act)) == len(act) and all(1 <= c <= ncyl for c in act),
-         f"structure.active_cylinders: distinct cylinder numbers in 1..{ncyl}, got {list(act)}")
-    cur, area = v["imv.table_current_A"], v["imv.table_effective_area_mm2"]
-    need(len(cur) == len(area), "imv.table_current_A and imv.table_effective_area_mm2 must have equal length")
-    need(all(b > a for a, b in zip(cur, cur[1:])), "imv.table_current_A: must be strictly increasing")
-    need(all(b <= a for a, b in zip(area, area[1:])),
+    need(("structure.n_cylinders", "structure.firing_order"),
+         lambda: sorted(v["structure.firing_order"]) == list(range(1, v["structure.n_cylinders"] + 1)),
+         lambda: f"structure.firing_order: must be a permutation of 1..{v['structure.n_cylinders']} (n_cylinders), "
+                 f"got {list(v['structure.firing_order'])}")
+    need(("structure.n_cylinders", "structure.active_cylinders"),
+         lambda: (len(v["structure.active_cylinders"]) >= 1
+                  and len(set(v["structure.active_cylinders"])) == len(v["structure.active_cylinders"])
+                  and all(1 <= c <= v["structure.n_cylinders"] for c in v["structure.active_cylinders"])),
+         lambda: f"structure.active_cylinders: distinct cylinder numbers in 1..{v['structure.n_cylinders']}, "
+                 f"got {list(v['structure.active_cylinders'])}")
+    cur, area = "imv.table_current_A", "imv.table_effective_area_mm2"
+    need((cur, area), lambda: len(v[cur]) == len(v[area]),
+         "imv.table_current_A and imv.table_effective_area_mm2 must have equal length")
+    need((cur,), lambda: all(b > a for a, b in zip(v[cur], v[cur][1:])), "imv.table_current_A: must be strictly increasing")
+    need((area,), lambda: all(b <= a for a, b in zip(v[area], v[area][1:])),
          "imv.table_effective_area_mm2: must be non-increasing in current (normally open IMV)")
-    need(max(area) <= v["imv.max_effective_area_mm2"] + 1e-12,
+    need((area, "imv.max_effective_area_mm2"), lambda: max(v[area]) <= v["imv.max_effective_area_mm2"] + 1e-12,
          "imv.table_effective_area_mm2: must not exceed imv.max_effective_area_mm2")
-    ang, lift = v["hpp.cam_table_angle_deg"], v["hpp.cam_table_lift_mm"]
-    need(len(ang) == len(lift), "hpp.cam_table_angle_deg and hpp.cam_table_lift_mm must have equal length")
-    need(all(b > a for a, b in zip(ang, ang[1:])), "hpp.cam_table_angle_deg: must be strictly increasing")
-    need(v["icv.rod_diameter_mm"] < v["icv.bore_diameter_mm"], "icv.rod_diameter_mm must be < icv.bore_diameter_mm")
-    need(v["ocv.cone_diameter_mm"] > v["ocv.bore_diameter_mm"], "ocv.cone_diameter_mm must be > ocv.bore_diameter_mm")
-    need(v["ocv.poppet_diameter_mm"] >= v["ocv.cone_diameter_mm"], "ocv.poppet_diameter_mm must be >= ocv.cone_diameter_mm")
-    need(v["leakage.length_max_mm"] >= v["leakage.length_min_mm"], "leakage.length_max_mm must be >= leakage.length_min_mm")
-    need(v["leakage.barrel_outer_radius_mm"] > v["hpp.plunger_diameter_mm"] / 2,
+    ang, lift = "hpp.cam_table_angle_deg", "hpp.cam_table_lift_mm"
+    need((ang, lift), lambda: len(v[ang]) == len(v[lift]),
+         "hpp.cam_table_angle_deg and hpp.cam_table_lift_mm must have equal length")
+    need((ang,), lambda: all(b > a for a, b in zip(v[ang], v[ang][1:])), "hpp.cam_table_angle_deg: must be strictly increasing")
+    for a, rel, b in (("icv.rod_diameter_mm", "<", "icv.bore_diameter_mm"),
+                      ("ocv.cone_diameter_mm", ">", "ocv.bore_diameter_mm"),
+                      ("ocv.poppet_diameter_mm", ">=", "ocv.cone_diameter_mm"),
+                      ("leakage.length_max_mm", ">=", "leakage.length_min_mm"),
+                      ("mdv.limp_home_pressure_bar", "<", "mdv.trigger_pressure_bar")):
+        ok = {"<": lambda x, y: x < y, ">": lambda x, y: x > y, ">=": lambda x, y: x >= y}[rel]
+        need((a, b), lambda a=a, b=b, ok=ok: ok(v[a], v[b]), f"{a} must be {rel} {b}")
+    need(("leakage.barrel_outer_radius_mm", "hpp.plunger_diameter_mm"),
+         lambda: v["leakage.barrel_outer_radius_mm"] > v["hpp.plunger_diameter_mm"] / 2,
          "leakage.barrel_outer_radius_mm must exceed the plunger radius (hpp.plunger_diameter_mm / 2)")
-    need(v["mdv.limp_home_pressure_bar"] < v["mdv.trigger_pressure_bar"],
-         "mdv.limp_home_pressure_bar must be < mdv.trigger_pressure_bar")
+    return errors
 
 
 def _build_params(values: dict):
@@ -309,10 +319,16 @@ class ParameterSet:
                         _check_number(full, f, v)
                         checked[full] = list(v) if f.shape == "table" else v
                 except ParameterError as exc:
-                    errors.append(str(exc))
+                    errors.append(f"{name}: {exc}")
+        missing = [e for e in errors if ": missing key '" in e]
+        if len(missing) > 10:  # a file of a few edits without its base set: one line, with the fix
+            first = missing[0].split("missing key ", 1)[1]
+            errors = [e for e in errors if e not in missing] + [
+                f"{name}: {len(missing)} keys missing (the first: {first}); a file that sets only some values names "
+                f"the set it edits on its first line, e.g. base = \"xpi_default\""]
+        errors += _cross_checks(checked)
         if errors:
             raise _problems(errors)
-        _cross_checks(checked)
         return cls(name=name, values=checked, sources=dict(sources), params=_build_params(checked))
 
     def replace(self, overrides: dict | None = None, source: str = "override", **kw) -> "ParameterSet":
