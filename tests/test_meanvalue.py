@@ -677,3 +677,25 @@ def test_a_leakage_override_that_the_linear_law_ignores_is_named():
     assert mv.unused_leakage_overrides({"leakage.clearance_um": 8.0}, "physical") is None
     assert mv.unused_leakage_overrides({"rail.volume_cm3": 40.0}, "linear") is None
     assert mv.unused_leakage_overrides(None, "linear") is None
+
+
+def test_the_pump_delivers_nothing_rather_than_drawing_back_from_the_line():
+    """Delivered = max(inlet − leakage, 0), the OCV being one-way. With the linear fit (2.42) of the
+    shipped set at 1510 bar line pressure the law asks for 7.93 g/s of leakage; a starved gallery
+    (300 Pa above the vapor pressure, as a nearly closed IMV leaves it) lets in 4.1 g/s, which then
+    all leaks. Where the pump delivers (1000 Pa: 10.5 g/s in), the flows are inlet − leakage exactly."""
+    from cyclerail import cycle
+
+    ps = cr.load_params("xpi_calibrated_linear")
+    P, lin, o = ps.params, mv.linear_leakage_of(ps), mv.MeanValueOptions(leakage="linear")
+    op = cr.operating_point(speed_rpm=1200, imv_current_A=2.5, injection_time_ms=3, rail_pressure_bar=1500)
+    c = cycle.precompute(P, op)
+    law = float(lin.flow(op.imv_current, 1200.0, 1510e5))  # kg/s
+    for dp, starved in ((300.0, True), (1000.0, False)):
+        h = mv.hpp_mean_flows(P, op, c["p_vapor"] + dp, 1510e5, c, o, lin)
+        m_in, m_del, m_leak = (float(h[k]) for k in ("m_icv", "m_target", "m_leak"))
+        assert m_del >= 0.0 and m_in == pytest.approx(m_del + m_leak, rel=1e-14)
+        if starved:
+            assert law > m_in and m_del == 0.0 and m_leak == m_in
+        else:
+            assert m_in - law > mv.DELIVERY_WIDTH and m_leak == pytest.approx(law, rel=1e-12)
