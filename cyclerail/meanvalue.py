@@ -190,6 +190,10 @@ class MeanValueOptions:
       ``"kvaerno3"``, or explicit ``"tsit5"`` (stability-bound on this stiff system: for
       comparison only)
     - ``rtol``, ``atol`` (solver units bar, g), ``dt0`` (s), ``max_steps``
+    - ``one_way_ocv``: True (default): delivered = max(inlet − leakage, 0), the OCV being one-way
+      (:data:`DELIVERY_WIDTH`); False: inlet − leakage unbounded, the smooth residual the
+      stationary solver iterates on (:mod:`cyclerail.stationary` accepts a root only where it
+      delivers: a Newton path across the clamp, whose slope is 0 there, would stall)
     - ``checkpoints``: reverse-mode only — diffrax ``RecursiveCheckpointAdjoint(checkpoints)``;
       None (default) = recursive checkpointing with memory ~log(max_steps); ``= max_steps`` stores
       every step (no recomputation: ~15 % less compile time, memory ∝ max_steps; for short runs)
@@ -209,6 +213,7 @@ class MeanValueOptions:
     icoeff: float = 0.4
     dt0: float = 1e-4
     max_steps: int = 500_000
+    one_way_ocv: bool = True
     checkpoints: int | None = None
 
     def __post_init__(self):
@@ -787,7 +792,7 @@ def hpp_mean_flows(params, op: OperatingPoint, p_lp2, p_line, c: dict, opts: "Me
     # the cycle-average (2.33)-(2.41) is taken over a full chamber), the pump delivers nothing and
     # leaks what comes in; it draws no fuel back from the line. Exact wherever it delivers more
     # than DELIVERY_WIDTH.
-    m_del = smooth.positive_part(m_in - m_leak, DELIVERY_WIDTH)
+    m_del = smooth.positive_part(m_in - m_leak, DELIVERY_WIDTH) if opts.one_way_ocv else m_in - m_leak
     return dict(p_open=p_open, p_hp=p_hp, rho_hp=rho_hp, m_geometric=m_geo, m_icv_limit=m_lim, m_icv=m_in,
                 geometric_share=share, p_intake=p_in, m_leak=m_in - m_del, m_target=m_del)
 

@@ -152,8 +152,10 @@ def _unknown_names(params, opts: mv.MeanValueOptions) -> tuple:
 
 def _mv_options(opts: mv.MeanValueOptions | None) -> mv.MeanValueOptions:
     opts = mv.MeanValueOptions() if opts is None else opts
-    # the stationary point does not depend on the pump lag (unit DC gain): solve without it
-    return dataclasses.replace(opts, pump_lag_s=None)
+    # the stationary point does not depend on the pump lag (unit DC gain): solve without it; the
+    # residual is the smooth inlet − leakage (a root is accepted only where it is >= 0,
+    # _status_strings), not the one-way clamp, whose zero slope would stall Newton on its way
+    return dataclasses.replace(opts, pump_lag_s=None, one_way_ocv=False)
 
 
 def _full_state(x: dict, params, op, opts: mv.MeanValueOptions) -> dict:
@@ -391,8 +393,12 @@ def _compiled_mv(opts: mv.MeanValueOptions, sopts: StationaryOptions, batched: b
 P_RAIL_MAX_BAR = 5000.0  # upper end of the Newton box (fluid laws valid; far above the MDV trigger)
 
 
-def _status_strings(params, codes, resid, p_rail) -> list[str]:
+def _status_strings(params, codes, resid, p_rail, delivered=None) -> list[str]:
+    """Per-point status of a mean-value stationary solve; ``delivered``: the HPP delivered flow
+    (g/s) of the smooth residual, inlet − leakage: a root where it is negative would have the pump
+    draw fuel back from the line through its one-way OCV, so it is no stationary point."""
     codes, resid, p_rail = (np.atleast_1d(np.asarray(a)) for a in (codes, resid, p_rail))
+    delivered = np.zeros_like(p_rail) if delivered is None else np.atleast_1d(np.asarray(delivered))
     trig = float(np.asarray(params.mdv.trigger_pressure)) if params.structure.mdv_enabled else np.inf
     out = []
     for i in range(codes.size):
@@ -403,6 +409,9 @@ def _status_strings(params, codes, resid, p_rail) -> list[str]:
                        "can lose (the MDV would trip)")
         elif codes[i] != 0 or resid[i] > RESIDUAL_TOL_G_S:
             out.append(f"not converged: Newton stopped with a max mass-flow residual of {resid[i]:.3g} g/s")
+        elif delivered[i] < 0.0:
+            out.append(f"no stationary point: the HPP leakage exceeds its inlet by {-delivered[i]:.3g} g/s (the "
+                       "balance would need fuel drawn back from the line through the one-way OCV)")
         elif p_rail[i] > trig:
             out.append(f"mdv tripped: stationary rail pressure {p_rail[i] / BAR:.0f} bar is above "
                        f"mdv.trigger_pressure ({trig / BAR:.0f} bar); the real system goes to limp-home")
@@ -493,7 +502,7 @@ def mean_value_stationary(params, ops: OperatingPoint, *, opts: mv.MeanValueOpti
     state = jax.vmap(lambda xx, op: _full_state(xx, p, op, o))(jax.tree.map(jnp.asarray, x), bops)
     if opts0.pump_lag_s is not None:
         state["pump_flow"] = jnp.asarray(flows["hpp_delivered"])
-    status = _status_strings(p, code, resid, p_rail)
+    status = _status_strings(p, code, resid, p_rail, flows["hpp_delivered"])
     conv = np.array([s_ == "converged" for s_ in status])
     p_rail, flows = _nan_without_estimate("mean-value", status, p_rail, flows)  # the state keeps the last iterate
     flows = {k: jnp.asarray(v) for k, v in flows.items()}

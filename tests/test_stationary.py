@@ -298,3 +298,13 @@ def test_space_mapped_step_is_the_root_of_the_shifted_mean_value_balance():
     assert ok.all()
     g_next, _, _, _ = (np.asarray(a) for a in fn(ps.params, at(p_next), jnp.zeros(n), jnp.zeros(n)))
     np.testing.assert_allclose(g_next, g_k - g_cycle, atol=1e-6)
+
+
+def test_a_root_where_the_pump_would_draw_back_is_no_stationary_point(ps):
+    """The solver's residual is the unclamped inlet − leakage; a root where that is negative would
+    need fuel drawn back through the one-way OCV and gets no numbers."""
+    from cyclerail.stationary import _status_strings, has_estimate
+
+    s = _status_strings(ps.params, [0, 0], [0.0, 0.0], [1500e5, 1500e5], delivered=[1.2, -0.3])
+    assert s[0] == "converged" and s[1].startswith("no stationary point: the HPP leakage exceeds its inlet by 0.3 g/s")
+    assert not has_estimate("mean-value", s[1])
