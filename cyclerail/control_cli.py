@@ -112,7 +112,12 @@ def _opts(a, ps):
     from cyclerail import control
     from cyclerail import meanvalue as mv
 
+    from cyclerail.cli import _parse_sets
+
     o = mv.default_options(ps)
+    note = mv.unused_leakage_overrides(_parse_sets(a.set), o.leakage, "a set calibrated with it: --params xpi_calibrated")
+    if note:
+        print(note, file=sys.stderr)
     if a.pump_lag_ms is not None:
         o = dataclasses.replace(o, pump_lag_s=a.pump_lag_ms * 1e-3)
     return control.ControlOptions(imv_actuator=a.imv_actuator, mv=o)
@@ -234,7 +239,8 @@ def cmd_closed_loop(a) -> int:
     from cyclerail.simulation import strict_json
 
     (out / "summary.json").write_text(strict_json({"mode": res.mode, "cost_bar2_s": res.cost_bar2_s,
-                                                   "steps": res.steps, "metrics": res.metrics}))
+                                                   "steps": res.steps, "metrics": res.metrics,
+                                                   "parameters": ps.name, **res.meta}))
     paths.append(out / "summary.json")
     if not a.no_plots:
         paths.append(control.plot_closed_loop(res, out, title=f"mode {a.mode}, {a.speed_rpm:g} rpm, start at the "

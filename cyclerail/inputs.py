@@ -232,15 +232,20 @@ def read_inputs_csv(path: str | Path, fuel_temperature_C: float | None = None,
     path = Path(path)
     try:
         with open(path, newline="") as fh:
-            rows = list(csv.DictReader(fh))
+            reader = csv.DictReader(fh)
+            rows = list(reader)
+            header = list(reader.fieldnames or [])
     except OSError as exc:
         raise ParameterError(f"cannot read inputs {path}: {exc.strerror}") from None
     if len(rows) < 2:
         raise ParameterError(f"{path}: needs at least 2 rows, has {len(rows)}")
     if len(rows) > MAX_ROWS:
         raise ParameterError(f"{path}: at most {MAX_ROWS} rows, has {len(rows)}")
-    cols = [(c or "").strip() for c in (rows[0].keys() if rows else [])]
-    cset = set(cols)
+    cols = [(c or "").strip() for c in header]
+    blank = [c for c in header if not (c or "").strip()]  # a trailing comma: accepted if its column is empty
+    if blank and any(str(r.get(c) or "").strip() for r in rows for c in blank):
+        raise ParameterError(f"{path}: a column without a name holds values (a header field is missing)")
+    cset = set(cols) - {""}
     unknown = sorted(c for c in cset if c not in INPUT_COLUMNS and c != "time_s")
     if unknown:  # a misspelled optional column would otherwise be left out, its default used
         raise ParameterError(f"{path}: unknown column(s) {', '.join(repr(c) for c in unknown)}; the columns of an "
@@ -268,7 +273,7 @@ def read_inputs_csv(path: str | Path, fuel_temperature_C: float | None = None,
     data: dict[str, list[float]] = {k: [] for k in ("time",) + _CHANNELS}
     for line, row in enumerate(rows, start=2):
         if None in row:  # csv.DictReader: the fields beyond the header's
-            raise ParameterError(f"{path}:{line}: {len(cols) + len(row[None])} fields, the header has {len(cols)}")
+            raise ParameterError(f"{path}:{line}: {len(header) + len(row[None])} fields, the header has {len(header)}")
         row = {(k or "").strip(): v for k, v in row.items()}
         vals = {}
         for col in used:

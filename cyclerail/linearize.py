@@ -287,7 +287,7 @@ def linearize(params, op: OperatingPoint | None = None, *, stationary=None, inpu
     u = jnp.zeros((len(inputs),))
     cond = {"speed": op.speed, "injection_time": op.injection_time, "fuel_temperature": op.fuel_temperature,
             "u_imv": jnp.asarray(u0["imv"]), "u_hpv": jnp.asarray(u0["hpv"])}
-    A, B, C, D, dx0, y0 = (np.asarray(a) for a in _jacobians(opts, names, inputs)(x, u, fixed, P, cond, lin))
+    A, B, C, D, dx0, y0 = (np.asarray(a) for a in _jacobians(control._keyed(opts), names, inputs)(x, u, fixed, P, cond, lin))
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
         raise mv.SimulationError(f"linearize: non-finite Jacobian at {op.describe()}")
     return LinearModel(A=A, B=B, C=C, D=D, state_names=list(names), state_units=[_UNITS.get(k, "-") for k in names],
@@ -319,9 +319,12 @@ def trim(params, op: OperatingPoint, target_bar: float, *, input: str = "hpv", b
     elif input != "imv":
         raise ParameterError(f"trim input: 'hpv' or 'imv', got {input!r}")
     trig = float(np.asarray(P.mdv.trigger_pressure)) / BAR if bool(P.structure.mdv_enabled) else math.inf
-    if not (isinstance(target_bar, (int, float)) and 2.0 < target_bar < min(trig, 3000.0)):
-        raise ParameterError(f"trim target_bar (CLI --target-bar): in (2, {min(trig, 3000.0):.0f}) bar (below "
+    t_arr = np.asarray(target_bar)
+    if (isinstance(target_bar, bool) or t_arr.ndim != 0 or not np.issubdtype(t_arr.dtype, np.number)
+            or not 2.0 < float(t_arr) < min(trig, 3000.0)):
+        raise ParameterError(f"trim target_bar (CLI --target-bar): a number in (2, {min(trig, 3000.0):.0f}) bar (below "
                              f"mdv.trigger_pressure, where the MDV would trip), got {target_bar!r}")
+    target_bar = float(t_arr)
     lo, hi = bracket if bracket is not None else ((0.0, 24.0) if input == "hpv" else (0.0, 2.2))
     field_ = "hpv_voltage" if input == "hpv" else "imv_current"
     o0 = dataclasses.replace(op, rail_pressure=jnp.asarray(target_bar * BAR))

@@ -1624,7 +1624,8 @@ def fit_linear_leakage(params, ops: OperatingPoint, target_g_s=None, duration_s:
     coefficients and a dict with the residuals (g/s) and the relative RMS error.
     """
     res = simulate_mean_value_batch(params, ops, duration_s, fixed_rail=True,
-                                    options=MeanValueOptions(**{**options.__dict__, "leakage": "physical"}))
+                                    options=MeanValueOptions(**{**options.__dict__, "leakage": "physical",
+                                                                 "one_way_ocv": False}))  # the law itself
     p_out = np.asarray(res.summary["final_p_line_bar"])
     cur = np.asarray(ops.imv_current)
     rpm = np.asarray(ops.speed) * 60 / (2 * math.pi)

@@ -289,6 +289,10 @@ def _simulate(a) -> int:
     serial = a.model == "mean-value" and not a.points and runtime.serial_cpu_runtime()
     check_option_combinations(a)
     ps = parameters.load(a.params or parameters.default_set_name(a.model), overrides=_parse_sets(a.set) or None)
+    if a.inputs:  # before any output: a column the run would ignore
+        from cyclerail.inputs import check_hpv_inputs
+
+        check_hpv_inputs(ps, a.inputs_schedule, str(a.inputs))
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     opts = SolverOptions() if a.rtol is None else SolverOptions(rtol=a.rtol, atol=a.rtol)

@@ -21,6 +21,7 @@ import cyclerail as cr
 from cyclerail import control as C
 from cyclerail import identification as ident
 from cyclerail import linearize as L
+from cyclerail import meanvalue as mv
 from cyclerail.kernels.rail_bulk import paper_bulk_modulus
 from cyclerail.parameters import ParameterError
 
@@ -118,6 +119,9 @@ def test_a_parameter_set_brings_its_leakage_law_and_coefficients(ps, pts):
     # line pressure would drift: the (2.42) leakage leaves the line)
     assert lin.meta["max_rate_at_point"] < 1e-6
     P, lin_c, opts = C.plant_of(ps_lin, C.ControlOptions())
+    assert opts.mv.leakage == "linear"
+    with pytest.warns(UserWarning, match="runs the physical leakage law on a set calibrated with the linear"):
+        C.plant_of(ps_lin, C.ControlOptions(mv=mv.MeanValueOptions(pump_lag_s=0.01)))
     plant = C.plant_state_from_stationary(ps_lin, st.state, float(op.imv_current), opts)
     cond = {"speed": op.speed, "injection_time": op.injection_time, "fuel_temperature": op.fuel_temperature}
     rate = lambda lk: max(abs(float(v)) for v in C.plant_rhs(0.0, plant, op.imv_current, op.hpv_voltage, cond, P,  # noqa: E731
@@ -135,7 +139,7 @@ def test_trim_brackets_across_an_mdv_tripped_command(ps, pts):
     point lies above the MDV trigger: it still brackets the target (before, it was dropped and the
     trim reported 1200 bar unreachable with a range that left out the point's own 911 bar)."""
     op, st0, _ = pts["imv"]
-    o, st = L.trim(ps, op, 1200.0, input="imv")
+    o, st = L.trim(ps, op, np.int64(1200), input="imv")  # any real scalar
     assert st.status[0] == "converged" and float(st.rail_pressure_bar) == pytest.approx(1200.0, rel=1e-5)  # xtol 1e-6 A
     # more current closes the IMV: less pressure, so 1200 bar needs less than the 1.55 A of 911 bar
     assert float(st0.rail_pressure_bar) < 1200.0 and 1.375 < float(o.imv_current) < 1.55

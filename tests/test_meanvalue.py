@@ -642,6 +642,14 @@ def test_inputs_csv_reader_validates_at_the_edge(tmp_path):
         inputs.read_inputs_csv(_write(tmp_path, both.replace("fuel_temperature_C", "fuel_temp_C")))
     with pytest.raises(ParameterError, match=r"in.csv:3: 5 fields, the header has 4"):
         inputs.read_inputs_csv(_write(tmp_path, ok.replace("10,2000,1.0,3", "10,2000,1.0,3,7")))
+    with pytest.raises(ParameterError, match=r"in.csv:2: 5 fields, the header has 4"):  # in the first row too
+        inputs.read_inputs_csv(_write(tmp_path, ok.replace("0,1000,1.2,2", "0,1000,1.2,2,7")))
+    # a spreadsheet's trailing commas (an unnamed, empty column) are accepted; values under no name are not
+    trail = inputs.read_inputs_csv(_write(tmp_path, ok.replace("\n", ",\n")))
+    assert trail.n_rows == 2 and float(trail.at(5.0).speed) == pytest.approx(float(s.at(5.0).speed))
+    with pytest.raises(ParameterError, match="a column without a name holds values"):
+        inputs.read_inputs_csv(_write(tmp_path, ok.replace("injection_time_ms\n", "injection_time_ms,\n")
+                                      .replace("0,1000,1.2,2", "0,1000,1.2,2,7")))
     # an HPV voltage for a set without the HPV would be ignored: an error, before anything is compiled
     hpv = inputs.read_inputs_csv(_write(tmp_path, "time_s,engine_speed_rpm,imv_current_A,injection_time_ms,"
                                                   "hpv_voltage_V\n0,1000,1,1,5\n1,1000,1,1,5\n"))
