@@ -380,13 +380,18 @@ def mean_value_stationary_core(params, op: OperatingPoint, x0: dict | None = Non
 
 
 @functools.lru_cache(maxsize=16)
-def _compiled_mv(opts: mv.MeanValueOptions, sopts: StationaryOptions, batched: bool, with_x0: bool, linear: bool):
-    def one(params, op, lin, x0):
-        x, e, code, steps, resid = mean_value_stationary_core(params, op, x0 if with_x0 else None, opts=opts,
+def _compiled_mv(opts: mv.MeanValueOptions, sopts: StationaryOptions, batched: bool, linear: bool):
+    """One program with and without a given start: ``use_x0`` (traced 0/1) picks the given ``x0``
+    or :func:`_mv_initial_guess` (a solve and a warm-started one, e.g. ``linearize.trim``'s,
+    then share one compilation)."""
+    def one(params, op, lin, x0, use_x0):
+        guess = _mv_initial_guess(params, op, opts, lin, linear)
+        start = {k: jnp.where(use_x0 > 0.5, x0[k], guess[k]) for k in guess}
+        x, e, code, steps, resid = mean_value_stationary_core(params, op, start, opts=opts,
                                                               sopts=sopts, lin=lin, linear=linear)
         return x, flows_from_evaluation(e), e["p_rail"], code, steps, resid
 
-    f = jax.vmap(one, in_axes=(None, 0, None, 0)) if batched else one
+    f = jax.vmap(one, in_axes=(None, 0, None, 0, None)) if batched else one
     return jax.jit(f, compiler_options=FAST_COMPILE)
 
 
@@ -488,12 +493,13 @@ def mean_value_stationary(params, ops: OperatingPoint, *, opts: mv.MeanValueOpti
     else:
         x0 = {k: jnp.zeros((n,)) for k in names}
     chunk = _bucket(n) if progress is None else min(_bucket(n), 32)
-    fn = _compiled_mv(o, sopts, True, with_x0, linear)
+    fn = _compiled_mv(o, sopts, True, linear)
+    use_x0 = jnp.asarray(1.0 if with_x0 else 0.0)
     parts = []
     for start in range(0, n, chunk):
         idx = np.minimum(np.arange(start, start + chunk), n - 1)
         sub = jax.tree.map(lambda a: a[idx], bops)
-        out = fn(p, sub, lin, {k: v[idx] for k, v in x0.items()})
+        out = fn(p, sub, lin, {k: v[idx] for k, v in x0.items()}, use_x0)
         k = min(chunk, n - start)
         parts.append(jax.tree.map(lambda a: np.asarray(a)[:k], out))
         if progress is not None:
