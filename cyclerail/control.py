@@ -599,18 +599,8 @@ def solve_closed_loop(params, ctrl: Controller, scen: Scenario, plant0: dict, le
     return saved, sol.result._value, sol.stats["num_accepted_steps"]
 
 
-def _keyed(opts: ControlOptions) -> ControlOptions:
-    """``opts`` as a compile key: ``mv=None`` is the defaults there (:func:`plant_rhs`), so both
-    spellings share one compiled program."""
-    return opts if opts.mv is not None else dataclasses.replace(opts, mv=mv.MeanValueOptions())
-
-
-def _compiled(n_save: int, opts: ControlOptions, batched: bool):
-    return _compiled_keyed(n_save, _keyed(opts), batched)
-
-
 @functools.lru_cache(maxsize=16)
-def _compiled_keyed(n_save: int, opts: ControlOptions, batched: bool):
+def _compiled(n_save: int, opts: ControlOptions, batched: bool):
     f = functools.partial(solve_closed_loop, n_save=n_save, opts=opts)
     if batched:
         f = jax.vmap(f, in_axes=(None, 0, 0, 0, None))
@@ -804,28 +794,20 @@ def _with_gains(ctrl: Controller, actuator: str, theta) -> Controller:
     return eqx.tree_at(lambda c: getattr(c, actuator).ki_per_bar_s, ctrl, ki)
 
 
-def _value_and_grad(actuator: str, n_save: int, opts: ControlOptions):
-    return _value_and_grad_keyed(actuator, n_save, _keyed(opts))
-
-
 @functools.lru_cache(maxsize=8)
-def _value_and_grad_keyed(actuator: str, n_save: int, opts: ControlOptions):
+def _value_and_grad(actuator: str, n_save: int, opts: ControlOptions):
     loss = tuning_loss(actuator, n_save, opts)
     if opts.adjoint == "forward":
         return jax.jit(lambda th, c, a, b, d, e: (loss(th, c, a, b, d, e), jax.jacfwd(loss)(th, c, a, b, d, e)))
     return jax.jit(jax.value_and_grad(loss))
 
 
+@functools.lru_cache(maxsize=8)
 def tuning_loss(actuator: str, n_save: int, opts: ControlOptions):
     """``loss(theta, ctrl, params, scen, plant0[, leakage])``: the cost ∫e² dt (bar²·s) at the end
     of the scenario with ``(kp, ki) = exp(theta)`` of ``actuator`` (arguments as
     :func:`solve_closed_loop`). For :func:`tune_pi` and tests."""
 
-    return _tuning_loss_keyed(actuator, n_save, _keyed(opts))
-
-
-@functools.lru_cache(maxsize=8)
-def _tuning_loss_keyed(actuator: str, n_save: int, opts: ControlOptions):
     def loss(theta, ctrl, params, scen, plant0, leakage=None):
         c = _with_gains(ctrl, actuator, theta)
         saved, _, _ = solve_closed_loop(params, c, scen, plant0, leakage, n_save=n_save, opts=opts)

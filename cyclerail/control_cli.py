@@ -163,12 +163,14 @@ def cmd_linearize(a) -> int:
     return 0
 
 
-def _check_save_dt(a, scen) -> None:
+def _checked_span(a, scen) -> float:
+    """The scenario's span (s), with ``--save-dt-s`` checked against it."""
     from cyclerail.parameters import ParameterError
 
     span = float(scen.time[-1] - scen.time[0])
     if not (1e-4 <= a.save_dt_s <= span):
         raise ParameterError(f"--save-dt-s: in [1e-4, {span:g}] s (the scenario's span), got {a.save_dt_s!r}")
+    return span
 
 
 def cmd_closed_loop(a) -> int:
@@ -198,12 +200,12 @@ def cmd_closed_loop(a) -> int:
     scen = control.read_scenario_csv(a.scenario_csv) if a.scenario_csv else (
         spec_scenario(a.scenario) if a.scenario else None)
     if scen is not None:
-        _check_save_dt(a, scen)
+        span = _checked_span(a, scen)
     st = L.stationary_point(ps, op, opts)
     if scen is None:
         p_st = float(st.rail_pressure_bar)
         scen = spec_scenario(f"p0:0:{p_st:.6g},step:0.2:{1.1 * p_st:.6g},end:2")
-        _check_save_dt(a, scen)
+        span = _checked_span(a, scen)
     r0 = float(scen.setpoint[0]) / 1e5
     if abs(r0 / float(st.rail_pressure_bar) - 1) > control.TOLERANCE:
         print(f"note: the scenario's first setpoint ({r0:.1f} bar) is not the plant's start, the stationary point "
@@ -224,7 +226,6 @@ def cmd_closed_loop(a) -> int:
             if v is not None:
                 ctrl = control.eqx.tree_at(lambda c: getattr(getattr(c, name), f), ctrl, control.jnp.asarray(v))
     plant0 = control.plant_state_from_stationary(ps, st.state, imv_cmd, opts)
-    span = float(scen.time[-1] - scen.time[0])
     res = control.simulate_closed_loop(ps, ctrl, scen, plant0, opts=opts,
                                        n_save=int(round(span / a.save_dt_s)) + 1)
     out = Path(a.out)

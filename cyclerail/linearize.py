@@ -287,7 +287,7 @@ def linearize(params, op: OperatingPoint | None = None, *, stationary=None, inpu
     u = jnp.zeros((len(inputs),))
     cond = {"speed": op.speed, "injection_time": op.injection_time, "fuel_temperature": op.fuel_temperature,
             "u_imv": jnp.asarray(u0["imv"]), "u_hpv": jnp.asarray(u0["hpv"])}
-    A, B, C, D, dx0, y0 = (np.asarray(a) for a in _jacobians(control._keyed(opts), names, inputs)(x, u, fixed, P, cond, lin))
+    A, B, C, D, dx0, y0 = (np.asarray(a) for a in _jacobians(opts, names, inputs)(x, u, fixed, P, cond, lin))
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
         raise mv.SimulationError(f"linearize: non-finite Jacobian at {op.describe()}")
     return LinearModel(A=A, B=B, C=C, D=D, state_names=list(names), state_units=[_UNITS.get(k, "-") for k in names],
@@ -329,16 +329,11 @@ def trim(params, op: OperatingPoint, target_bar: float, *, input: str = "hpv", b
     field_ = "hpv_voltage" if input == "hpv" else "imv_current"
     o0 = dataclasses.replace(op, rail_pressure=jnp.asarray(target_bar * BAR))
     known = []  # converged points (u, StationaryResult): warm starts for the next (continuation in u)
-    seen = {}  # u -> (op, StationaryResult): brentq evaluates the bracket's ends again
 
+    @functools.cache  # once per command: brentq evaluates the bracket's ends again
     def solve(u):
         """The stationary point at command ``u``: converged, or "mdv tripped" (its pressure above
         the trigger still brackets the target); raises where there is none."""
-        if float(u) not in seen:
-            seen[float(u)] = _solve(u)
-        return seen[float(u)]
-
-    def _solve(u):
         from cyclerail.stationary import mean_value_stationary
 
         o = dataclasses.replace(o0, **{field_: jnp.asarray(float(u))})

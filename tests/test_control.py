@@ -261,7 +261,7 @@ def test_gain_gradient_matches_finite_differences_and_tuning_descends(ps, pts):
     g = np.asarray(hist[0]["grad"])
     assert np.all(np.isfinite(g))
     # central differences of the same cost (the closed-loop program already compiled for the other tests)
-    fn = C._compiled(N_SAVE, C.ControlOptions(), False)
+    fn = C._compiled(N_SAVE, C.plant_of(ps.params, C.ControlOptions())[2], False)
     scen_p = scen.padded(PAD_ROWS)
     th0 = np.log([1e-5, 2e-4])
 

@@ -26,6 +26,7 @@ import difflib
 import functools
 import json
 import math
+import operator
 import tomllib
 import types
 from dataclasses import dataclass, field
@@ -249,7 +250,7 @@ def _cross_checks(v: dict) -> list[str]:
                       ("ocv.poppet_diameter_mm", ">=", "ocv.cone_diameter_mm"),
                       ("leakage.length_max_mm", ">=", "leakage.length_min_mm"),
                       ("mdv.limp_home_pressure_bar", "<", "mdv.trigger_pressure_bar")):
-        ok = {"<": lambda x, y: x < y, ">": lambda x, y: x > y, ">=": lambda x, y: x >= y}[rel]
+        ok = {"<": operator.lt, ">": operator.gt, ">=": operator.ge}[rel]
         need((a, b), lambda a=a, b=b, ok=ok: ok(v[a], v[b]), f"{a} must be {rel} {b}")
     need(("leakage.barrel_outer_radius_mm", "hpp.plunger_diameter_mm"),
          lambda: v["leakage.barrel_outer_radius_mm"] > v["hpp.plunger_diameter_mm"] / 2,
@@ -304,12 +305,13 @@ class ParameterSet:
     def from_values(cls, name: str, values: dict, sources: dict, problems: list | None = None) -> "ParameterSet":
         """A validated set; every problem (``problems`` found before, missing keys, range and type
         errors) is reported in one :class:`ParameterError`, then the relations between values."""
-        checked, errors = {}, list(problems or [])
+        checked, errors, missing = {}, list(problems or []), []
         for sec, fields in SCHEMA.items():
             for f in fields:
                 full = f"{sec}.{f.key}"
                 if full not in values:
-                    errors.append(f"{name}: missing key '{full}' ({f.doc})")
+                    missing.append(f"'{full}' ({f.doc})")
+                    errors.append(f"{name}: missing key {missing[-1]}")
                     continue
                 v = values[full]
                 try:
@@ -320,12 +322,11 @@ class ParameterSet:
                         checked[full] = list(v) if f.shape == "table" else v
                 except ParameterError as exc:
                     errors.append(f"{name}: {exc}")
-        missing = [e for e in errors if ": missing key '" in e]
         if len(missing) > 10:  # a file of a few edits without its base set: one line, with the fix
-            first = missing[0].split("missing key ", 1)[1]
-            errors = [e for e in errors if e not in missing] + [
-                f"{name}: {len(missing)} keys missing (the first: {first}); a file that sets only some values names "
-                f"the set it edits on its first line, e.g. base = \"xpi_default\""]
+            lines = {f"{name}: missing key {m}" for m in missing}
+            errors = [e for e in errors if e not in lines] + [
+                f"{name}: {len(missing)} keys missing (the first: {missing[0]}); a file that sets only some values "
+                f"names the set it edits on its first line, e.g. base = \"xpi_default\""]
         errors += _cross_checks(checked)
         if errors:
             raise _problems(errors)
