@@ -14,7 +14,10 @@ from its tree, whatever the editable install points to. Cases (``xpi_default`` u
 * ``drive``: the shipped 20-minute drive cycle, physical leakage with ``xpi_calibrated`` and
   linear leakage with ``xpi_calibrated_linear`` (session 12 ran ``xpi_default``, whose MDV trips
   at 0.19 s), in a process with a one-thread XLA pool (as the CLI); median of 3;
-* ``leak``: one ``mean_plunger_leakage`` (8, 4) evaluation in a compiled loop of 20 000; best of 5.
+* ``leak``: one ``mean_plunger_leakage`` (8, 4) evaluation in a compiled loop of 20 000; best of 5;
+* ``cycle``: the CYCLE model, ``cr.simulate`` at the benchmark point (1500 rpm, 50 % IMV, rail
+  fixed at 1500 bar, 2 revolutions, the production solver); median of 3 calls after the first,
+  with the steps and µs per step (the step count is the model's, the µs the right-hand side's).
 
 Used for README "Numerics", the mean-value step in XLA:CPU's sequential mode (session 12).
 """
@@ -26,7 +29,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-CASES = ("leak", "single", "batch", "drive")
+CASES = ("leak", "single", "batch", "drive", "cycle")
 
 _CHILD = r'''
 import importlib.util, sys, time
@@ -79,6 +82,12 @@ elif mode == "single":
     print(f"one point 0.5 s: median {m * 1e3:.2f} ms (min {mn * 1e3:.2f}) = {m / 0.5:.4f} s/s, steps "
           f"{int(r.stats['accepted_steps'])}+{int(r.stats['rejected_steps'])}, delivered "
           f"{float(r.means['hpp_delivered']):.9f} g/s")
+elif mode == "cycle":
+    op = cr.operating_point(speed_rpm=1500, imv_area_percent=50, rail_pressure_bar=1500)
+    m, mn, r = med(lambda: cr.simulate(ps, op, revolutions=2, warmup_revolutions=0, fixed_rail=True), 3)
+    n = int(np.sum(r.stats["accepted_steps"]) + np.sum(r.stats["rejected_steps"]))
+    print(f"cycle model, 2 revolutions: median {m:.3f} s (min {mn:.3f}), steps {n}, {1e6 * m / n:.2f} us per step, "
+          f"delivered {float(r.means['hpp_delivered']):.6f} g/s")
 elif mode == "batch":
     from benchmarks.cycle_speed import batch_points  # this tree's (its root is on sys.path)
     ops, _ = batch_points(None)

@@ -140,8 +140,14 @@ def main(argv: list[str] | None = None) -> int:
     from cyclerail.meanvalue import SimulationError as MeanValueSolveError
     from cyclerail.simulation import SimulationError
 
+    import warnings
+
     try:
-        return int(a.func(a) or 0)
+        with warnings.catch_warnings():  # (restores the process's warning display on the way out)
+            # cyclerail's own warnings (a misspelt input column, a law that differs from a set's)
+            # read as notes on stderr, without Python's file:line prefix
+            warnings.showwarning = lambda message, *_a, **_k: print(f"note: {message}", file=sys.stderr)
+            return int(a.func(a) or 0)
     except ParameterError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

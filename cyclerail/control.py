@@ -684,8 +684,9 @@ def step_metrics(t, y, r, row_t, row_r, tolerance: float = TOLERANCE) -> list[di
     """Per setpoint segment: the setpoint changes between scenario rows (a step = a short ramp);
     each segment runs from the start of a change to the start of the next (or the end).
 
-    Returns dicts with ``t_start_s``, ``from_bar``, ``to_bar``, ``settling_time_s`` (from the
-    end of the setpoint change until ``|e| ≤ tolerance·r`` for good; NaN if never),
+    Returns dicts with ``t_start_s``, ``t_end_change_s`` (the end of the setpoint change: the
+    start for a step, the end of the ramp for a ramp), ``from_bar``, ``to_bar``,
+    ``settling_time_s`` (from ``t_end_change_s`` until ``|e| ≤ tolerance·r`` for good; NaN if never),
     ``overshoot_percent`` (beyond the target, in % of the change), ``steady_state_error_percent``
     (mean |e|/r over the last 10 % of the segment), ``rms_error_bar``, ``max_abs_error_bar``,
     ``within_tolerance`` (steady-state error ≤ tolerance).
@@ -725,7 +726,8 @@ def step_metrics(t, y, r, row_t, row_r, tolerance: float = TOLERANCE) -> list[di
         over = float(max(0.0, np.max((y_seg - r_to) * np.sign(d))) / abs(d) * 100) if abs(d) > 0 else 0.0
         tail = tt >= tt[0] + 0.9 * (tt[-1] - tt[0])
         sse = float(np.mean(np.abs(y_seg[tail] - r_seg[tail]) / np.abs(r_seg[tail])) * 100)
-        out.append({"t_start_s": float(ts), "from_bar": float(r_from), "to_bar": float(r_to),
+        out.append({"t_start_s": float(ts), "t_end_change_s": float(t_end_change), "from_bar": float(r_from),
+                    "to_bar": float(r_to),
                     "settling_time_s": settle, "overshoot_percent": over, "steady_state_error_percent": sse,
                     "rms_error_bar": float(np.sqrt(np.mean(e**2))), "max_abs_error_bar": float(np.max(np.abs(e))),
                     "within_tolerance": bool(sse <= 100 * tolerance)})
@@ -734,11 +736,12 @@ def step_metrics(t, y, r, row_t, row_r, tolerance: float = TOLERANCE) -> list[di
 
 def metrics_table(metrics: list[dict]) -> str:
     """Plain-text table of :func:`step_metrics`."""
-    head = (f"{'t0 (s)':>7} {'from':>7} {'to':>7} {'settle (s)':>10} {'overshoot %':>11} {'ss err %':>8} "
-            f"{'rms e (bar)':>11} {'max |e|':>8}  ≤1 %")
+    head = (f"{'t0 (s)':>7} {'t1 (s)':>7} {'from':>7} {'to':>7} {'settle after t1 (s)':>19} {'overshoot %':>11} "
+            f"{'ss err %':>8} {'rms e (bar)':>11} {'max |e|':>8}  ≤1 %")
     lines = [head]
     for m in metrics:
-        lines.append(f"{m['t_start_s']:7.3f} {m['from_bar']:7.1f} {m['to_bar']:7.1f} {m['settling_time_s']:10.3f} "
+        lines.append(f"{m['t_start_s']:7.3f} {m['t_end_change_s']:7.3f} {m['from_bar']:7.1f} {m['to_bar']:7.1f} "
+                     f"{m['settling_time_s']:19.3f} "
                      f"{m['overshoot_percent']:11.2f} {m['steady_state_error_percent']:8.3f} "
                      f"{m['rms_error_bar']:11.2f} {m['max_abs_error_bar']:8.1f}  {'yes' if m['within_tolerance'] else 'NO'}")
     return "\n".join(lines)

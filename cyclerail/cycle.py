@@ -256,7 +256,7 @@ def evaluate(t, y, params, op, fixed_rail: bool, c: dict | None = None):
     # ---- plunger leakage (2.33)-(2.41): chamber -> cam box; v_down = -v_up drags fluid out
     lk = P.leakage
     m_leak = leakage.plunger_leakage(
-        p_c, p_cb, -vp, xp, 0.5 * (rho_c + rho_lp), 0.5 * (mu_c + mu_lp), hp.plunger_diameter,
+        p_c, p_cb, -vp, xp, 0.5 * (rho_c + rho_lp), leakage.gap_viscosity(mu_c, mu_lp), hp.plunger_diameter,
         lk.clearance, T_c - lk.reference_temperature, lk.length_min, lk.length_max,
         lk.barrel_outer_radius, lk.barrel_youngs_modulus, lk.barrel_poisson_ratio,
         lk.plunger_youngs_modulus, lk.plunger_poisson_ratio, lk.barrel_expansion, lk.plunger_expansion)

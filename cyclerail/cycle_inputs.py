@@ -199,7 +199,7 @@ class TransientResult:
         ax[1].legend()
         for k in ("hpp_inlet", "hpp_delivered", "injected", "hpp_leakage"):
             ax[2].plot(tm, self.flows[k], label=k)
-        ax[2].set_ylabel(f"flow per {np.median(np.diff(t)) * 1e3:.0f} ms (g/s)")
+        ax[2].set_ylabel(f"mean flow per {np.median(np.diff(t)) * 1e3:.3g} ms (g/s)")
         ax[2].set_xlabel("time (s)")
         ax[2].legend(ncol=2)
         ax[0].set_title(f"cycle model, {self.inputs}")

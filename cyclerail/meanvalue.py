@@ -490,18 +490,20 @@ class LinearLeakage(eqx.Module):
     the physical cycle-average leakage (:func:`mean_plunger_leakage`) of ``xpi_default`` at 45
     steady points over the measured envelope ({500, 900, 1300, 1700, 2300} rpm × {0.85, 1.25,
     1.67} A × {1000, 1600, 2200} bar, fixed rail, :func:`fit_linear_leakage`); the fit leaves a
-    relative RMS error of 25 % against the physical average (the thesis reports ≈ 20 % against its
-    data). A pytree: differentiable, fittable.
+    relative RMS error of 31 % against the physical average (the thesis reports ≈ 20 % against its
+    data). Refitted 2026-12-21 with the Reynolds-mean gap viscosity (``kernels.leakage.gap_viscosity``),
+    which raised the physical leakage at high pressure; before: −1.012, −3.602e-4, 9.356e-4, 1.110
+    (25 %). A pytree: differentiable, fittable.
 
     Why not in the parameter schema: they are a property of the thesis' regression, not of the
     hardware — the physical default needs none — and belong with the data they are fitted to.
     """
 
     # (numpy float64 scalars: strong float64 leaves without a JAX dispatch per run)
-    a1_g_s_per_A: jax.Array = eqx.field(default_factory=lambda: np.asarray(-1.012))
-    a2_g_s_per_rpm: jax.Array = eqx.field(default_factory=lambda: np.asarray(-3.602e-4))
-    a3_g_s_per_bar: jax.Array = eqx.field(default_factory=lambda: np.asarray(9.356e-4))
-    a4_g_s: jax.Array = eqx.field(default_factory=lambda: np.asarray(1.110))
+    a1_g_s_per_A: jax.Array = eqx.field(default_factory=lambda: np.asarray(-1.778))
+    a2_g_s_per_rpm: jax.Array = eqx.field(default_factory=lambda: np.asarray(-5.821e-4))
+    a3_g_s_per_bar: jax.Array = eqx.field(default_factory=lambda: np.asarray(2.010e-3))
+    a4_g_s: jax.Array = eqx.field(default_factory=lambda: np.asarray(1.223))
 
     def flow(self, current_A, speed_rpm, p_outlet_Pa):
         """Leakage (kg/s) from IMV current (A), speed (rpm), HPP outlet pressure (Pa): thesis (2.42)."""
@@ -738,7 +740,7 @@ def mean_plunger_leakage(params, speed, T0, p_hp, p_in, m_stroke, rho_lp, mu_lp,
     mu_c = fl.viscosity(pc, T_c)
     v_up = -0.5 * h * jnp.sin(phi) * omega_lobe
     m = leakage.plunger_leakage(
-        pc, env.cambox_pressure, -v_up, x, 0.5 * (rho_c + rho_lp), 0.5 * (mu_c + mu_lp), hp.plunger_diameter,
+        pc, env.cambox_pressure, -v_up, x, 0.5 * (rho_c + rho_lp), leakage.gap_viscosity(mu_c, mu_lp), hp.plunger_diameter,
         lk.clearance, T_c - lk.reference_temperature, lk.length_min, lk.length_max, lk.barrel_outer_radius,
         lk.barrel_youngs_modulus, lk.barrel_poisson_ratio, lk.plunger_youngs_modulus, lk.plunger_poisson_ratio,
         lk.barrel_expansion, lk.plunger_expansion)
@@ -1506,18 +1508,39 @@ def simulate_mean_value(params, inputs, duration_s: float | None = None, *, fixe
 
 
 def solve(params, sched: InputSchedule, *, n_save: int, fixed_rail: bool = False, leakage: str | None = None,
-          rail_pressure=None, options: MeanValueOptions = MeanValueOptions(),
+          rail_pressure=None, options: MeanValueOptions | None = None,
           linear_leakage: LinearLeakage | None = None, start: str = "cold"):
     """Differentiable core of one run: ``(saved, result_code)`` — jit/grad/vmap-able in ``params``,
     ``sched`` and ``linear_leakage`` (``n_save``, the switches and ``options`` are static Python values).
+
+    ``params``: the SI pytree (``ps.params``, what ``jax.grad`` differentiates) or a ParameterSet.
+    A ParameterSet brings the leakage law it was calibrated with and its (2.42) coefficients, as
+    the drivers do (``options=None``: :func:`default_options`; ``linear_leakage=None``:
+    :func:`linear_leakage_of`). The SI pytree carries neither: ``options=None`` is then the
+    physical law, and the linear law (``leakage="linear"`` or ``options.leakage``) needs
+    ``linear_leakage=`` — an error otherwise, not the representative placeholder coefficients
+    (before 2026-12-21 ``solve(ps.params, ...)`` on the shipped ``xpi_calibrated_linear`` silently
+    ran the physical law: 1014 instead of 2052 bar at 1000 rpm, 1.3 A, 2 ms).
 
     ``saved`` has every trace of :data:`TRACES` in SI on the ``n_save``-point time grid, ``cum``
     (g) and ``state`` (solver units). ``rail_pressure``: initial line/rail pressure (Pa; default
     the first row's). ``start``: as :func:`simulate_mean_value` (``"settled"``: the rail-held
     Newton solve of :func:`settled_start` runs inside the traced function, differentiable).
-    Example: ``jax.grad(lambda P: solve(P, s, n_save=2)[0]["p_rail"][-1])``.
+    Example, on the shipped mean-value set ``ps``: ``opts, lin = mv.default_options(ps),
+    mv.linear_leakage_of(ps)``, then ``jax.grad(lambda P: solve(P, s, n_save=2, options=opts,
+    linear_leakage=lin)[0]["p_rail"][-1])(ps.params)``.
     """
     _check_start(start)
+    if hasattr(params, "params"):  # a ParameterSet: its law and coefficients, as the drivers
+        options = default_options(params) if options is None else options
+        linear_leakage = linear_leakage_of(params, linear_leakage)
+        params = params.params
+    options = MeanValueOptions() if options is None else options
+    if (leakage or options.leakage) == "linear" and linear_leakage is None:
+        from cyclerail.parameters import ParameterError
+
+        raise ParameterError("meanvalue.solve: the linear leakage law (2.42) needs its coefficients: "
+                             "linear_leakage=mv.linear_leakage_of(ps), or pass the ParameterSet itself")
     lin = LinearLeakage() if linear_leakage is None else linear_leakage
     sw = _switches(sched, bool(fixed_rail), (leakage or options.leakage) == "linear")
     sw["linear"] = (leakage or options.leakage) == "linear"  # static here: only the chosen leakage is traced

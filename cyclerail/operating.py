@@ -144,6 +144,25 @@ def unstack(batch: OperatingPoint, i: int) -> OperatingPoint:
     return jax.tree.map(lambda a: a[i], batch)
 
 
+def _note_near_misses(path, cols) -> None:
+    """Warn about a column that looks like a misspelt input (``fuel_temp_C``, ``Fuel_Temperature_C``,
+    ``injection_time``): other columns pass through unused, so without this the input it was meant
+    for silently takes its default. Not for a column that contains the input's name
+    (``predicted_rail_pressure_bar``), nor when the file has the input (for speed and IMV: either
+    of its columns; ``imv_current_mA`` beside ``imv_current_A`` is just another column)."""
+    import difflib
+    import warnings
+
+    group = {"imv_area_percent": "imv_current_A"} | {k: v for k, v in CSV_ALIASES.items() if k != "imv_area_percent"}
+    given = {group[k] for k in cols & set(CSV_ALIASES)}  # inputs the file has (speed and IMV: either column)
+    for c in sorted(cols - set(CSV_ALIASES)):
+        near = [a for a in difflib.get_close_matches(c, list(CSV_ALIASES), n=3, cutoff=0.75)
+                if a not in c and group[a] not in given]
+        if near:
+            warnings.warn(f"{path}: column {c!r} is not an input column (did you mean {near[0]}?): it is passed "
+                          f"through unused, and {near[0]} takes its default", UserWarning, stacklevel=3)
+
+
 def read_points_csv(path: str | Path, rail_pressure_bar: float | None = None,
                     required: tuple[str, ...] = ()) -> tuple[OperatingPoint, list[dict]]:
     """Read an operating-point table. Returns the batch and the raw rows (for pass-through).
@@ -154,19 +173,35 @@ def read_points_csv(path: str | Path, rail_pressure_bar: float | None = None,
     points, whose rail balance depends on it): those must be present and filled in every row."""
     path = Path(path)
     try:
-        with open(path, newline="") as fh:
-            rows = list(csv.DictReader(fh))
+        # utf-8-sig: a file saved by Excel starts with a byte-order mark, which is not part of the
+        # first column's name; header names are stripped (a space after each comma)
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            reader = csv.DictReader(fh)
+            raw = list(reader)
+            header = list(reader.fieldnames or [])
     except OSError as exc:
         raise ParameterError(f"cannot read operating points {path}: {exc.strerror}") from None
-    if not rows:
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"cannot read operating points {path}: not a UTF-8 text file ({exc.reason})") from None
+    if not raw:
         raise ParameterError(f"{path}: no rows")
+    for n, row in enumerate(raw, start=2):
+        if None in row:  # csv.DictReader: the fields beyond the header's
+            raise ParameterError(f"{path}:{n}: {len(header) + len(row[None])} fields, the header has {len(header)}")
+    rows = [{(k or "").strip(): v for k, v in row.items()} for row in raw]
+    blank = [c for c in header if not (c or "").strip()]  # a trailing comma: accepted if its column is empty
+    if blank and any(str(r.get("") or "").strip() for r in rows):
+        raise ParameterError(f"{path}: a column without a name holds values (a header field is missing)")
+    if blank:
+        rows = [{k: v for k, v in r.items() if k} for r in rows]
     cols = set(rows[0])
     if not ({"engine_speed_rpm", "speed_rpm"} & cols):
         raise ParameterError(f"{path}: needs a column engine_speed_rpm (or speed_rpm); has {sorted(cols)}")
     if {"engine_speed_rpm", "speed_rpm"} <= cols:
         raise ParameterError(f"{path}: has both engine_speed_rpm and speed_rpm: keep one (they are the same input)")
     if not ({"imv_current_A", "imv_area_percent"} & cols):
-        raise ParameterError(f"{path}: needs a column imv_current_A or imv_area_percent")
+        raise ParameterError(f"{path}: needs a column imv_current_A or imv_area_percent; has {sorted(cols)}")
+    _note_near_misses(path, cols)
     for col in required:
         if col not in cols:
             raise ParameterError(f"{path}: needs a column {col}; has {sorted(cols)}")

@@ -334,6 +334,11 @@ def _simulate(a) -> int:
         m = res.means
         print("mean flows over the run (g/s): " + ", ".join(
             f"{k} {m[k]:.3f}" for k in ("hpp_inlet", "hpp_delivered", "hpp_leakage", "injected", "pilot")))
+        stored = m["hpp_inlet"] - m["hpp_delivered"] - m["hpp_leakage"]
+        if abs(stored) > 0.005 * max(abs(m["hpp_inlet"]), 1e-9):
+            print(f"  (means over the whole run, from its start: no warm-up revolutions; inlet - delivered - "
+                  f"leakage = {stored:+.3f} g/s is the fuel the pumping chambers gained (+) or gave up (-) from "
+                  f"their initial state, not a mass error)")
         print(f"rail pressure mean/min/max {res.summary['mean_p_rail_bar']:.1f}/{res.summary['min_p_rail_bar']:.1f}/"
               f"{res.summary['max_p_rail_bar']:.1f} bar")
         from cyclerail.meanvalue import print_mdv_warning

@@ -38,7 +38,11 @@ Results are :class:`StationaryResult`. Output flow names (g/s), the measured qua
 ``shared/data/stationary_points_train.csv``:
 
 - ``total_injected_flow_g_s``: injected by all active injectors
-- ``pilot_leakage_flow_g_s``: pilot (control-valve) flow of all active injectors
+- ``pilot_leakage_flow_g_s``: what leaves the active injectors' return line: the pilot
+  (control-valve) flow plus the static injector leakage, paper (15) ``F_ctrl + F_lkg``; the
+  test cell's sixth scale weighed that line (thesis 2.5.3, App. C). Before 2026-12-21 the
+  pilot flow alone, which left the static leakage unobserved by the data (case 1: 0.01 g/s
+  measured, 0.09 g/s of static leakage in the then shipped mean-value calibration)
 - ``total_return_flow_g_s``: pilot + static injector leakage + HPP plunger leakage + air bleed +
   venturi + MDV + HPV (everything that returns to tank)
 - ``total_flow_g_s``: through the whole system = IMV + air bleed (``shared/README.md``)
@@ -216,6 +220,12 @@ def held_rail_balance(params, op: OperatingPoint, *, opts: mv.MeanValueOptions |
     return _balances(e)["p_rail"], e, code
 
 
+def injector_return(flows: dict):
+    """The injectors' return-line flow (g/s), the measured "pilot leakage": pilot (control) flow
+    plus static leakage, paper (15) ``F_ctrl + F_lkg``."""
+    return flows["pilot"] + flows["static_leakage"]
+
+
 def flows_from_evaluation(e: dict) -> dict:
     """Output flows (g/s) of a stationary point from a :func:`meanvalue.evaluate` dict."""
     g = lambda k: e[k] / GRAM  # noqa: E731
@@ -226,7 +236,7 @@ def flows_from_evaluation(e: dict) -> dict:
         hpv=g("m_hpv"),
     )
     out["total_injected_flow_g_s"] = out["injected"]
-    out["pilot_leakage_flow_g_s"] = out["pilot"]
+    out["pilot_leakage_flow_g_s"] = injector_return(out)
     out["total_return_flow_g_s"] = (out["pilot"] + out["static_leakage"] + out["hpp_leakage"] + out["air_bleed"]
                                     + out["venturi"] + out["mdv"] + out["hpv"])
     out["total_flow_g_s"] = out["imv"] + out["air_bleed"]
@@ -240,8 +250,8 @@ def flows_from_evaluation(e: dict) -> dict:
 #   p_lp2  = p_ch + z_lp2²             ICV limit ∝ sqrt(p_lp2 − p_ch)            → ∝ |z_lp2|, with
 #                                       p_ch the intake chamber pressure of mv.intake_chamber_pressure
 #                                       (vapor pressure, or the cam-box pressure for
-#                                       icv_chamber="cambox", capped at the tank pressure that the
-#                                       venturi holds the gallery above): the gallery never falls below it
+#                                       icv_chamber="cambox", capped at max(vapor, tank pressure)):
+#                                       the gallery never falls below it, so the map is onto the roots
 #   p_rail = z_rail²                    injected and pilot flows ∝ sqrt(p_rail)   → ∝ |z_rail|
 #   p_line = p_rail + z_line·|z_line|   orifice flow ∝ sqrt(p_line − p_rail)     → ∝ z_line
 #   p_lp1  = z_lp1                      (relief valve: already nearly linear)
@@ -529,7 +539,7 @@ def cycle_output_flows(means: dict) -> dict:
     for the mean-value model."""
     out = dict(means)
     out["total_injected_flow_g_s"] = out["injected"]
-    out["pilot_leakage_flow_g_s"] = out["pilot"]
+    out["pilot_leakage_flow_g_s"] = injector_return(out)
     out["total_return_flow_g_s"] = out["total_return"]
     out["total_flow_g_s"] = out["total_flow"]
     return out

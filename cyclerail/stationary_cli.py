@@ -10,7 +10,9 @@
 ``predicted_rail_pressure_bar``, ``predicted_total_injected_flow_g_s``,
 ``predicted_pilot_leakage_flow_g_s``, ``predicted_total_return_flow_g_s``,
 ``predicted_total_flow_g_s`` and ``status`` (the cycle model also ``predicted_rail_pressure_scatter_bar``:
-the standard error from its cycle-to-cycle scatter). Without ``--params`` the shipped calibrated set of
+the standard error from its cycle-to-cycle scatter). ``predicted_pilot_leakage_flow_g_s`` is what
+the measured column is, the injectors' return-line flow: pilot (control) flow plus static injector
+leakage (``stationary.injector_return``). Without ``--params`` the shipped calibrated set of
 the chosen model is used (:data:`DEFAULT_PARAMS`).
 """
 
@@ -242,7 +244,7 @@ def _calibrate_cycle(a) -> int:
     losses = ", ".join(f"{r['fine_loss']:.4g}" for r in res.iterations)
     print(f"fine (cycle-model) loss per evaluation: {losses}; chosen: evaluation {res.best} "
           f"({res.wall_s:.0f} s in all)")
-    C.write_toml(res.calibration, out, base_name=base.name if base.name.startswith("xpi_") else "xpi_default",
+    C.write_toml(res.calibration, out,
                  extra_comment=(f"cycle model calibrated by space mapping on the mean-value model "
                                 f"(fitting/cycle_calibration.py): {a.sm_iterations} iteration(s), {a.sm_steps} surrogate "
                                 f"steps each, {a.revolutions} revolutions per fixed-rail batch; final loss = the cycle "

@@ -259,6 +259,7 @@ class Calibration:
         self.a_max_si = a_max * 1e-6
         self.base = self.base_set.params
         self._lin0 = getattr(base, "linear_leakage", None)
+        self.base_name = base.name  # the set as given (write_toml's base), before the IMV grid edit
         # prior weights (module docstring); 0 leaves the term out of the loss. They do not enter
         # the compiled physics: copies made by with_priors share it (the token below)
         self._physics = object()
@@ -535,6 +536,7 @@ class CalibrationResult:
     imv_smoothness: float = 0.0
     scalar_prior: float = 0.0
     stopped_early: int | None = None  # steps taken when the fit stopped at the edge of solvability
+    base: str | None = None  # name (built-in) or path of the base set the fit started from (write_toml's base)
 
 
 def _progress(step, total, loss, phase, t0, extra=""):
@@ -745,7 +747,7 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
     return CalibrationResult(theta, ps, history, final, tuple(steps), time.perf_counter() - t0, int(np.sum(np.asarray(w))),
                              data.path, linear_leakage=cal.linear_leakage(theta), leakage=cal.leakage,
                              final_penalty=final_pen, imv_smoothness=cal.imv_smoothness, scalar_prior=cal.scalar_prior,
-                             stopped_early=stopped_early)
+                             stopped_early=stopped_early, base=cal.base_name)
 
 
 # --------------------------------------------------------------------------------------------
@@ -822,9 +824,37 @@ def cross_validate(data: CalibrationData, base=None, *, k: int = 5, steps=(150, 
 # --------------------------------------------------------------------------------------------
 # output: TOML with provenance, plots
 # --------------------------------------------------------------------------------------------
-def write_toml(res: CalibrationResult, path, cal: Calibration | None = None, base_name: str = "xpi_default",
+def base_reference(base: str, out) -> str:
+    """How a written set names its ``base``: a built-in set by its name; a parameter file by its
+    path relative to the output's folder (the loader resolves it from there), absolute where no
+    relative path exists. Anything else (an edited set held only in memory) cannot be referenced:
+    an error, because the fitted keys alone on top of another set would not reproduce the fit."""
+    import os
+
+    from cyclerail.parameters import ParameterError, builtin_names
+
+    base = str(base)
+    if base in builtin_names():
+        return base
+    target = Path(base).resolve()
+    if not target.is_file():
+        raise ParameterError(f"write_toml: the fit's base set {base!r} is neither a built-in set nor a parameter "
+                             f"file, so the written keys could not be put back on it; save the base first "
+                             f"(ParameterSet.save) and calibrate from that file, or pass base_name=")
+    try:
+        return Path(os.path.relpath(target, Path(out).resolve().parent)).as_posix()
+    except ValueError:
+        return target.as_posix()
+
+
+def write_toml(res: CalibrationResult, path, cal: Calibration | None = None, base_name: str | None = None,
                extra_comment: str = "") -> Path:
-    """Parameter-set TOML: ``base = ...`` plus every fitted key, each with its provenance."""
+    """Parameter-set TOML: ``base = ...`` plus every fitted key, each with its provenance.
+
+    ``base_name``: the set the fitted keys go on top of; default the fit's own base (``res.base``,
+    :func:`base_reference`), so the file reproduces the fit. Before 2026-12-21 the default was
+    always ``xpi_default``, which silently dropped the values of any other ``--base``."""
+    base_name = base_reference(res.base or "xpi_default", path) if base_name is None else base_name
     ps = res.parameter_set
     when = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
     keys = list(FIT_PARAMS) + ["imv.table_current_A", "imv.table_effective_area_mm2"]

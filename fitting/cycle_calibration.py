@@ -337,7 +337,8 @@ def calibrate_cycle(data, base=None, *, iterations: int = 3, steps: int = 150, l
     hist = [[i, 0, float(r["fine_loss"]), float(r["fine_failed"])] for i, r in enumerate(its)]
     cres = C.CalibrationResult(thetas[best], ps, hist, float(ee_b["loss"]), (0, steps * iterations),
                                time.perf_counter() - t0, data.n, data.path, model="cycle", leakage="physical",
-                               imv_smoothness=cal.imv_smoothness, scalar_prior=cal.scalar_prior)
+                               imv_smoothness=cal.imv_smoothness, scalar_prior=cal.scalar_prior,
+                               base=cal.base_name)
     ver = None
     if verify:
         from cyclerail import stationary as st

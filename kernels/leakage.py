@@ -37,6 +37,7 @@ __all__ = [
     "clearance_factor",
     "plunger_leakage_terms",
     "plunger_leakage",
+    "gap_viscosity",
 ]
 
 #: Pressure scale of the Cummins eccentricity fit (2.41): the printed "2E^9" read as 2·10⁹ Pa.
@@ -45,6 +46,34 @@ ECCENTRICITY_PRESSURE_SCALE = 2.0e9
 ECCENTRICITY_VELOCITY_SCALE = 3.0
 
 _LAME_MODES = ("compliant", "mean", "chamber")
+
+
+def gap_viscosity(mu_a, mu_b):
+    """Viscosity for the Poiseuille term of (2.33) across a gap whose two ends have ``mu_a``, ``mu_b``, Pa·s.
+
+    Thesis (2.33) takes "the mean density between the upstream and downstream pressures" and
+    leaves μ open. In the steady Reynolds flow of the gap the flux ``q = −δ³/(12μ(p))·dp/dx`` is
+    the same at every axial station, so ``q·L = δ³/12 · ∫dp/μ(p)``: the Poiseuille term takes
+    ``μ_eff = Δp / ∫dp/μ``, the pressure-mean of 1/μ, not the mean of μ. With ln μ linear in p
+    between the ends — the Barus law of :func:`cyclerail.kernels.fluid.viscosity` at one
+    temperature, where it is exact — that is the reciprocal of the logarithmic mean of 1/μ:
+
+        μ_eff = μ_b · L / (1 − e^{−L}),   L = ln(μ_a/μ_b)   (= μ_a μ_b ln(μ_a/μ_b)/(μ_a − μ_b)),
+
+    symmetric in its arguments, between them, and → (μ_a + μ_b)/2 as μ_a → μ_b. Barus with
+    α ≈ 1.2e-8 1/Pa at 1500 bar (αΔp = 1.8): μ_eff = 2.16 μ_b, where the arithmetic mean used
+    before 2026-12-21 gave 3.52 μ_b (leakage 39 % low for a given clearance); at 2500 bar
+    3.16 against 10.5 μ_b (3.3× low). The clearance's own pressure dependence is integrated
+    separately (``lame_pressure="compliant"`` of :func:`plunger_leakage`); the product of the two
+    means is exact where either the viscosity or the clearance is uniform along the gap.
+    Transcendentals: one log and one expm1 (series ``1 + L/2 + L²/12`` for ``|L| < 1e-3``,
+    truncation ≤ L⁴/720; a grad-safe double ``where``).
+    """
+    L = jnp.log(mu_a / mu_b)
+    small = jnp.abs(L) < 1e-3
+    Ls = jnp.where(small, 1.0, L)
+    f = jnp.where(small, 1.0 + L * (0.5 + L / 12.0), Ls / -jnp.expm1(-Ls))
+    return mu_b * f
 
 
 def leakage_length(position, l_min, l_max, width):

@@ -212,12 +212,25 @@ def fixed_orifice_flow(cd, diameter, rho, p_up, p_down, *, dp_width=1e2):
 
 
 def venturi_suction_flow(cd, diameter, rho, p_after_imv, p_tank, mdot_air_bleed=0.0, *,
-                         suction_gain=0.0, p_floor=1e3, p_ramp=2e4, dp_width=1e2):
+                         suction_gain=0.0, p_floor=1e3, p_ramp=2e4, dp_width=1e2, one_way=True):
     """Flow sucked from the after-IMV volume to the tank by the venturi, thesis 1.1.1 / 2.5, kg/s.
 
-    Thesis model (default): a fixed restriction from the after-IMV volume to the tank,
-    :func:`fixed_orifice_flow` (C ≈ 0.6, discharging to atmosphere) — so the venturi drains the
-    fuel that leaks past a closed IMV only while that volume is above tank pressure.
+    Thesis model (default): a fixed restriction from the after-IMV volume to the tank, (2.6)
+    "discharging to atmospheric pressure" (C ≈ 0.6) — so the venturi drains the fuel that leaks
+    past a closed IMV while that volume is above tank pressure.
+
+    **One way** (``one_way=True``, the default): the venturi only ever takes fuel out of the
+    after-IMV volume (thesis 1.1.1: it "sucks a small amount of fuel from the volume after the
+    IMV ... returning it to the fuel tank"); (2.6) has no reverse branch. With the volume below
+    tank pressure — a starved pump that pulls its gallery toward the vapour pressure, as the
+    mean-value model's choked ICV does at every IMV-limited point — the flow is 0, not a flow
+    from the return line into the gallery. The pressure drop enters the signed-sqrt orifice
+    through :func:`cyclerail.kernels.smooth.positive_part` of width ``dp_width`` (C¹, exactly 0
+    at and below tank pressure, exactly (2.6) one width above it). ``one_way=False`` is the
+    signed restriction used before 2026-12-21, which let a gallery below tank pressure draw
+    fuel backwards through the venturi: up to 2.4 g/s into the gallery at 29 of the 31 training points
+    with the then shipped mean-value calibration (d = 0.64 mm), 22 % of the HPP inlet at case 1,
+    a bypass of the IMV that the fit had learned to use.
 
     Optional representative extension (off by default, ``suction_gain = 0``): a jet-pump
     entrainment term proportional to the primary (air-bleed) flow,
@@ -236,11 +249,14 @@ def venturi_suction_flow(cd, diameter, rho, p_after_imv, p_tank, mdot_air_bleed=
         suction_gain: entrained mass flow per unit primary mass flow, – (default 0: off).
         p_floor: pressure at which the entrainment has faded to 0, Pa (default 1 kPa).
         p_ramp: pressure span of the fade, Pa (default 20 kPa).
-        dp_width: laminar-core width of the signed sqrt, Pa (default 100 Pa).
+        dp_width: laminar-core width of the signed sqrt, Pa (default 100 Pa); also the width of
+            the one-way blend.
+        one_way: no reverse flow (default True, see above).
 
     Returns:
-        Mass flow from the after-IMV volume to the tank, kg/s.
+        Mass flow from the after-IMV volume to the tank, kg/s (≥ 0 with ``one_way``).
     """
-    restriction = fixed_orifice_flow(cd, diameter, rho, p_after_imv, p_tank, dp_width=dp_width)
+    p_up = p_tank + smooth.positive_part(p_after_imv - p_tank, dp_width) if one_way else p_after_imv
+    restriction = fixed_orifice_flow(cd, diameter, rho, p_up, p_tank, dp_width=dp_width)
     fade = smooth.smoothstep01((p_after_imv - p_floor) / p_ramp)
     return restriction + suction_gain * mdot_air_bleed * fade

@@ -6,6 +6,7 @@ its goals and the 5-fold cross-validation are in the slow lane.
 All default tests share one compiled ``value_and_grad`` (4 points, XLA level 0).
 """
 
+import dataclasses
 import math
 import tomllib
 
@@ -117,6 +118,21 @@ def test_short_calibration_loss_falls_and_resume(setup, short, tmp_path):
         res.parameter_set.values["injector.nozzle_effective_area_mm2"], rel=1e-5)
     assert ps.values["imv.table_current_A"] == list(C.IMV_GRID_A)
     assert math.isfinite(res.final_loss)
+    # a fit started from a parameter FILE names that file as its base (relative to the output), so
+    # the written set is the fitted keys on top of exactly that base: before, it always said
+    # xpi_default and dropped the base's own values (up to 500 bar off at a user's 6-injector base)
+    mine = base.replace({"lp_volumes.after_imv_volume_cm3": 11.0, "structure.active_cylinders": [1, 2, 3, 4, 5, 6]})
+    mine.save(tmp_path / "bases" / "mine.toml")
+    from_file = dataclasses.replace(res, base=str(tmp_path / "bases" / "mine.toml"))
+    out = C.write_toml(from_file, tmp_path / "fits" / "fit.toml")
+    assert tomllib.loads(out.read_text())["base"] == "../bases/mine.toml"
+    back = cr.load_params(str(out))
+    assert back.values["lp_volumes.after_imv_volume_cm3"] == 11.0
+    assert list(back.values["structure.active_cylinders"]) == [1, 2, 3, 4, 5, 6]
+    for k in C.FIT_PARAMS:
+        assert back.values[k] == pytest.approx(res.parameter_set.values[k], rel=1e-5), k
+    with pytest.raises(cr.ParameterError, match="neither a built-in set nor a parameter file"):
+        C.write_toml(dataclasses.replace(res, base=mine.name), tmp_path / "fit2.toml")  # in memory only
 
 
 def test_one_space_mapping_iteration_lowers_the_fine_loss(setup, short, tmp_path):
@@ -180,8 +196,9 @@ def test_one_space_mapping_iteration_lowers_the_fine_loss(setup, short, tmp_path
 @pytest.mark.slow
 def test_full_calibration_goals_and_cross_validation(tmp_path):
     """The shipped mean-value calibration procedure (linear HPP leakage (2.42) fitted too) on the
-    31 training points, and the 5-fold CV. Asserts the levels reached on 2026-12-12 with some
-    margin (training: rail max 12.8 %, median 6.2 %); the issue's 5 %/2 %/3 %/7 % goals are NOT
+    31 training points, and the 5-fold CV. Asserts the levels reached with some margin (training:
+    rail max 13.6 %, median 6.5 % since the refit of 2026-12-21; 12.8 % / 6.2 % before, with the
+    venturi running backwards); the issue's 5 %/2 %/3 %/7 % goals are NOT
     met by the mean-value model (see the closing note of issue 5 for the numbers and why)."""
     data = C.load_data(TRAIN)
     base = cr.load_params("xpi_default")

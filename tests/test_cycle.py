@@ -118,7 +118,13 @@ def test_mass_conservation_every_volume_over_one_second(ps):
 
 
 def test_unthrottled_delivery_matches_geometric_flow(ps):
-    """IMV fully open, low speed (pump not ICV-limited): inlet flow ≈ geometric flow (2.31), 2 %."""
+    """IMV fully open, low speed (pump not ICV-limited): the cycle-mean inlet flow is the geometric
+    flow (2.31)-(2.32) with the dead volume's decompression from the end-of-discharge pressure
+    (rail + OCV opening pressure (2.29), spring at its set lift), within 1 %; the delivery is that
+    minus the plunger leakage. The issue's "delivery agrees with the geometric flow within 2 %"
+    counts the leakage as part of the agreement; at 1500 bar it is ~6 % of the flow here, so
+    the comparison is made on the inlet, where (2.31) is defined. The decompression term itself
+    (~3.5 % here) is resolved: without it the formula is off by more than 2 %."""
     P = ps.params
     op = cr.operating_point(speed_rpm=700, imv_area_percent=100, rail_pressure_bar=1500)
     res = cr.simulate(ps, op, revolutions=4, warmup_revolutions=2, fixed_rail=True)
@@ -126,14 +132,21 @@ def test_unthrottled_delivery_matches_geometric_flow(ps):
     fl, hp = P.fluid, P.hpp
     from cyclerail.kernels import ocv
 
-    p_open = ocv.opening_pressure(P.ocv.preload, P.ocv.cone_diameter, P.ocv.poppet_diameter)
+    # (2.29) at q = 1 with the spring force at the set lift, by hand from the kernel's parameters
+    p_open = float(ocv.opening_pressure(P.ocv.preload + P.ocv.spring_rate * P.ocv.lift_set, P.ocv.cone_diameter,
+                                        P.ocv.poppet_diameter))
     rho_lp = float(fl.density(P.environment.tank_pressure, T0))
-    rho_hp = float(fl.compressed_density(1500e5 + res.summary["mean_p_line_bar"] * 0 + p_open, T0))
+    rho_hp = float(fl.compressed_density(1500e5 + p_open, T0))
     vd = float(hp.stroke) * math.pi / 4 * float(hp.plunger_diameter) ** 2
     vc = float(hp.dead_volume)
-    n_rev = 700 / 60
-    geom = n_rev * vd * rho_lp * 2 * 2 * (1 - (rho_hp * vc / rho_lp - vc) / vd) * 1e3  # g/s, (2.31)
-    assert res.means["hpp_inlet"] == pytest.approx(geom, rel=0.02)
+    strokes = 700 / 60 * 2 * 2  # rev/s × 2 plungers × 2 lobes
+    geom = strokes * vd * rho_lp * (1 - (rho_hp * vc / rho_lp - vc) / vd) * 1e3  # g/s, (2.31)
+    m = res.means
+    assert m["hpp_inlet"] == pytest.approx(geom, rel=0.01)
+    assert abs(m["hpp_inlet"] / (strokes * vd * rho_lp * 1e3) - 1) > 0.02  # the decompression is seen
+    assert m["hpp_delivered"] == pytest.approx(geom - m["hpp_leakage"], rel=0.01)
+    assert m["hpp_inlet"] == pytest.approx(m["hpp_delivered"] + m["hpp_leakage"], rel=5e-3)  # periodic state
+    assert 0.02 < m["hpp_leakage"] / m["hpp_inlet"] < 0.15
     assert res.summary["cavitation_share"].max() < 0.05
 
 

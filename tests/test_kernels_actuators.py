@@ -275,11 +275,13 @@ def test_hpv_mass_flow_hand_value_and_zero():
 
 def test_hpv_forces_hand_values():
     # F_h = 3.534e-6·(1e8 − 1e5) = 353.05 N
+    # (paper (13): S_a = π(d_ball·cos 45°)²/4 = π·(2.1213 mm)²/4 = 3.5343 mm²)
     sa = HPV["active_area"]
-    assert float(hpv.hydraulic_force(1e8, 1e5, sa)) == pytest.approx(sa * (1e8 - 1e5), rel=1e-14)
-    # F_jet = 2·0.7·1e-7·cos(45°)·1e8 = 9.8995 N
-    assert float(hpv.jet_force(0.7, 1e-7, math.pi / 4, 1e8)) == pytest.approx(
-        2 * 0.7 * 1e-7 * math.cos(math.pi / 4) * 1e8, rel=1e-14)
+    assert sa == pytest.approx(3.5343e-6, rel=1e-4)
+    assert float(hpv.hydraulic_force(1e8, 1e5, sa)) == pytest.approx(353.05, rel=1e-4)
+    # F_jet = 2·0.7·1e-7·cos(45°)·1e8 = 9.8995 N (paper (14))
+    assert float(hpv.jet_force(0.7, 1e-7, math.pi / 4, 1e8)) == pytest.approx(9.8995, rel=1e-4)
+    # spring: 10 N preload + 5e4 N/m · 0.1 mm = 15 N
     assert float(hpv.spring_force(1e-4, 5e4, 10.0)) == pytest.approx(15.0, rel=1e-14)
 
 

@@ -454,13 +454,40 @@ def test_venturi_default_is_fixed_restriction_and_optional_suction():
     with_suction = float(lowpressure.venturi_suction_flow(*args, p_after, p_tank, 8e-3,
                                                           suction_gain=0.1))
     assert with_suction == pytest.approx(base + 0.1 * 8e-3, rel=1e-12)
-    # entrainment fades out as the volume approaches the floor pressure: never below it
+    # entrainment fades out as the volume approaches the floor pressure: never below it (and the
+    # one-way restriction passes nothing below tank pressure)
     at_floor = float(lowpressure.venturi_suction_flow(*args, 1e3, p_tank, 8e-3, suction_gain=0.1))
-    assert at_floor == pytest.approx(float(lowpressure.fixed_orifice_flow(*args, 1e3, p_tank)),
-                                     rel=1e-12)
+    assert at_floor == 0.0
     g = jax.grad(lambda p: lowpressure.venturi_suction_flow(*args, p, p_tank, 8e-3,
                                                             suction_gain=0.1))(1e3)
     assert np.isfinite(float(g))
+
+
+def test_venturi_is_one_way_below_tank_pressure():
+    """Thesis 1.1.1: the venturi only sucks fuel out of the after-IMV volume. A gallery below tank
+    pressure (a starved pump) gets no flow from the return line; above tank + dp_width the flow is
+    exactly (2.6); in between it is continuous and monotone."""
+    cd, d, rho, p_tank, w = 0.6, 0.64e-3, 807.0, 1.013e5, 1e2
+    vent = jax.jit(lambda p, one_way=True: lowpressure.venturi_suction_flow(cd, d, rho, p, p_tank,
+                                                                            one_way=one_way), static_argnums=1)
+    # hand value of (2.6) at 1 bar above the tank: 0.6·π/4·(0.64 mm)²·sqrt(2·807·1e5)
+    # = 0.6 · 3.2170e-7 m² · 12 704 kg/(m²·s) = 2.4522 g/s (the signed sqrt's 100 Pa laminar
+    # core moves it by (w/Δp)²/4 = 2.5e-7)
+    hand = 0.6 * np.pi / 4 * (0.64e-3) ** 2 * np.sqrt(2 * 807.0 * 1e5)
+    assert float(vent(p_tank + 1e5)) == pytest.approx(hand, rel=1e-6)
+    assert hand == pytest.approx(2.4522e-3, rel=1e-4)
+    for p in (1e3, 0.5e5, p_tank - 1.0, p_tank):         # gallery at or below tank pressure
+        assert float(vent(p)) == 0.0
+        assert float(vent(p, False)) <= 0.0                 # the old signed law: reverse flow
+    assert float(vent(1e3, False)) == pytest.approx(-hand * np.sqrt((p_tank - 1e3) / 1e5), rel=1e-6)
+    ps = p_tank + np.linspace(-2 * w, 3 * w, 501)
+    m = np.array([float(vent(p)) for p in ps])
+    assert np.all(np.diff(m) >= 0.0) and np.all(m >= 0.0)
+    assert np.max(np.abs(np.diff(m))) < 0.02 * float(vent(p_tank + 3 * w))   # no jump at the kink
+    beyond = ps > p_tank + w
+    np.testing.assert_allclose(m[beyond], [float(vent(p, False)) for p in ps[beyond]], rtol=1e-14)
+    g = jax.grad(lambda p: lowpressure.venturi_suction_flow(cd, d, rho, p, p_tank))
+    assert float(g(p_tank - 1e4)) == 0.0 and float(g(p_tank + 1e5)) > 0.0
 
 
 # ============================================== MDV ===========================================
@@ -581,3 +608,27 @@ def test_kernels_broadcast_over_arrays_and_vmap():
     assert RV_FLOW(jnp.linspace(0.0, 2e6, 5), 1e5).shape == (5,)
     assert DUMP(jnp.array([0.0, 1.0]), jnp.array([2e8, 2e8])).shape == (2,)
     assert LATCH_RATE(jnp.zeros(3), jnp.array([1e8, 3.2e8, 3.3e8])).shape == (3,)
+
+
+def test_gap_viscosity_is_the_reynolds_mean_of_a_barus_fluid():
+    """(2.33)'s Poiseuille term over a gap whose viscosity follows Barus, μ = μ0·exp(α(p − p0)): the
+    steady flux is δ³/(12 L)·∫dp/μ, so μ_eff = Δp/∫dp/μ = μ0·αΔp/(1 − e^(−αΔp)) — by hand 2.157 μ0 at
+    αΔp = 1.8 (1500 bar, α = 1.2e-8 1/Pa); the arithmetic mean (1 + e^1.8)/2 = 3.525 μ0 is 63 % high."""
+    mu0, alpha = 2.6e-3, 1.2e-8
+    mu = lambda p: mu0 * np.exp(alpha * p)  # noqa: E731
+    dp = 1.5e8
+    got = float(leakage.gap_viscosity(mu(dp), mu0))
+    assert got == pytest.approx(mu0 * 1.8 / (1 - np.exp(-1.8)), rel=1e-12)
+    assert got / mu0 == pytest.approx(2.157, abs=1e-3)
+    # against a numerical ∫dp/μ (trapezoid on 20 001 nodes)
+    ps = np.linspace(0.0, dp, 20001)
+    integral = np.sum(0.5 * (1 / mu(ps[1:]) + 1 / mu(ps[:-1])) * np.diff(ps))
+    assert got == pytest.approx(dp / integral, rel=1e-7)
+    # symmetric, between its arguments, the arithmetic mean in the limit of equal ends, finite gradients there
+    assert float(leakage.gap_viscosity(mu0, mu(dp))) == pytest.approx(got, rel=1e-14)
+    assert mu0 < got < mu(dp)
+    for eps in (0.0, 1e-9, 1e-5, 2e-3):
+        a, b = mu0 * (1 + eps), mu0
+        assert float(leakage.gap_viscosity(a, b)) == pytest.approx(0.5 * (a + b), rel=max(eps * eps / 6, 1e-15))
+    g = jax.grad(lambda a: leakage.gap_viscosity(a, mu0))
+    assert float(g(mu0)) == pytest.approx(0.5, rel=1e-12) and np.isfinite(float(g(mu(dp))))

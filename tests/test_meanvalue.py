@@ -256,7 +256,11 @@ def _dense_leakage_reference(p_hp, p_in, m_stroke, speed, T0, n=4000):
     mu_lp = float(fl.viscosity(env.tank_pressure, T0))
     tc = T0 + np.asarray(fl.temperature_rise(jnp.asarray(p)))
     mu_c = np.asarray(fl.viscosity(jnp.asarray(p), jnp.asarray(tc)))
-    m = kleak.plunger_leakage(p, env.cambox_pressure, -v_up, x, 0.5 * (rho(p) + rho_lp), 0.5 * (mu_c + mu_lp),
+    # Poiseuille viscosity Δp/∫dp/μ (log-linear μ between the ends), written out independently of the kernel
+    d_mu = mu_c - mu_lp
+    mu_eff = np.where(np.abs(d_mu) > 1e-9 * mu_lp, mu_c * mu_lp * np.log(mu_c / mu_lp) / np.where(d_mu == 0, 1, d_mu),
+                      mu_lp)
+    m = kleak.plunger_leakage(p, env.cambox_pressure, -v_up, x, 0.5 * (rho(p) + rho_lp), mu_eff,
                               hp.plunger_diameter, lk.clearance, tc - lk.reference_temperature, lk.length_min,
                               lk.length_max, lk.barrel_outer_radius, lk.barrel_youngs_modulus, lk.barrel_poisson_ratio,
                               lk.plunger_youngs_modulus, lk.plunger_poisson_ratio, lk.barrel_expansion,
@@ -707,3 +711,33 @@ def test_the_pump_delivers_nothing_rather_than_drawing_back_from_the_line():
             assert law > m_in and m_del == 0.0 and m_leak == m_in
         else:
             assert m_in - law > mv.DELIVERY_WIDTH and m_leak == pytest.approx(law, rel=1e-12)
+
+
+def test_core_solve_takes_a_parameter_sets_law_and_refuses_placeholder_coefficients(monkeypatch):
+    """``meanvalue.solve`` given the ParameterSet runs the law and coefficients the set was calibrated
+    with, as the drivers do; given the bare SI pytree with the linear law it needs the coefficients
+    (before, the shipped xpi_calibrated_linear ran the physical law there: 1014 instead of 2052 bar,
+    and leakage="linear" alone ran the representative placeholder coefficients). No compilation: the
+    run itself is replaced by a probe of what it is handed."""
+    ps = cr.load_params("xpi_calibrated_linear")
+    sched = mv.constant_schedule(cr.operating_point(speed_rpm=1000, imv_current_A=1.3, injection_time_ms=2,
+                                                    rail_pressure_bar=1500), 0.1)
+    seen = {}
+
+    def probe(params, sched, lin, rail0, sw, n_save, opts):
+        seen.update(params=params, lin=lin, linear=sw["linear"])
+        return {}, 0, 0, 0
+
+    monkeypatch.setattr(mv, "_solve_one", probe)
+    mv.solve(ps, sched, n_save=2)
+    assert seen["linear"] is True and seen["params"] is ps.params
+    coef = ps.linear_leakage
+    assert float(seen["lin"].a3_g_s_per_bar) == pytest.approx(coef["a3_g_s_per_bar"], rel=1e-15)
+    assert float(seen["lin"].a4_g_s) == pytest.approx(coef["a4_g_s"], rel=1e-15)
+    mv.solve(ps.params, sched, n_save=2)  # the bare pytree: physical, as documented
+    assert seen["linear"] is False
+    for kw in (dict(leakage="linear"), dict(options=mv.MeanValueOptions(leakage="linear"))):
+        with pytest.raises(ParameterError, match=r"linear leakage law \(2.42\) needs its coefficients"):
+            mv.solve(ps.params, sched, n_save=2, **kw)
+    mv.solve(ps.params, sched, n_save=2, leakage="linear", linear_leakage=mv.linear_leakage_of(ps))
+    assert seen["linear"] and float(seen["lin"].a4_g_s) == pytest.approx(coef["a4_g_s"], rel=1e-15)

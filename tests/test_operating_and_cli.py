@@ -1,6 +1,7 @@
 """Operating points (edge validation, CSV tables) and the command line."""
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -169,7 +170,8 @@ def test_cli_mean_value_points_table_warns_of_a_tripped_mdv(tmp_path, capsys):
     pts.write_text("case,engine_speed_rpm,imv_area_percent,rail_pressure_bar,status,mdv_tripped\n"
                    "a,500,20,900,old,x\nb,1000,40,900,old,y\n")
     out = tmp_path / "mv"
-    assert cli.main(["simulate", "--model", "mean-value", "--points", str(pts), "--free-rail", "--duration-s", "0.2",
+    # (row 2 trips at t ≈ 0.06 s, row 1 at ≈ 0.19 s: the run ends between them)
+    assert cli.main(["simulate", "--model", "mean-value", "--points", str(pts), "--free-rail", "--duration-s", "0.12",
                      "--rail-pressure-bar", "1000", "--no-plots", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "WARNING: row 2: the MDV tripped at t = " in printed and "WARNING: row 1" not in printed
@@ -360,3 +362,41 @@ def test_wrong_argument_types_are_named_before_any_compile():
     assert ops[1].batch_shape == () and ops[:2].batch_shape == (2,) and ops[[0, 2]].batch_shape == (2,)
     with pytest.raises(TypeError, match="cannot be indexed"):
         op[0]
+
+
+def test_points_csv_from_excel_misspelt_columns_and_extra_fields(tmp_path):
+    """Operating-point tables (``simulate --points``, ``stationary``): a UTF-8 byte-order mark and
+    spaces after the commas are read as the names they stand for; a row with more fields than the
+    header is an error, not an unnamed output column; a column that looks like a misspelt input is
+    noted (it passes through unused, so its input would silently take the default); the shipped
+    tables give no note."""
+    import warnings
+
+    from cyclerail.compare import DEFAULT_POINTS
+    from cyclerail.operating import TRAINING_POINTS_CSV, read_points_csv
+
+    f = tmp_path / "excel.csv"
+    f.write_bytes("\ufeffengine_speed_rpm, imv_current_A, injection_time_ms, note\n1200, 1.3, 2, a\n".encode("utf-8"))
+    ops, rows = read_points_csv(f)
+    assert float(ops.speed[0]) == pytest.approx(1200 * 2 * math.pi / 60) and list(rows[0]) == [
+        "engine_speed_rpm", "imv_current_A", "injection_time_ms", "note"]
+    assert float(ops.injection_time[0]) == pytest.approx(2e-3)
+    f.write_text("engine_speed_rpm,imv_current_A,injection_time_ms\n1200,1.3,2\n1200,1.3,2,5\n")
+    with pytest.raises(cr.ParameterError, match=r"excel.csv:3: 4 fields, the header has 3"):
+        read_points_csv(f)
+    f.write_text("engine_speed_rpm,imv_current_A,injection_time_ms,\n1200,1.3,2,\n")  # a trailing comma
+    assert list(read_points_csv(f)[1][0]) == ["engine_speed_rpm", "imv_current_A", "injection_time_ms"]
+    for col, meant in (("fuel_temp_C", "fuel_temperature_C"), ("Fuel_Temperature_C", "fuel_temperature_C"),
+                       ("injection_time", "injection_time_ms")):
+        f.write_text(f"engine_speed_rpm,imv_current_A,{col}\n1200,1.3,90\n")
+        with pytest.warns(UserWarning, match=rf"column '{col}' is not an input column \(did you mean {meant}\?\)"):
+            ops, _ = read_points_csv(f)
+        assert float(ops.fuel_temperature[0]) == pytest.approx(313.15)  # the default, as the note says
+        assert float(ops.injection_time[0]) == 0.0
+    f.write_text("engine_speed_rpm,imv_current_A,injection_time_ms,predicted_rail_pressure_bar,operator,"
+                 "imv_current_mA\n1200,1.3,2,1500,1490,1300\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        read_points_csv(f)  # contains an input's name / near none: no note
+        read_points_csv(TRAINING_POINTS_CSV)
+        read_points_csv(DEFAULT_POINTS)

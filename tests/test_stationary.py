@@ -72,6 +72,14 @@ def test_converged_and_physical(res):
     np.testing.assert_allclose(f["imv"], f["hpp_inlet"] + f["venturi"], rtol=1e-7, atol=1e-6)  # gallery balance
     np.testing.assert_allclose(f["lpp"], f["relief"] + f["air_bleed"] + f["imv"], rtol=1e-7, atol=1e-6)  # LP1
     assert np.all(np.asarray(res.iterations) < st.StationaryOptions().max_steps)
+    # every flow runs its physical way: the venturi only takes fuel out of the gallery (it pulled
+    # 2.4 g/s into it at 3 of these points while it was a two-way restriction), the pump's inlet,
+    # delivery and leakage are positive, the measured injector return is pilot + static leakage
+    for k in ("venturi", "hpp_inlet", "hpp_delivered", "hpp_leakage", "air_bleed", "imv", "relief"):
+        assert np.all(f[k] >= 0.0), (k, f[k])
+    np.testing.assert_allclose(f["pilot_leakage_flow_g_s"], f["pilot"] + f["static_leakage"], rtol=1e-12)
+    # the HPP gallery sits where the starved pump puts it, below the tank pressure, so no venturi flow
+    assert np.all(np.asarray(res.state["p_lp2"])[f["venturi"] == 0.0] < 1.013)
 
 
 def test_mass_balance_at_the_root(ps, ops, res, lin):
