@@ -145,8 +145,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with warnings.catch_warnings():  # (restores the process's warning display on the way out)
             # cyclerail's own warnings (a misspelt input column, a law that differs from a set's)
-            # read as notes on stderr, without Python's file:line prefix
-            warnings.showwarning = lambda message, *_a, **_k: print(f"note: {message}", file=sys.stderr)
+            # read as notes on stderr, without Python's file:line prefix; any other warning (NumPy,
+            # JAX, ...) is shown as Python shows it
+            shown = warnings.showwarning
+
+            def show(message, category, filename, lineno, file=None, line=None):
+                if issubclass(category, UserWarning) and f"{Path(__file__).parent.name}" in Path(filename).parts:
+                    print(f"note: {message}", file=sys.stderr)
+                else:
+                    shown(message, category, filename, lineno, file, line)
+
+            warnings.showwarning = show
             return int(a.func(a) or 0)
     except ParameterError as exc:
         print(f"error: {exc}", file=sys.stderr)

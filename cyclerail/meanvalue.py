@@ -1513,14 +1513,17 @@ def solve(params, sched: InputSchedule, *, n_save: int, fixed_rail: bool = False
     """Differentiable core of one run: ``(saved, result_code)`` — jit/grad/vmap-able in ``params``,
     ``sched`` and ``linear_leakage`` (``n_save``, the switches and ``options`` are static Python values).
 
-    ``params``: the SI pytree (``ps.params``, what ``jax.grad`` differentiates) or a ParameterSet.
-    A ParameterSet brings the leakage law it was calibrated with and its (2.42) coefficients, as
-    the drivers do (``options=None``: :func:`default_options`; ``linear_leakage=None``:
-    :func:`linear_leakage_of`). The SI pytree carries neither: ``options=None`` is then the
-    physical law, and the linear law (``leakage="linear"`` or ``options.leakage``) needs
-    ``linear_leakage=`` — an error otherwise, not the representative placeholder coefficients
-    (before 2026-12-21 ``solve(ps.params, ...)`` on the shipped ``xpi_calibrated_linear`` silently
-    ran the physical law: 1014 instead of 2052 bar at 1000 rpm, 1.3 A, 2 ms).
+    ``params``: the SI pytree (``ps.params``, what ``jax.grad``/``jit``/``vmap`` trace) or a
+    ParameterSet (not a pytree: close over it, do not pass it as a traced argument). A
+    ParameterSet brings the leakage law it was calibrated with and its (2.42) coefficients, as
+    the drivers do (``options=None``: :func:`default_options`; ``linear_leakage=None``: the set's
+    own). The SI pytree carries neither: ``options=None`` is then the physical law. The linear law
+    (``leakage="linear"`` or ``options.leakage``) needs coefficients — given, or the set's own —
+    and is an error without them, not a run on the representative placeholders of
+    :class:`LinearLeakage` (pass ``linear_leakage=LinearLeakage()`` to mean those). Before
+    2026-12-21 only the SI pytree was taken, so the shipped ``xpi_calibrated_linear`` ran the
+    physical law here unless told otherwise (1014 instead of 2052 bar at 1000 rpm, 1.3 A, 2 ms,
+    with the sets of that day), and ``leakage="linear"`` alone ran the placeholders.
 
     ``saved`` has every trace of :data:`TRACES` in SI on the ``n_save``-point time grid, ``cum``
     (g) and ``state`` (solver units). ``rail_pressure``: initial line/rail pressure (Pa; default
@@ -1533,14 +1536,16 @@ def solve(params, sched: InputSchedule, *, n_save: int, fixed_rail: bool = False
     _check_start(start)
     if hasattr(params, "params"):  # a ParameterSet: its law and coefficients, as the drivers
         options = default_options(params) if options is None else options
-        linear_leakage = linear_leakage_of(params, linear_leakage)
+        if linear_leakage is None and getattr(params, "linear_leakage", None):
+            linear_leakage = linear_leakage_of(params)
         params = params.params
     options = MeanValueOptions() if options is None else options
     if (leakage or options.leakage) == "linear" and linear_leakage is None:
         from cyclerail.parameters import ParameterError
 
         raise ParameterError("meanvalue.solve: the linear leakage law (2.42) needs its coefficients: "
-                             "linear_leakage=mv.linear_leakage_of(ps), or pass the ParameterSet itself")
+                             "linear_leakage=mv.linear_leakage_of(ps), or a ParameterSet that has them "
+                             "(LinearLeakage() for the representative placeholders)")
     lin = LinearLeakage() if linear_leakage is None else linear_leakage
     sw = _switches(sched, bool(fixed_rail), (leakage or options.leakage) == "linear")
     sw["linear"] = (leakage or options.leakage) == "linear"  # static here: only the chosen leakage is traced

@@ -144,20 +144,29 @@ def unstack(batch: OperatingPoint, i: int) -> OperatingPoint:
     return jax.tree.map(lambda a: a[i], batch)
 
 
-def _note_near_misses(path, cols) -> None:
-    """Warn about a column that looks like a misspelt input (``fuel_temp_C``, ``Fuel_Temperature_C``,
-    ``injection_time``): other columns pass through unused, so without this the input it was meant
-    for silently takes its default. Not for a column that contains the input's name
-    (``predicted_rail_pressure_bar``), nor when the file has the input (for speed and IMV: either
-    of its columns; ``imv_current_mA`` beside ``imv_current_A`` is just another column)."""
-    import difflib
+def _note_near_misses(path, cols, supplied=()) -> None:
+    """Warn about a column that looks like a misspelt input: other columns pass through unused, so
+    without this the input it was meant for silently takes its default. A column is taken for
+    input ``a`` (name ``stem_unit``) when it is ``a`` in another case (``Fuel_Temperature_C``), ``a``
+    without its unit (``injection_time``), ``a``'s stem cut short with the same unit
+    (``fuel_temp_C``), or ``a``'s stem with another unit (``hpv_voltage_mV``). Not when the file has
+    the input (for speed and IMV: either of its columns), nor for inputs in ``supplied`` (given by
+    the caller, e.g. ``--rail-pressure-bar``). Other names (``oil_temperature_C``,
+    ``rail_pressure_set_bar``, ``injection_timing_ms``) are ordinary pass-through columns."""
     import warnings
 
     group = {"imv_area_percent": "imv_current_A"} | {k: v for k, v in CSV_ALIASES.items() if k != "imv_area_percent"}
-    given = {group[k] for k in cols & set(CSV_ALIASES)}  # inputs the file has (speed and IMV: either column)
+    given = {group[k] for k in cols & set(CSV_ALIASES)} | {group[k] for k in supplied}
+
+    def looks_like(c, a):
+        stem_a, unit_a = a.rsplit("_", 1)
+        stem_c, _, unit_c = c.rpartition("_")
+        return (c.casefold() == a.casefold() or c == stem_a
+                or (unit_c == unit_a and len(stem_c) >= 4 and stem_a.startswith(stem_c))
+                or (stem_c == stem_a and unit_c != unit_a))
+
     for c in sorted(cols - set(CSV_ALIASES)):
-        near = [a for a in difflib.get_close_matches(c, list(CSV_ALIASES), n=3, cutoff=0.75)
-                if a not in c and group[a] not in given]
+        near = [a for a in CSV_ALIASES if group[a] not in given and looks_like(c, a)]
         if near:
             warnings.warn(f"{path}: column {c!r} is not an input column (did you mean {near[0]}?): it is passed "
                           f"through unused, and {near[0]} takes its default", UserWarning, stacklevel=3)
@@ -174,26 +183,28 @@ def read_points_csv(path: str | Path, rail_pressure_bar: float | None = None,
     path = Path(path)
     try:
         # utf-8-sig: a file saved by Excel starts with a byte-order mark, which is not part of the
-        # first column's name; header names are stripped (a space after each comma)
+        # first column's name; names and cells are stripped (a space after each comma)
         with open(path, newline="", encoding="utf-8-sig") as fh:
-            reader = csv.DictReader(fh)
-            raw = list(reader)
-            header = list(reader.fieldnames or [])
+            reader = csv.reader(fh)
+            table = [(reader.line_num, r) for r in reader if r]  # (blank lines skipped, as csv.DictReader)
     except OSError as exc:
         raise ParameterError(f"cannot read operating points {path}: {exc.strerror}") from None
     except UnicodeDecodeError as exc:
         raise ParameterError(f"cannot read operating points {path}: not a UTF-8 text file ({exc.reason})") from None
-    if not raw:
+    if len(table) < 2:
         raise ParameterError(f"{path}: no rows")
-    for n, row in enumerate(raw, start=2):
-        if None in row:  # csv.DictReader: the fields beyond the header's
-            raise ParameterError(f"{path}:{n}: {len(header) + len(row[None])} fields, the header has {len(header)}")
-    rows = [{(k or "").strip(): v for k, v in row.items()} for row in raw]
-    blank = [c for c in header if not (c or "").strip()]  # a trailing comma: accepted if its column is empty
-    if blank and any(str(r.get("") or "").strip() for r in rows):
+    header = [h.strip() for h in table[0][1]]
+    dup = sorted({h for h in header if h and header.count(h) > 1})
+    if dup:
+        raise ParameterError(f"{path}: column(s) {', '.join(repr(h) for h in dup)} appear more than once")
+    for n, r in table[1:]:
+        if len(r) != len(header):  # a missing or an extra field shifts nothing silently
+            raise ParameterError(f"{path}:{n}: {len(r)} fields, the header has {len(header)}")
+    blank = [k for k, h in enumerate(header) if not h]  # a trailing comma: accepted if its column is empty
+    if any(r[k].strip() for _, r in table[1:] for k in blank):
         raise ParameterError(f"{path}: a column without a name holds values (a header field is missing)")
-    if blank:
-        rows = [{k: v for k, v in r.items() if k} for r in rows]
+    rows = [{h: v.strip() for h, v in zip(header, r) if h} for _, r in table[1:]]
+    line_of = [n for n, _ in table[1:]]  # file line of each row (messages)
     cols = set(rows[0])
     if not ({"engine_speed_rpm", "speed_rpm"} & cols):
         raise ParameterError(f"{path}: needs a column engine_speed_rpm (or speed_rpm); has {sorted(cols)}")
@@ -201,16 +212,16 @@ def read_points_csv(path: str | Path, rail_pressure_bar: float | None = None,
         raise ParameterError(f"{path}: has both engine_speed_rpm and speed_rpm: keep one (they are the same input)")
     if not ({"imv_current_A", "imv_area_percent"} & cols):
         raise ParameterError(f"{path}: needs a column imv_current_A or imv_area_percent; has {sorted(cols)}")
-    _note_near_misses(path, cols)
+    _note_near_misses(path, cols, supplied=() if rail_pressure_bar is None else ("rail_pressure_bar",))
     for col in required:
         if col not in cols:
             raise ParameterError(f"{path}: needs a column {col}; has {sorted(cols)}")
-    for n, row in enumerate(rows, start=2):
+    for n, row in zip(line_of, rows):
         for col in required:
             if row[col] in (None, "") or not row[col].strip():
                 raise ParameterError(f"{path}:{n}: {col} is empty (a number is needed in every row)")
     pts = []
-    for n, row in enumerate(rows, start=2):
+    for n, row in zip(line_of, rows):
         kw = {}
         for col, arg in CSV_ALIASES.items():
             if col in row and row[col] not in (None, ""):

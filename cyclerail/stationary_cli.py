@@ -155,6 +155,7 @@ def cmd_calibrate(a) -> int:
     a.lr = 0.04 if a.lr is None else a.lr
     a.cv_folds = 5 if a.cv_folds is None else a.cv_folds
     base = _load_params(a.base or "xpi_default")
+    C.base_reference(a.base or "xpi_default", Path(a.out))  # the written set must name its base: checked before the fit
     data = C.load_data(a.data)
     smooth = C.IMV_SMOOTHNESS_DEFAULT if a.imv_smoothness is None else a.imv_smoothness
     cal = C.Calibration(base, leakage=a.leakage, icv_chamber=a.icv_chamber, imv_smoothness=smooth,
@@ -230,6 +231,7 @@ def _calibrate_cycle(a) -> int:
               f"cycle means)", file=sys.stderr)
         return 2
     base = _load_params(a.base or "xpi_calibrated")
+    C.base_reference(a.base or "xpi_calibrated", Path(a.out))  # checked before the fit (see cmd_calibrate)
     data = C.load_data(a.data)
     smooth = C.IMV_SMOOTHNESS_DEFAULT if a.imv_smoothness is None else a.imv_smoothness
     cal = C.Calibration(base, leakage="physical", imv_smoothness=smooth, scalar_prior=a.scalar_prior)

@@ -841,6 +841,11 @@ def base_reference(base: str, out) -> str:
         raise ParameterError(f"write_toml: the fit's base set {base!r} is neither a built-in set nor a parameter "
                              f"file, so the written keys could not be put back on it; save the base first "
                              f"(ParameterSet.save) and calibrate from that file, or pass base_name=")
+    if target == Path(out).resolve():
+        raise ParameterError(f"the output {out} is the base set the fit starts from: it would name itself as its "
+                             f"base (a cycle) and the base's values would be lost; write the fit to another file")
+    if target.suffix != ".toml":  # the loader takes a relative base without .toml for a built-in name
+        return target.as_posix()
     try:
         return Path(os.path.relpath(target, Path(out).resolve().parent)).as_posix()
     except ValueError:
@@ -884,10 +889,17 @@ def write_toml(res: CalibrationResult, path, cal: Calibration | None = None, bas
             return "[" + ", ".join(fmt(x) for x in v) + "]"
         return repr(float(f"{float(v):.6g}"))
 
+    not_fitted = {"leakage.clearance_um"} if res.leakage == "linear" else set()  # (Calibration.fit_keys)
     for sec, items in by_sec.items():
         lines.append(f"\n[{sec}]")
         for kk, v in items:
-            s = src if not kk.startswith("table_current") else "calibration grid: every measured current is a node (fitting/calibrate.py IMV_GRID_A)"
+            if f"{sec}.{kk}" in not_fitted:
+                s = ("the base set's value, not fitted: the linear leakage law (2.42) of this calibration does not "
+                     "read it (fitting/calibrate.py leaves it out under --leakage linear)")
+            elif kk.startswith("table_current"):
+                s = "calibration grid: every measured current is a node (fitting/calibrate.py IMV_GRID_A)"
+            else:
+                s = src
             lines.append(f'{kk} = {{ value = {fmt(v)}, source = "{s}" }}')
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

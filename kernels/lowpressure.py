@@ -226,7 +226,7 @@ def venturi_suction_flow(cd, diameter, rho, p_after_imv, p_tank, mdot_air_bleed=
     mean-value model's choked ICV does at every IMV-limited point — the flow is 0, not a flow
     from the return line into the gallery. The pressure drop enters the signed-sqrt orifice
     through :func:`cyclerail.kernels.smooth.positive_part` of width ``dp_width`` (C¹, exactly 0
-    at and below tank pressure, exactly (2.6) one width above it). ``one_way=False`` is the
+    at and below tank pressure, exactly the two-way restriction one width above it). ``one_way=False`` is the
     signed restriction used before 2026-12-21, which let a gallery below tank pressure draw
     fuel backwards through the venturi: up to 2.4 g/s into the gallery at 29 of the 31 training points
     with the then shipped mean-value calibration (d = 0.64 mm), 22 % of the HPP inlet at case 1,

@@ -133,6 +133,11 @@ def test_short_calibration_loss_falls_and_resume(setup, short, tmp_path):
         assert back.values[k] == pytest.approx(res.parameter_set.values[k], rel=1e-5), k
     with pytest.raises(cr.ParameterError, match="neither a built-in set nor a parameter file"):
         C.write_toml(dataclasses.replace(res, base=mine.name), tmp_path / "fit2.toml")  # in memory only
+    with pytest.raises(cr.ParameterError, match="is the base set the fit starts from"):  # refit in place
+        C.write_toml(from_file, tmp_path / "bases" / "mine.toml")
+    (tmp_path / "bases" / "mine.txt").write_text((tmp_path / "bases" / "mine.toml").read_text())
+    assert C.base_reference(str(tmp_path / "bases" / "mine.txt"), tmp_path / "fit.toml") == str(
+        (tmp_path / "bases" / "mine.txt").resolve())  # not .toml: absolute (a relative one reads as a set name)
 
 
 def test_one_space_mapping_iteration_lowers_the_fine_loss(setup, short, tmp_path):

@@ -466,7 +466,7 @@ def test_venturi_default_is_fixed_restriction_and_optional_suction():
 def test_venturi_is_one_way_below_tank_pressure():
     """Thesis 1.1.1: the venturi only sucks fuel out of the after-IMV volume. A gallery below tank
     pressure (a starved pump) gets no flow from the return line; above tank + dp_width the flow is
-    exactly (2.6); in between it is continuous and monotone."""
+    exactly the two-way restriction (the signed sqrt of (2.6)); in between continuous and monotone."""
     cd, d, rho, p_tank, w = 0.6, 0.64e-3, 807.0, 1.013e5, 1e2
     vent = jax.jit(lambda p, one_way=True: lowpressure.venturi_suction_flow(cd, d, rho, p, p_tank,
                                                                             one_way=one_way), static_argnums=1)

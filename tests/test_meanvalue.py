@@ -716,8 +716,9 @@ def test_the_pump_delivers_nothing_rather_than_drawing_back_from_the_line():
 def test_core_solve_takes_a_parameter_sets_law_and_refuses_placeholder_coefficients(monkeypatch):
     """``meanvalue.solve`` given the ParameterSet runs the law and coefficients the set was calibrated
     with, as the drivers do; given the bare SI pytree with the linear law it needs the coefficients
-    (before, the shipped xpi_calibrated_linear ran the physical law there: 1014 instead of 2052 bar,
-    and leakage="linear" alone ran the representative placeholder coefficients). No compilation: the
+    (before, only the pytree was taken, so the shipped xpi_calibrated_linear ran the physical law:
+    1014 instead of 2052 bar with the sets of that day, and leakage="linear" alone ran the
+    representative placeholder coefficients). No compilation: the
     run itself is replaced by a probe of what it is handed."""
     ps = cr.load_params("xpi_calibrated_linear")
     sched = mv.constant_schedule(cr.operating_point(speed_rpm=1000, imv_current_A=1.3, injection_time_ms=2,
@@ -741,3 +742,7 @@ def test_core_solve_takes_a_parameter_sets_law_and_refuses_placeholder_coefficie
             mv.solve(ps.params, sched, n_save=2, **kw)
     mv.solve(ps.params, sched, n_save=2, leakage="linear", linear_leakage=mv.linear_leakage_of(ps))
     assert seen["linear"] and float(seen["lin"].a4_g_s) == pytest.approx(coef["a4_g_s"], rel=1e-15)
+    with pytest.raises(ParameterError, match=r"needs its coefficients"):  # a set without (2.42) coefficients
+        mv.solve(cr.load_params("xpi_calibrated"), sched, n_save=2, leakage="linear")
+    mv.solve(cr.load_params("xpi_calibrated"), sched, n_save=2)  # its own law: physical
+    assert seen["linear"] is False

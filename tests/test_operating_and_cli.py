@@ -384,8 +384,20 @@ def test_points_csv_from_excel_misspelt_columns_and_extra_fields(tmp_path):
     f.write_text("engine_speed_rpm,imv_current_A,injection_time_ms\n1200,1.3,2\n1200,1.3,2,5\n")
     with pytest.raises(cr.ParameterError, match=r"excel.csv:3: 4 fields, the header has 3"):
         read_points_csv(f)
+    f.write_text("engine_speed_rpm,imv_current_A,injection_time_ms\n1200,1.3,2\n1200,1.3\n")  # a short row
+    with pytest.raises(cr.ParameterError, match=r"excel.csv:3: 2 fields, the header has 3"):
+        read_points_csv(f)
     f.write_text("engine_speed_rpm,imv_current_A,injection_time_ms,\n1200,1.3,2,\n")  # a trailing comma
     assert list(read_points_csv(f)[1][0]) == ["engine_speed_rpm", "imv_current_A", "injection_time_ms"]
+    f.write_text("engine_speed_rpm,,imv_current_A,\n1500,99,1.2,\n")  # a nameless column with a value
+    with pytest.raises(cr.ParameterError, match=r"a column without a name holds values"):
+        read_points_csv(f)
+    f.write_text("engine_speed_rpm, injection_time_ms, imv_current_A,injection_time_ms\n1500,1,1.2,2\n")
+    with pytest.raises(cr.ParameterError, match=r"'injection_time_ms' appear more than once"):
+        read_points_csv(f)
+    f.write_text("engine_speed_rpm, imv_current_A, fuel_temperature_C, injection_time_ms\n1500, 1.2, , 2\n")
+    ops, _ = read_points_csv(f)  # a blank cell after a space is empty: the default
+    assert float(ops.fuel_temperature[0]) == pytest.approx(313.15) and float(ops.injection_time[0]) == pytest.approx(2e-3)
     for col, meant in (("fuel_temp_C", "fuel_temperature_C"), ("Fuel_Temperature_C", "fuel_temperature_C"),
                        ("injection_time", "injection_time_ms")):
         f.write_text(f"engine_speed_rpm,imv_current_A,{col}\n1200,1.3,90\n")
@@ -393,6 +405,15 @@ def test_points_csv_from_excel_misspelt_columns_and_extra_fields(tmp_path):
             ops, _ = read_points_csv(f)
         assert float(ops.fuel_temperature[0]) == pytest.approx(313.15)  # the default, as the note says
         assert float(ops.injection_time[0]) == 0.0
+    f.write_text("engine_speed_rpm,imv_current_A,rail_pressure\n1200,1.3,1500\n")
+    with pytest.warns(UserWarning, match=r"column 'rail_pressure' .*did you mean rail_pressure_bar"):
+        read_points_csv(f)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        read_points_csv(f, rail_pressure_bar=1500.0)  # the caller gives the rail pressure: no note
+        f.write_text("engine_speed_rpm,imv_current_A,rail_pressure_set_bar,oil_temperature_C,injection_timing_ms\n"
+                     "1200,1.3,1500,80,3\n")
+        read_points_csv(f)  # columns of their own, not misspelt inputs: no note
     f.write_text("engine_speed_rpm,imv_current_A,injection_time_ms,predicted_rail_pressure_bar,operator,"
                  "imv_current_mA\n1200,1.3,2,1500,1490,1300\n")
     with warnings.catch_warnings():

@@ -78,8 +78,11 @@ def test_converged_and_physical(res):
     for k in ("venturi", "hpp_inlet", "hpp_delivered", "hpp_leakage", "air_bleed", "imv", "relief"):
         assert np.all(f[k] >= 0.0), (k, f[k])
     np.testing.assert_allclose(f["pilot_leakage_flow_g_s"], f["pilot"] + f["static_leakage"], rtol=1e-12)
-    # the HPP gallery sits where the starved pump puts it, below the tank pressure, so no venturi flow
-    assert np.all(np.asarray(res.state["p_lp2"])[f["venturi"] == 0.0] < 1.013)
+    # the IMV-limited points (3 of these 4) have the gallery where the starved pump puts it, below
+    # the tank pressure: there the one-way venturi passes exactly nothing
+    below = np.asarray(res.state["p_lp2"]) < 1.0
+    assert below.sum() >= 3, res.state["p_lp2"]
+    assert np.all(f["venturi"][below] == 0.0)
 
 
 def test_mass_balance_at_the_root(ps, ops, res, lin):
