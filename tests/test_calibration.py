@@ -198,6 +198,11 @@ def test_one_space_mapping_iteration_lowers_the_fine_loss(setup, short, tmp_path
                            checkpoint=tmp_path / "sm", resume=True)
 
 
+# held-out rail pressure of the 5-fold CV in the slow test below, as fractions: measured 10.7 % median and
+# 31.5 % max (2026-12-21, 100 + 300 steps per fold); bounds with a margin, well above the issue's 7 % goal
+HELD_OUT_MEDIAN, HELD_OUT_MAX = 0.15, 0.45
+
+
 @pytest.mark.slow
 def test_full_calibration_goals_and_cross_validation(tmp_path):
     """The shipped mean-value calibration procedure (linear HPP leakage (2.42) fitted too) on the
@@ -218,6 +223,11 @@ def test_full_calibration_goals_and_cross_validation(tmp_path):
     conv = np.array([s == "converged" for s in cv["pred"]["status"]])
     assert conv.sum() >= 28
     assert np.all(np.isfinite(cv["pred"]["rail_pressure_bar"][conv]))
+    # the held-out rail pressure (the issue's CV goal is 7 %, not met): the level reached, with a margin,
+    # so that a change that makes the calibration generalise worse shows here
+    held = np.abs(np.asarray(cv["pred"]["rail_pressure_bar"])[conv] / np.asarray(data.targets["rail_pressure_bar"])[conv] - 1)
+    print(f"held-out rail pressure: median {100 * np.median(held):.2f} %, max {100 * np.max(held):.2f} %")
+    assert np.median(held) < HELD_OUT_MEDIAN and np.max(held) < HELD_OUT_MAX
     paths = C.report_plots(data, pred, tmp_path, cv)
     assert all(p.exists() for p in paths)
 

@@ -12,10 +12,11 @@ from cyclerail.compare import DEFAULT_POINTS, QUANTITIES, compare_models, write_
 @pytest.fixture(scope="module")
 def rows():
     """Cases 11 and 12 (IMV 80 % and 100 %, 1500 rpm, 1500 bar): the pump, not the IMV, limits
-    the inlet — where both models describe the same physics (the full table is
+    the inlet — where both models describe the same physics; and case 3 (IMV 20 %, 1500 rpm), where
+    the IMV limits it and the models differ for a known reason (the full table is
     ``cyclerail compare``; the starved cases are discussed in the README)."""
     ops, all_rows = cr.read_points_csv(DEFAULT_POINTS)
-    idx = [i for i, r in enumerate(all_rows) if r["case"] in ("11", "12")]
+    idx = [i for i, r in enumerate(all_rows) if r["case"] in ("3", "11", "12")]
     sub = cr.stack([cr.operating_point(speed_rpm=float(all_rows[i]["engine_speed_rpm"]),
                                        imv_area_percent=float(all_rows[i]["imv_area_percent"]),
                                        rail_pressure_bar=float(all_rows[i]["rail_pressure_bar"])) for i in idx])
@@ -31,7 +32,7 @@ def test_shipped_points_are_the_shared_appendix_d_table():
 
 
 def test_models_agree_within_one_percent_when_the_pump_limits(rows):
-    for r in rows:
+    for r in (r for r in rows if r["case"] in ("11", "12")):
         for q in ("hpp_inlet", "hpp_delivered", "p_before_imv"):
             assert abs(r[f"{q}_rel_diff"]) <= 0.01, (r["case"], q, r[f"{q}_cycle"], r[f"{q}_mean_value"])
         # the leakage is the smaller number of the two (~1 g/s): 3 %
@@ -42,14 +43,32 @@ def test_models_agree_within_one_percent_when_the_pump_limits(rows):
                                                           rel=1e-6)
 
 
+def test_starved_inlet_differs_by_the_gallery_pressure(rows):
+    """App. D case 3 (IMV 20 %, 1500 rpm): the README's finding, pinned. The mean-value model's ideal
+    choked ICV pulls the gallery below the tank pressure (~0.08 bar), the cycle model's floating
+    plungers and spring-loaded ICVs keep it above 1 bar; the IMV flow goes with √(p_before − p_gallery),
+    so the mean-value inlet is 5–15 % higher (10.1 % on 2026-12-21; 10.7 % while the venturi still
+    ran backwards into the mean-value gallery). The pressure before the IMV agrees (the LP side is
+    the same kernels)."""
+    (r,) = [r for r in rows if r["case"] == "3"]
+    assert r["p_hpp_gallery_mean_value"] < 0.2 < 1.0 < r["p_hpp_gallery_cycle"] < 2.0
+    assert 0.05 < r["hpp_inlet_rel_diff"] < 0.15, r["hpp_inlet_rel_diff"]
+    assert abs(r["p_before_imv_rel_diff"]) < 0.005
+    # the IMV law at the two mean pressures explains most of the gap (README: ~70 %)
+    ratio = np.sqrt((r["p_before_imv_cycle"] - r["p_hpp_gallery_cycle"])
+                    / (r["p_before_imv_mean_value"] - r["p_hpp_gallery_mean_value"]))
+    explained = (1 - ratio) * r["hpp_inlet_mean_value"] / (r["hpp_inlet_mean_value"] - r["hpp_inlet_cycle"])
+    assert 0.5 < explained < 1.0, explained
+
+
 def test_comparison_files(rows, tmp_path):
     paths = write_comparison(rows, tmp_path)
     names = {p.name for p in paths}
     assert names == {"comparison.csv", "comparison.json", "comparison.md", "comparison.png"}
     data = json.loads((tmp_path / "comparison.json").read_text())
-    assert [d["case"] for d in data] == ["11", "12"]
+    assert [d["case"] for d in data] == ["3", "11", "12"]
     for q in QUANTITIES:
         assert np.isfinite(data[0][f"{q}_cycle"]) and np.isfinite(data[0][f"{q}_mean_value"])
     md = (tmp_path / "comparison.md").read_text()
-    assert md.count("\n") == 4 and "hpp_inlet cycle" in md
+    assert md.count("\n") == 5 and "hpp_inlet cycle" in md
     assert (tmp_path / "comparison.png").stat().st_size > 10_000
