@@ -150,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
             shown = warnings.showwarning
 
             def show(message, category, filename, lineno, file=None, line=None):
-                if issubclass(category, UserWarning) and f"{Path(__file__).parent.name}" in Path(filename).parts:
+                if issubclass(category, UserWarning) and Path(__file__).parent.name in Path(filename).parts:
                     print(f"note: {message}", file=sys.stderr)
                 else:
                     shown(message, category, filename, lineno, file, line)

@@ -155,7 +155,8 @@ def _note_near_misses(path, cols, supplied=()) -> None:
     ``rail_pressure_set_bar``, ``injection_timing_ms``) are ordinary pass-through columns."""
     import warnings
 
-    group = {"imv_area_percent": "imv_current_A"} | {k: v for k, v in CSV_ALIASES.items() if k != "imv_area_percent"}
+    # the input each column fills; the two IMV commands count as one input, as the two speed names do
+    group = {k: "imv_current_A" if v == "imv_area_percent" else v for k, v in CSV_ALIASES.items()}
     given = {group[k] for k in cols & set(CSV_ALIASES)} | {group[k] for k in supplied}
 
     def looks_like(c, a):

@@ -537,6 +537,7 @@ class CalibrationResult:
     scalar_prior: float = 0.0
     stopped_early: int | None = None  # steps taken when the fit stopped at the edge of solvability
     base: str | None = None  # name (built-in) or path of the base set the fit started from (write_toml's base)
+    fit_keys: tuple | None = None  # the scalars this fit moved (Calibration.fit_keys; None: every FIT_PARAMS key)
 
 
 def _progress(step, total, loss, phase, t0, extra=""):
@@ -747,7 +748,7 @@ def calibrate(data: CalibrationData, base=None, *, steps=(150, 250), lr=0.05, we
     return CalibrationResult(theta, ps, history, final, tuple(steps), time.perf_counter() - t0, int(np.sum(np.asarray(w))),
                              data.path, linear_leakage=cal.linear_leakage(theta), leakage=cal.leakage,
                              final_penalty=final_pen, imv_smoothness=cal.imv_smoothness, scalar_prior=cal.scalar_prior,
-                             stopped_early=stopped_early, base=cal.base_name)
+                             stopped_early=stopped_early, base=cal.base_name, fit_keys=cal.fit_keys)
 
 
 # --------------------------------------------------------------------------------------------
@@ -889,13 +890,16 @@ def write_toml(res: CalibrationResult, path, cal: Calibration | None = None, bas
             return "[" + ", ".join(fmt(x) for x in v) + "]"
         return repr(float(f"{float(v):.6g}"))
 
-    not_fitted = {"leakage.clearance_um"} if res.leakage == "linear" else set()  # (Calibration.fit_keys)
+    fitted = set(FIT_PARAMS if res.fit_keys is None else res.fit_keys)
     for sec, items in by_sec.items():
         lines.append(f"\n[{sec}]")
         for kk, v in items:
-            if f"{sec}.{kk}" in not_fitted:
-                s = ("the base set's value, not fitted: the linear leakage law (2.42) of this calibration does not "
-                     "read it (fitting/calibrate.py leaves it out under --leakage linear)")
+            k = f"{sec}.{kk}"
+            if k in FIT_PARAMS and k not in fitted:
+                why = (": the linear leakage law (2.42) of this calibration does not read it (fitting/calibrate.py "
+                       "leaves it out under --leakage linear)" if k == "leakage.clearance_um" and res.leakage == "linear"
+                       else " by this calibration")
+                s = "the base set's value, not fitted" + why
             elif kk.startswith("table_current"):
                 s = "calibration grid: every measured current is a node (fitting/calibrate.py IMV_GRID_A)"
             else:

@@ -338,7 +338,7 @@ def calibrate_cycle(data, base=None, *, iterations: int = 3, steps: int = 150, l
     cres = C.CalibrationResult(thetas[best], ps, hist, float(ee_b["loss"]), (0, steps * iterations),
                                time.perf_counter() - t0, data.n, data.path, model="cycle", leakage="physical",
                                imv_smoothness=cal.imv_smoothness, scalar_prior=cal.scalar_prior,
-                               base=cal.base_name)
+                               base=cal.base_name, fit_keys=cal.fit_keys)
     ver = None
     if verify:
         from cyclerail import stationary as st
