@@ -10,7 +10,11 @@ from its tree, whatever the editable install points to. Cases (``xpi_default`` u
 
 * ``single``: ``simulate_mean_value`` at 1500 rpm, 50 % IMV, rail fixed at 1500 bar, 0.5 s,
   11 saved times; median of 9 calls after the first;
-* ``batch``: ``simulate_mean_value_batch`` of the 41 benchmark points, 0.5 s each; median of 3;
+* ``batch``: ``simulate_mean_value_batch`` of the 41 benchmark points, 0.5 s each, with
+  ``xpi_default`` (physical leakage) and ``xpi_calibrated_linear`` (the shipped mean-value set,
+  linear leakage); median of 3;
+* ``batch-settled``: the same with ``start="settled"`` (the benchmark's settled batch row); median
+  of 9;
 * ``drive``: the shipped 20-minute drive cycle, physical leakage with ``xpi_calibrated`` and
   linear leakage with ``xpi_calibrated_linear`` (session 12 ran ``xpi_default``, whose MDV trips
   at 0.19 s), in a process with a one-thread XLA pool (as the CLI); median of 3;
@@ -29,7 +33,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-CASES = ("leak", "single", "batch", "drive", "cycle")
+CASES = ("leak", "single", "batch", "batch-settled", "drive", "cycle")
 
 _CHILD = r'''
 import importlib.util, sys, time
@@ -88,12 +92,16 @@ elif mode == "cycle":
     n = int(np.sum(r.stats["accepted_steps"]) + np.sum(r.stats["rejected_steps"]))
     print(f"cycle model, 2 revolutions: median {m:.3f} s (min {mn:.3f}), steps {n}, {1e6 * m / n:.2f} us per step, "
           f"delivered {float(r.means['hpp_delivered']):.6f} g/s")
-elif mode == "batch":
+elif mode in ("batch", "batch-settled"):
     from benchmarks.cycle_speed import batch_points  # this tree's (its root is on sys.path)
     ops, _ = batch_points(None)
-    m, mn, r = med(lambda: mv.simulate_mean_value_batch(ps, ops, 0.5, fixed_rail=True, n_save=11), 3)
-    print(f"41 points 0.5 s: median {m:.3f} s (min {mn:.3f}) = {m / (41 * 0.5):.4f} s per op-point-s, delivered "
-          f"sum {np.sum(r.means['hpp_delivered']):.9f} g/s")
+    start = "settled" if mode == "batch-settled" else "cold"
+    for name in ("xpi_default", "xpi_calibrated_linear"):  # physical leakage; the shipped linear-leakage set
+        pb = cr.load_params(name)
+        m, mn, r = med(lambda: mv.simulate_mean_value_batch(pb, ops, 0.5, fixed_rail=True, n_save=11, start=start),
+                       3 if start == "cold" else 9)
+        print(f"41 points 0.5 s, {name}, {start} start: median {m * 1e3:.1f} ms (min {mn * 1e3:.1f}) = "
+              f"{m / (41 * 0.5):.2e} s per op-point-s, delivered sum {np.sum(r.means['hpp_delivered']):.9f} g/s")
 else:
     import jax
     import jax.numpy as jnp

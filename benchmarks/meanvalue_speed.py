@@ -115,7 +115,7 @@ def case_batch(ctx) -> list[dict]:
     from cyclerail.simulation import default_workers
 
     w_user = min(default_workers(), npts)
-    label = (f"mean-value model, {npts}-point batch, simulate_mean_value_batch (vmap, {w_user} thread(s)), "
+    label = (f"mean-value model, {npts}-point batch, simulate_mean_value_batch ({w_user} thread(s)), "
              f"{DURATION_S:g} s each")
     ctx.progress(f"  {label}")
     res = None
@@ -125,12 +125,12 @@ def case_batch(ctx) -> list[dict]:
         res = m.pop("out")
         acc, rej = _steps(res.stats)
         out.append(_mv_row("mv_batch", label, m, sim_total, acc, rej, points=npts, workers=w_user,
-                           batch_mode="vmap"))
+                           batch_mode=res.meta["batch_mode"]))
     except Exception as exc:
         out.append(failed("mv_batch", 3, label, exc))
     if ctx.quick:
         return out
-    label = (f"mean-value model, {npts}-point batch, simulate_mean_value_batch (vmap, {w_user} thread(s)), "
+    label = (f"mean-value model, {npts}-point batch, simulate_mean_value_batch ({w_user} thread(s)), "
              f"{DURATION_S:g} s each, settled start (start='settled', the settle solve of all points included)")
     ctx.progress(f"  {label}")
     try:
@@ -142,10 +142,28 @@ def case_batch(ctx) -> list[dict]:
                else np.array([np.nan]))  # (res: the cold batch's result, None if that row failed)
         # (id without the "mv_batch" prefix: not a candidate of the cold-start goal row mv_batch_best)
         out.append(_mv_row("mv_settled_batch", label, m, sim_total, acc, rej, points=npts, workers=w_user,
-                           batch_mode="vmap", settled_points=sum(k == "settled" for k in res_s.meta["start"]),
+                           batch_mode=res_s.meta["batch_mode"], settled_points=sum(k == "settled" for k in res_s.meta["start"]),
                            final_max_rel_dev_vs_cold=float(np.nanmax(dev))))
     except Exception as exc:
         out.append(failed("mv_settled_batch", 3, label, exc))
+    # the same with the shipped mean-value set, whose linear leakage (2.42) is the thesis's mean-value
+    # model's law: its batch runs the points one after the other (meanvalue.batch_mode_for)
+    import cyclerail as cr
+
+    shipped = cr.default_params("mean-value")
+    label = (f"mean-value model, {npts}-point batch, {DURATION_S:g} s each, settled start, the shipped set "
+             f"{shipped.name} (linear leakage, thesis (2.42))")
+    ctx.progress(f"  {label}")
+    try:
+        m = measure(lambda: mv.simulate_mean_value_batch(shipped, ops, duration_s=DURATION_S, fixed_rail=True,
+                                                         n_save=N_SAVE, start="settled"), ctx.batch_repeats)
+        res_l = m.pop("out")
+        acc, rej = _steps(res_l.stats)
+        out.append(_mv_row("mv_settled_batch_linear", label, m, sim_total, acc, rej, points=npts, workers=w_user,
+                           batch_mode=res_l.meta["batch_mode"], params=shipped.name,
+                           settled_points=sum(k == "settled" for k in res_l.meta["start"])))
+    except Exception as exc:
+        out.append(failed("mv_settled_batch_linear", 3, label, exc))
 
     # the differentiable core, vmapped, by one thread and by one thread per core (one device)
     from cyclerail import simulation as sim

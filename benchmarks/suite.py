@@ -67,6 +67,9 @@ GOALS = [
      "wall s per simulated s", "mv_single_settled", "wall_per_sim_s", "<=", 1e-3),
     ("mean_value_batch_settled", "mean-value model, 41-point batch, settled start: wall s per op-point-s",
      "mv_settled_batch", "wall_per_sim_s", "<=", 1e-3),
+    ("mean_value_batch_settled_linear", "mean-value model, 41-point batch, settled start, the shipped set "
+     "(linear leakage (2.42), as the thesis's mean-value model): wall s per op-point-s", "mv_settled_batch_linear",
+     "wall_per_sim_s", "<=", 1e-3),
     ("mean_value_drive", "mean-value model, 20-minute drive cycle, one sequential run (one-thread XLA pool, as the "
      "CLI): wall s per simulated s", "mv_drive_cycle_serial", "wall_per_sim_s", "<=", 1e-3),
     ("compile_cold", "cycle model compile, cold: s", "compile_cold", "compile_s", "<=", 30.0),
@@ -312,13 +315,14 @@ def notes(result) -> list[str]:
                 f", and at {b['mv_drive_cycle_serial']['wall_per_sim_s']:.3g} s/s in a process with a one-thread "
                 f"XLA pool (cyclerail.runtime)" if b.get("mv_drive_cycle_serial", {}).get("status") == "ok" else "")
             + ".")
-    for rid, key in (("mv_single_settled", "mean_value_settled"), ("mv_settled_batch", "mean_value_batch_settled")):
+    for rid, key in (("mv_single_settled", "mean_value_settled"), ("mv_settled_batch", "mean_value_batch_settled"),
+                     ("mv_settled_batch_linear", "mean_value_batch_settled_linear")):
         m = b.get(rid)
         if m and g[key]["met"] is False:
             out.append(
                 f"mean-value model, settled start, {m['points']} point(s): {m['wall_per_sim_s']:.3g} s per op-point-s = "
                 f"{1e3 * m['wall_s']:.3g} ms per call for {m['steps']} Rosenbrock steps in all (the cold start's "
-                f"start-up transient is gone), so the call is the settle solve (Newton; lax.map over a batch), the run's "
+                f"start-up transient is gone), so the call is the settle solve (Newton), the run's "
                 f"fixed cost (linearisation, saved traces) and the host work of the public function; the goal "
                 f"allows {1e3 * 1e-3 * m['simulated_s']:.3g} ms.")
     w = b.get("compile_warm")

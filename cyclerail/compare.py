@@ -106,23 +106,58 @@ def markdown_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def write_comparison(rows: list[dict], out_dir, plots: bool = True) -> list[Path]:
+def _number(v):
+    """A CSV cell of the input table as the number it holds (``"9"`` → 9), else unchanged."""
+    if not isinstance(v, str):
+        return v
+    for kind in (int, float):
+        try:
+            return kind(v)
+        except ValueError:
+            pass
+    return v
+
+
+def file_row(r: dict) -> dict:
+    """A row of :func:`compare_models` as the files write it: every result column with its unit
+    (``hpp_inlet_cycle_g_s``, ``p_before_imv_mean_value_bar``), the relative difference in percent
+    (``hpp_inlet_diff_percent``: mean-value minus cycle, over the cycle value; NaN where the cycle
+    value is ~0), the input columns as numbers."""
+    out = {}
+    results = {f"{q}_{m}": (q, m) for q in QUANTITIES for m in ("cycle", "mean_value", "rel_diff")}
+    for k, v in r.items():
+        if k not in results:
+            out[k] = _number(v)
+            continue
+        q, m = results[k]
+        if m == "rel_diff":
+            out[f"{q}_diff_percent"] = 100.0 * v
+        else:
+            out[f"{q}_{m}_{QUANTITIES[q][2].replace('/', '_')}"] = v
+    return out
+
+
+def write_comparison(rows: list[dict], out_dir, plots: bool = True, record: dict | None = None) -> list[Path]:
     """``comparison.csv``, ``comparison.json``, ``comparison.md`` and ``comparison.png`` (bars per
-    case, both models, one panel per quantity — thesis Figs 3.6 and 3.1)."""
+    case, both models, one panel per quantity — thesis Figs 3.6 and 3.1). The CSV and JSON carry
+    the unit in every result column (:func:`file_row`); the JSON is ``{"record": record, "rows":
+    [...]}``, ``record`` what the CLI ran (parameter set, run lengths, versions)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
-    cols = list(rows[0])
+    frows = [file_row(r) for r in rows]
+    cols = list(frows[0])
     p = out / "comparison.csv"
     with open(p, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=cols)
         w.writeheader()
-        w.writerows([{k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()} for r in rows])
+        cell = lambda v: "" if isinstance(v, float) and v != v else (f"{v:.6g}" if isinstance(v, float) else v)  # noqa: E731
+        w.writerows([{k: cell(v) for k, v in r.items()} for r in frows])
     paths.append(p)
     p = out / "comparison.json"
     from cyclerail.simulation import strict_json
 
-    p.write_text(strict_json(rows))  # (NaN relative differences -> null)
+    p.write_text(strict_json({"record": record or {}, "rows": frows}))  # (NaN differences -> null)
     paths.append(p)
     p = out / "comparison.md"
     p.write_text(markdown_table(rows) + "\n")
@@ -178,16 +213,24 @@ def cmd_compare(a) -> int:
     from cyclerail import parameters
     from cyclerail.cli import _parse_sets
 
+    from cyclerail.parameters import ParameterError
+    from cyclerail.simulate_cli import _versions
+
     ps = parameters.load(a.params, overrides=_parse_sets(a.set) or None)
     pts = a.points or DEFAULT_POINTS
     if not Path(pts).exists():
-        from cyclerail.parameters import ParameterError
-
         raise ParameterError(f"--points: no such file {pts}")  # exit status 2, as every input error
+    if Path(a.out).exists() and not Path(a.out).is_dir():  # (before minutes of cycle-model runs)
+        raise ParameterError(f"--out: {a.out} is a file; the output is a directory")
     print(f"comparing the cycle and mean-value models at the points of {pts} ...", flush=True)
     rows = compare_models(ps, pts, revolutions=a.revolutions, warmup_revolutions=a.warmup_revolutions,
                           progress=lambda d, t: print(f"  cycle model {d}/{t} points", flush=True))
     print(markdown_table(rows))
-    for p in write_comparison(rows, a.out, plots=not a.no_plots):
+    record = {"parameters": ps.name, "overrides": _parse_sets(a.set), "points": str(pts),
+              "cycle_model": {"revolutions": a.revolutions, "warmup_revolutions": a.warmup_revolutions,
+                              "rail": "fixed at each point's rail_pressure_bar"},
+              "mean_value_model": {"duration_s": 1.0, "means": "over the second half", "leakage": "physical"},
+              "versions": _versions()}
+    for p in write_comparison(rows, a.out, plots=not a.no_plots, record=record):
         print(f"wrote {p}")
     return 0

@@ -19,10 +19,20 @@ Physics (equation numbers: thesis = Källkvist 2011, paper = IFAC common-rail pa
   volume follows the plunger; Poiseuille–Couette plunger leakage with Lamé and thermal clearance
   and eccentricity (2.33)–(2.41). Chamber fluid follows the isentrope from the inlet temperature
   (2.4), as the thesis assumes for chamber fluid and walls;
-* high-pressure side (thesis 2.7): fuel line and rail volumes with p,T-dependent fluid (2.5),
-  orifice (2.6), injectors fired per cylinder at their crank angles in firing order with delays and
-  a ramped rate shape (paper (15), thesis (2.43)), pilot (control) flow and static leakage; the MDV
-  (thesis 1.1.1) and the optional HPV with its coil (paper (9)–(14)).
+* high-pressure side (thesis 2.7): fuel line and rail volumes with p,T-dependent fluid (2.5), taken
+  at the inlet temperature T0 and the isothermal bulk modulus (2.2). A modelling choice: thesis 2.2
+  computes every property at T0 + ΔT(p) of (2.4). Fuel delivered into the rail does arrive
+  isentropically heated (+22 K at 1500 bar, 40 °C), but it dwells there for 0.6–3 s (30 g in line
+  and rail against 10–50 g/s delivered) against their steel, so the fluid is taken as back at T0 for
+  its density, and the pressure dynamics as isothermal (the thesis needed a rail 5× softer, not
+  stiffer, to match step responses). What the choice moves: at 1500 bar, 40 °C, ρ 864.7 against 853.1
+  kg/m³ at T0 + ΔT (the nozzle flow ∝ √ρ by 0.7 %; moving both models' line and rail to T0 + ΔT
+  shifts the stationary rail pressures of the 31 training points by 0.01–1.07 % before any refit),
+  and β 3.08 GPa against 2.92 GPa isothermal at T0 + ΔT or 3.83 GPa along the isentrope
+  (``Fluid.compressed_bulk_modulus``, what the chamber uses). Orifice (2.6), injectors fired per
+  cylinder at their crank angles in firing order with delays and a ramped rate shape (paper (15),
+  thesis (2.43)), pilot (control) flow and static leakage; the MDV (thesis 1.1.1) and the optional
+  HPV with its coil (paper (9)–(14)).
 
 State vector (one place; a dict pytree, every leaf in *solver units* so that one ``atol`` fits all):
 

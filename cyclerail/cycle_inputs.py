@@ -129,6 +129,10 @@ def _compiled(n_save: int, opts: SolverOptions, max_steps: int):
     return jax.jit(functools.partial(_solve_chunk, n_save=n_save, opts=opts, max_steps=max_steps))
 
 
+# flow names of ``TransientResult.flows`` whose trace column follows the mean-value model's name
+TRACE_NAMES = {"static_leakage": "static_leak"}
+
+
 @dataclass
 class TransientResult:
     """A cycle-model run over time-varying inputs.
@@ -157,7 +161,8 @@ class TransientResult:
         cols = {"time_s": self.time_s}
         cols.update({f"{k}_bar": v for k, v in self.pressures.items()})
         pad = lambda a: np.concatenate([[np.nan], a])  # noqa: E731  flows belong to the interval ending at t
-        cols.update({f"{k}_g_s": pad(v) for k, v in self.flows.items()})
+        # (named as the mean-value model's traces of the same --inputs run: m_<flow>_g_s)
+        cols.update({f"m_{TRACE_NAMES.get(k, k)}_g_s": pad(v) for k, v in self.flows.items()})
         return cols
 
     def to_csv(self, path) -> Path:

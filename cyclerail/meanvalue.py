@@ -1124,16 +1124,44 @@ def _settle_key(opts: MeanValueOptions) -> MeanValueOptions:
 
 
 @functools.lru_cache(maxsize=8)
-def _settle_compiled(opts: MeanValueOptions, batched: bool):
-    """The settle solve, jitted; a batch runs its points one after the other (``lax.map``), not
-    as one ``vmap``: measured on the 31 training points (2026-12-18, one process), 4.4 against
-    7.5 s to trace (vmap re-traces optimistix's Newton loop for the batch) and 7.3 against 11.4 ms
-    per call (the loop of small buffers runs in XLA:CPU's sequential mode), same results to 2e-13."""
+def _settle_compiled(opts: MeanValueOptions, batched: bool, mode: str = "map", workers: int = 1):
+    """The settle solve, jitted; a batch by ``lax.map`` (``mode="map"``, in ``workers`` parts from
+    one thread each) or one ``vmap``. Measured on the 41 benchmark points (2026-12-21, one
+    process, ms per call): ``xpi_calibrated_linear`` (linear leakage) map 5.8, vmap 10.2, map in
+    2 threads 3.6; ``xpi_default`` (physical leakage) map 26.7, vmap 11.1, map in 2 threads 13.6.
+    Under ``lax.map`` the leakage switch stays a branch, so the linear law skips the quadrature of
+    the physical one, and the small buffers run in XLA:CPU's sequential mode; under ``vmap`` the
+    quadrature runs for the whole batch at once (see :func:`batch_mode_for`). Session 17 measured
+    the 31 training points: map 7.3 against vmap 11.4 ms per call, 4.4 against 7.5 s to trace."""
     f = lambda p, s, r, lin, linear, fixed: settled_start(p, s, r, opts, lin, linear, fixed)  # noqa: E731
     if not batched:
         return jax.jit(f)
-    return jax.jit(lambda p, s, r, lin, linear, fixed: jax.lax.map(
+    if mode == "vmap":
+        return jax.jit(jax.vmap(f, in_axes=(None, 0, 0, None, 0, 0)))
+    g = jax.jit(lambda p, s, r, lin, linear, fixed: jax.lax.map(
         lambda a: f(p, a[0], a[1], lin, a[2], a[3]), (s, r, linear, fixed)))
+    if workers == 1:
+        return g
+    from cyclerail.simulation import _Threaded
+
+    t = _Threaded(lambda sh, b: g(sh[0], b[0], b[1], sh[1], b[2], b[3]), workers)
+    return lambda p, s, r, lin, linear, fixed: t((p, lin), (s, r, linear, fixed))
+
+
+def batch_mode_for(leakage_laws) -> str:
+    """The default batch mode of the mean-value batch on CPU: ``"map"`` where every point runs the
+    linear leakage law (2.42), else ``"vmap"``; ``"vmap"`` on accelerators. Why (41 benchmark
+    points, 0.5 s each, rail held, 2026-12-21, one process, ms per call of the run alone, settled
+    start): ``xpi_calibrated_linear`` map 18–19, vmap 22–26 with one thread, map 10–12 against
+    vmap 19–25 with two; cold start, two threads, map 176 against vmap 238. ``xpi_default``
+    (physical leakage): map 35–38, vmap 12–19 with one thread; map 22–23 against vmap 14–15 with
+    two. The physical law's quadrature is dear in the sequential mode of a ``lax.map`` point and
+    cheap per point in a ``vmap`` batch; the linear law under ``lax.map`` skips it (a branch)."""
+    from cyclerail.simulation import default_batch_mode
+
+    if default_batch_mode() != "map":
+        return "vmap"
+    return "map" if all(k == "linear" for k in leakage_laws) else "vmap"
 
 
 def _check_start(start) -> None:
@@ -1145,14 +1173,15 @@ def _check_start(start) -> None:
                              f"equilibrium), got {start!r}")
 
 
-def _start_switch(start, params, sched, rail0, opts, lin, sw, batch=None):
+def _start_switch(start, params, sched, rail0, opts, lin, sw, batch=None, mode="map", workers=1):
     """``sw["start"]`` for the run and the per-point record (``res.meta["start"]``). ``sched``: the
-    padded schedule the run gets (one settle program per row bucket, as the run)."""
+    padded schedule the run gets (one settle program per row bucket, as the run); ``mode``,
+    ``workers``: of a batch's settle solve (:func:`_settle_compiled`)."""
     if start == "cold":
         sw["start"] = _cold_start(batch)
         return ["cold"] * (1 if batch is None else batch)
-    st = _settle_compiled(_settle_key(opts), batch is not None)(params, sched, rail0, lin, sw["linear"],
-                                                                  sw["fixed_rail"])
+    settle = _settle_compiled(_settle_key(opts), batch is not None, mode, workers if mode == "map" else 1)
+    st = settle(params, sched, rail0, lin, sw["linear"], sw["fixed_rail"])
     st = jax.tree.map(np.asarray, st)
     sw["start"] = st
     return ["settled" if u > 0.5 else "cold (no rail-held equilibrium of LP1, LP2 and the line found)"
@@ -1160,19 +1189,26 @@ def _start_switch(start, params, sched, rail0, opts, lin, sw, batch=None):
 
 
 @functools.lru_cache(maxsize=32)
-def _compiled(n_save: int, opts: MeanValueOptions, batched: bool):
+def _compiled(n_save: int, opts: MeanValueOptions, batched: bool, mode: str = "vmap"):
+    """The solve, jitted; ``batched``: over the leading axis of schedule, ``rail0`` and switches,
+    by ``vmap`` or, ``mode="map"``, one point after the other (``lax.map``)."""
     f = functools.partial(_solve_one, n_save=n_save, opts=opts)
-    if batched:
+    if batched and mode == "vmap":
         f = jax.vmap(f, in_axes=(None, 0, None, 0, 0))
+    elif batched:
+        one = f
+
+        def f(p, sched, lin, rail0, sw):
+            return jax.lax.map(lambda a: one(p, a[0], lin, a[1], a[2]), (sched, rail0, sw))
     return jax.jit(f)
 
 
 @functools.lru_cache(maxsize=8)
-def _threaded(n_save: int, opts: MeanValueOptions, workers: int):
+def _threaded(n_save: int, opts: MeanValueOptions, workers: int, mode: str = "vmap"):
     """The batched solve run in ``workers`` parts from one thread each (``simulation._Threaded``)."""
     from cyclerail.simulation import _Threaded
 
-    f = jax.vmap(functools.partial(_solve_one, n_save=n_save, opts=opts), in_axes=(None, 0, None, 0, 0))
+    f = _compiled(n_save, opts, True, mode)
     return _Threaded(lambda shared, b: f(shared[0], b[0], shared[1], b[1], b[2]), workers)
 
 
@@ -1574,7 +1610,7 @@ def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *
                               n_save: int | None = None, save_dt_s: float | None = None,
                               averaging_start_s: float | None = None, leakage=None,
                               workers: int | None = None, on_failure: str = "raise",
-                              start: str = "cold") -> MeanValueResult:
+                              start: str = "cold", batch_mode: str | None = None) -> MeanValueResult:
     """A batch of runs in one ``vmap``-ed, jit-compiled solve (leading axis of ``inputs``).
 
     On CPU the batch is dealt into ``workers`` parts (default
@@ -1591,12 +1627,24 @@ def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *
     :func:`cyclerail.simulation.simulate_batch` (``"raise"``, or ``"status"``: failed points NaN,
     ``res.status[i]`` says why). ``start``: as :func:`simulate_mean_value` (the settled start is
     one compiled Newton solve of all points, ``lax.map``, before the run).
+
+    ``batch_mode``: ``"vmap"`` vectorizes the points (what pays on a GPU); ``"map"`` runs them one
+    after the other inside the compiled program (``lax.map``): each point keeps its own step
+    sequence, a per-point switch such as the leakage law stays a branch (under ``vmap`` both laws
+    are evaluated), and the step's buffers stay small enough for XLA:CPU's sequential mode, so the
+    threads of ``workers`` run side by side instead of sharing XLA's pool. Default (None,
+    :func:`batch_mode_for`): on CPU ``"map"`` where every point runs the linear leakage law,
+    ``"vmap"`` where any runs the physical one (its quadrature is cheaper per point in a ``vmap``
+    batch); ``"vmap"`` on accelerators. The settled start's solve takes the same mode. Recorded
+    in ``res.meta["batch_mode"]``.
     """
-    from cyclerail.simulation import check_on_failure, raise_failures
+    from cyclerail.simulation import check_batch_mode, check_on_failure, raise_failures
 
     check_on_failure(on_failure)
     _check_options(options)
     _check_start(start)
+    if batch_mode is not None:
+        check_batch_mode(batch_mode)
     options = default_options(params) if options is None else options
     p, name = _as_params(params)
     sched = _as_schedule(inputs, duration_s)
@@ -1607,7 +1655,6 @@ def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *
     rail0 = (sched.rail_pressure[:, 0] if rail_pressure_bar is None
              else jnp.broadcast_to(jnp.asarray(rail_pressure_bar, dtype=jnp.float64) * BAR, (nb,)))
     lin = linear_leakage_of(params, linear_leakage)
-    fn = _compiled(ns, _compile_key(options), True)
     from cyclerail.parameters import ParameterError
 
     leak = [options.leakage] * nb if leakage is None else ([leakage] * nb if isinstance(leakage, str) else list(leakage))
@@ -1616,15 +1663,17 @@ def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *
         raise ParameterError(f"leakage / fixed_rail: one value per point ({nb}); leakage in {sorted(_LEAKAGE_RECORD)}")
     sw = _switches(sched, fixed, [k == "linear" for k in leak], batch=nb)
     padded = _pad(sched, _bucket_rows(sched.n_rows))
-    started = _start_switch(start, p, padded, rail0, options, lin, sw, batch=nb)
     from cyclerail.simulation import resolve_workers
 
     workers = resolve_workers(workers, nb)
+    mode = batch_mode or batch_mode_for(leak)
+    fn = _compiled(ns, _compile_key(options), True, mode)
+    started = _start_switch(start, p, padded, rail0, options, lin, sw, batch=nb, mode=mode, workers=workers)
     batched = (padded, rail0, sw)
     if workers == 1:
         ys, code, nacc, nrej = fn(p, batched[0], lin, batched[1], batched[2])
     else:
-        ys, code, nacc, nrej = _threaded(ns, _compile_key(options), workers)((p, lin), batched)
+        ys, code, nacc, nrej = _threaded(ns, _compile_key(options), workers, mode)((p, lin), batched)
     points = _describe_ops(sched) if sched.n_rows == 2 else [sched.describe(i) for i in range(nb)]
     failures = _failures(code, ys)
     if on_failure == "raise":
@@ -1633,6 +1682,7 @@ def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *
                  points, True, averaging_start_s, failures)
     res.meta["leakage_model"] = [_LEAKAGE_RECORD[k] for k in leak]
     res.meta["start"] = started
+    res.meta["batch_mode"] = mode
     if "linear" in leak:
         res.meta["linear_leakage"] = lin.as_dict()
     return res
@@ -1854,7 +1904,7 @@ def _print(res: MeanValueResult) -> None:
     if res.fixed_rail is True:
         print(f"  (into the fixed rail: total_flow - total_return - injected) "
               f"{m['total_flow'] - m['total_return'] - m['injected']:.4f}")
-    print(f"  rail pressure mean/min/max {s['mean_p_rail_bar']:.1f}/{s['min_p_rail_bar']:.1f}/{s['max_p_rail_bar']:.1f} bar, "
+    print(f"  rail pressure mean/min/max over the same window {s['mean_p_rail_bar']:.1f}/{s['min_p_rail_bar']:.1f}/{s['max_p_rail_bar']:.1f} bar, "
           f"before/after IMV {s['mean_p_lp1_bar']:.2f}/{s['mean_p_lp2_bar']:.2f} bar, "
           f"geometric limit {100 * s['geometric_limit_share']:.0f} % of the time")
     print_mdv_warning(res, _by_area(res))

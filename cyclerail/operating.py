@@ -149,10 +149,12 @@ def _note_near_misses(path, cols, supplied=()) -> None:
     without this the input it was meant for silently takes its default. A column is taken for
     input ``a`` (name ``stem_unit``) when it is ``a`` in another case (``Fuel_Temperature_C``), ``a``
     without its unit (``injection_time``), ``a``'s stem cut short with the same unit
-    (``fuel_temp_C``), or ``a``'s stem with another unit (``hpv_voltage_mV``). Not when the file has
+    (``fuel_temp_C``), ``a``'s stem with another unit (``hpv_voltage_mV``), or ``a`` with a typo
+    (``rail_presure_bar``: similarity ratio ≥ 0.92, ``difflib``). Not when the file has
     the input (for speed and IMV: either of its columns), nor for inputs in ``supplied`` (given by
     the caller, e.g. ``--rail-pressure-bar``). Other names (``oil_temperature_C``,
     ``rail_pressure_set_bar``, ``injection_timing_ms``) are ordinary pass-through columns."""
+    import difflib
     import warnings
 
     # the input each column fills; the two IMV commands count as one input, as the two speed names do
@@ -164,7 +166,11 @@ def _note_near_misses(path, cols, supplied=()) -> None:
         stem_c, _, unit_c = c.rpartition("_")
         return (c.casefold() == a.casefold() or c == stem_a
                 or (unit_c == unit_a and len(stem_c) >= 4 and stem_a.startswith(stem_c))
-                or (stem_c == stem_a and unit_c != unit_a))
+                or (stem_c == stem_a and unit_c != unit_a)
+                # a typo: a letter missing, added or swapped (rail_presure_bar, injection_tme_ms);
+                # ratio >= 0.92 is one or two edits in names of this length, while the pass-through
+                # names above score 0.89 (rail_pressure_set_bar, injection_timing_ms)
+                or difflib.SequenceMatcher(None, c.casefold(), a.casefold()).ratio() >= 0.92)
 
     for c in sorted(cols - set(CSV_ALIASES)):
         near = [a for a in CSV_ALIASES if group[a] not in given and looks_like(c, a)]
@@ -178,9 +184,12 @@ def read_points_csv(path: str | Path, rail_pressure_bar: float | None = None,
     """Read an operating-point table. Returns the batch and the raw rows (for pass-through).
 
     Columns (:data:`CSV_ALIASES`): a speed and an IMV command are always needed; the others take
-    their defaults where the column is missing or a cell is empty (injection time 0 ms, 40 °C, …),
-    except the columns named in ``required`` (e.g. ``("injection_time_ms",)`` for stationary
-    points, whose rail balance depends on it): those must be present and filled in every row."""
+    their defaults where the column is missing (injection time 0 ms, 40 °C, …), except the columns
+    named in ``required`` (e.g. ``("injection_time_ms",)`` for stationary
+    points, whose rail balance depends on it): those must be present. An input column that is
+    there must be filled in every row (an empty cell is an error naming its line and column),
+    except in a table with both IMV columns (``imv_current_A`` and ``imv_area_percent``), where
+    each row fills exactly one of them."""
     path = Path(path)
     try:
         # utf-8-sig: a file saved by Excel starts with a byte-order mark, which is not part of the
@@ -221,6 +230,12 @@ def read_points_csv(path: str | Path, rail_pressure_bar: float | None = None,
         for col in required:
             if row[col] in (None, "") or not row[col].strip():
                 raise ParameterError(f"{path}:{n}: {col} is empty (a number is needed in every row)")
+        both_imv = {"imv_current_A", "imv_area_percent"} <= cols  # (each row: one of them, checked below)
+        for col in CSV_ALIASES:  # an input column, once there, is filled in every row: a blank cell
+            # would otherwise take the default silently (or, for the speed, have no value at all)
+            if col in row and not row[col] and not (both_imv and col in ("imv_current_A", "imv_area_percent")):
+                raise ParameterError(f"{path}:{n}: {col} is empty (fill it in every row, or leave the column "
+                                     f"out to take its default)")
     pts = []
     for n, row in zip(line_of, rows):
         kw = {}

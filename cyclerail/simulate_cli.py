@@ -302,7 +302,9 @@ def _simulate(a) -> int:
               "solver": opts.__dict__, "xla_cpu_pool": "one thread" if serial else "default"}
     if a.inputs:  # what the file does not hold: enough to repeat the run
         record.update(inputs=str(a.inputs), initial_rail_pressure_bar=a.rail_pressure_bar,
-                      fuel_temperature_C=a.fuel_temperature_C)  # None: the file's first row / column (else 40 C)
+                      fuel_temperature_C=a.fuel_temperature_C)  # None: the file's column (else 40 C)
+        if a.rail_pressure_bar is None:  # the run starts at the file's first row (or the default 1000 bar)
+            record["initial_rail_pressure_bar"] = float(np.asarray(a.inputs_schedule.rail_pressure)[0]) / 1e5
     t0 = time.perf_counter()
     if a.model == "mean-value":
         from cyclerail import meanvalue as mv
@@ -328,6 +330,8 @@ def _simulate(a) -> int:
                                     rail_pressure_bar=a.rail_pressure_bar,
                                     progress=lambda d, tot: print(f"  {d:.2f}/{tot:.2f} s simulated", flush=True))
         record["fixed_rail"] = False
+        for k in ("revolutions", "warmup_revolutions"):  # (a point's run length: not used by an --inputs run)
+            record.pop(k, None)
         paths = [res.to_csv(out / "traces.csv")]
         if not a.no_plots:
             paths += res.plot(out)
@@ -389,7 +393,9 @@ def _simulate(a) -> int:
 
 def _print_summary(res, by_area: bool) -> None:
     m, s = res.means, res.summary
-    print(f"cycle means over revolutions {res.warmup_revolutions}..end (g/s):")
+    n = int(round(float(np.asarray(res.crank_angle_deg)[-1]) / 360.0))
+    print(f"cycle means over revolutions {res.warmup_revolutions + 1}..{n}, after {res.warmup_revolutions} of "
+          f"warm-up (g/s):")
     for k in ("hpp_inlet", "hpp_delivered", "hpp_leakage", "imv", "air_bleed", "venturi", "injected", "pilot",
               "total_flow", "total_return"):
         print(f"  {k:<16} {m[k]:10.4f}")
@@ -411,13 +417,16 @@ def _write_rows(path: Path, rows: list[dict]) -> None:
     cols = list(rows[0])
     for r in rows[1:]:
         cols += [c for c in r if c not in cols]
+    nan = lambda v: isinstance(v, float) and v != v  # noqa: E731  (NaN: an empty cell, as in traces.csv)
     with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=cols)
         w.writeheader()
-        w.writerows(rows)
+        w.writerows([{k: "" if nan(v) else v for k, v in r.items()} for r in rows])
 
 
 def _write_batch_traces(path: Path, res) -> None:
+    from cyclerail.simulation import csv_cells
+
     n = len(res.points)
     with open(path, "w", newline="") as fh:
         w = None
@@ -427,4 +436,4 @@ def _write_batch_traces(path: Path, res) -> None:
                 w = csv.writer(fh)
                 w.writerow(["point"] + list(cols))
             data = np.column_stack([np.asarray(c, dtype=float) for c in cols.values()])
-            w.writerows([[i + 1] + row for row in data.tolist()])
+            w.writerows([[i + 1] + row for row in csv_cells(data)])

@@ -148,13 +148,24 @@ MEANS = {
 }
 
 
+def csv_cells(data) -> list:
+    """Rows of a 2-D float array for ``csv.writer``, a NaN (a value that does not exist: the IMV
+    current of a run commanded by area, the first interval of an interval mean) as an empty cell,
+    as spreadsheets, ``pandas.read_csv`` and ``numpy.genfromtxt`` read a missing value."""
+    data = np.asarray(data, dtype=float)
+    cells = data.astype(object)
+    cells[np.isnan(data)] = ""
+    return cells.tolist()
+
+
 def write_columns_csv(path, cols: dict) -> Path:
-    """Write named, equally long columns as CSV (header = the names); shared by every result's ``to_csv``."""
+    """Write named, equally long columns as CSV (header = the names; NaN as an empty cell,
+    :func:`csv_cells`); shared by every result's ``to_csv``."""
     path = Path(path)
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(list(cols))
-        w.writerows(np.column_stack([np.asarray(c, dtype=float) for c in cols.values()]).tolist())
+        w.writerows(csv_cells(np.column_stack([np.asarray(c, dtype=float) for c in cols.values()])))
     return path
 
 
@@ -577,18 +588,28 @@ def _build(params, name, op, ys, codes, nacc, nrej, revolutions, warmup, save_st
     )
 
 
+def _listing(values) -> str:
+    """``0, 2, 4`` or ``0, 2, …, 1998`` (a long list cut), ``none`` for an empty one."""
+    if not values:
+        return "none"
+    return ", ".join(map(str, values)) if len(values) <= 4 else f"{values[0]}, {values[1]}, …, {values[-1]}"
+
+
 def _validate_run(revolutions, warmup, save_step_deg):
     from cyclerail.parameters import ParameterError
 
-    if not isinstance(revolutions, int) or revolutions < 1 or revolutions > 2000:
-        raise ParameterError(f"revolutions: an integer in [1, 2000], got {revolutions!r}")
+    if not isinstance(revolutions, int) or revolutions < 2 or revolutions > 2000:
+        raise ParameterError(f"revolutions: an integer in [2, 2000] (cycle means need a whole 720° injection cycle), "
+                             f"got {revolutions!r}")
+    allowed = [w for w in range(revolutions - 1) if (revolutions - w) % 2 == 0]  # (whole 720° cycles left)
     if not isinstance(warmup, int) or not 0 <= warmup < revolutions:
         raise ParameterError(f"warmup_revolutions (CLI --warmup-revolutions, default 2): an integer in "
-                             f"[0, revolutions - 1] = [0, {revolutions - 1}] for revolutions = {revolutions}, "
-                             f"got {warmup!r}")
+                             f"[0, revolutions - 2] with revolutions - warmup_revolutions even, for revolutions = "
+                             f"{revolutions}: {_listing(allowed)}; got {warmup!r}")
     if (revolutions - warmup) % 2:
-        raise ParameterError("revolutions - warmup_revolutions must be even: cycle means need whole "
-                             "720° injection cycles")
+        raise ParameterError(f"revolutions - warmup_revolutions must be even: cycle means need whole 720° "
+                             f"injection cycles (for revolutions = {revolutions}, warmup_revolutions "
+                             f"{_listing(allowed)}), got {revolutions} - {warmup}")
     if not (0.01 <= save_step_deg <= 30.0) or abs(360 / save_step_deg - round(360 / save_step_deg)) > 1e-9:
         raise ParameterError(f"save_step_deg: in [0.01, 30] and dividing 360, got {save_step_deg!r}")
 
@@ -649,6 +670,19 @@ def _sharded(fn, n_dev: int):
 def default_batch_mode() -> str:
     """``"map"`` on CPU (measured faster: no lockstep, small unbatched buffers), ``"vmap"`` elsewhere."""
     return "map" if jax.default_backend() == "cpu" else "vmap"
+
+
+BATCH_MODES = ("vmap", "map")
+
+
+def check_batch_mode(mode) -> str:
+    """``mode`` if it is one of :data:`BATCH_MODES`, else a ParameterError (before any compile)."""
+    if mode not in BATCH_MODES:
+        from cyclerail.parameters import ParameterError
+
+        raise ParameterError(f"batch_mode: one of {BATCH_MODES} (vmap: vectorized points, what pays on a GPU; "
+                             f"map: one point after the other, the default on CPU), got {mode!r}")
+    return mode
 
 
 def default_workers() -> int:
@@ -826,6 +860,7 @@ def simulate_batch(params, ops, revolutions: int = 6, warmup_revolutions: int = 
     """
     _validate_run(revolutions, warmup_revolutions, save_step_deg)
     check_on_failure(on_failure)
+    mode = check_batch_mode(batch_mode or default_batch_mode())
     p, name = _as_params(params)
     ops = strong_float64(_as_op(ops, batched=True, what="ops"))
     n = ops.batch_shape[0]
@@ -838,8 +873,7 @@ def simulate_batch(params, ops, revolutions: int = 6, warmup_revolutions: int = 
     step = max(workers, n_dev)
     chunk = -(-max(1, min(chunk_size, n)) // step) * step  # multiple of the worker (device) count
     n_save = int(round(revolutions * 360 / save_step_deg)) + 1
-    fn = _compiled_batch(revolutions, n_save, bool(fixed_rail), options, n_dev, batch_mode or default_batch_mode(),
-                         workers, warm)
+    fn = _compiled_batch(revolutions, n_save, bool(fixed_rail), options, n_dev, mode, workers, warm)
     parts = []
     queued = getattr(fn, "task_size", None) is not None  # one compiled shape whatever the chunk: no padding
     for start in range(0, n, chunk):

@@ -211,7 +211,8 @@ def held_rail_balance(params, op: OperatingPoint, *, opts: mv.MeanValueOptions |
     """The mean-value model's rail balance with the rail held at ``op.rail_pressure``:
     ``(balance, e, code)``. The stationary solve of LP1, LP2 and line
     (:func:`mean_value_stationary_core` with ``fixed_rail=1``), then the rail's net inflow
-    ``_balances(e)["p_rail"]`` (g/s) there, thesis (2.43); ``e``: :func:`meanvalue.evaluate` at that
+    ``_balances(e)["p_rail"]`` (g/s) there (the rail volume's mass balance, thesis (2.5) / paper (1); the
+    injections per second of (2.43)); ``e``: :func:`meanvalue.evaluate` at that
     point, ``code``: 0 when Newton succeeded (the balance is not masked where it failed). The
     calibration's equation error (:mod:`cyclerail.fitting.consistency`) and the mean-value side of
     :func:`cycle_stationary`. jit/vmap/grad-able like the core."""
@@ -294,7 +295,8 @@ def _mv_initial_guess(params, op, opts, lin=None, linear=None) -> dict:
       balance gives ``p_lp2 = (a² p_lp1 + c² p_ch)/(a² + c²)``) or geometric-limited (the IMV passes the
       geometric flow (2.31): ``p_lp2 = p_lp1 − (ṁ_geo/a)²``) — the larger of the two.
     - rail: the HPP delivery (inlet − leakage) against the injector outflow at
-      ``op.rail_pressure``, scaled by the square-root law of the injectors (thesis (2.43)),
+      ``op.rail_pressure``, scaled by the square-root law of the injectors' nozzle flow (thesis (2.6), injections per
+      second (2.43)),
       clipped to a factor 2.5 around it and to [20, 3500] bar; line: the orifice drop (2.6) that passes the delivery.
 
     Newton cannot start anywhere: the smooth min(geometric, ICV) has a near-zero slope on the
@@ -633,7 +635,7 @@ def cycle_stationary(params, ops: OperatingPoint, *, revolutions: int = 4, warmu
                      save_step_deg: float = 2.0, precision: float = 0.02) -> StationaryResult:
     """Stationary rail pressure of the cycle model: a root find on the rail pressure ``p`` of the
     cycle-averaged rail balance ``g(p) = mean ṁ_orifice − mean(ṁ_injected + ṁ_pilot + ṁ_static +
-    ṁ_MDV + ṁ_HPV)`` (g/s), thesis (2.43), over the pump's periodic operation.
+    ṁ_MDV + ṁ_HPV)`` (g/s), the rail's mass balance (thesis (2.5), paper (1)), over the pump's periodic operation.
 
     **Evaluations.** Each evaluation of ``g`` is one batched cycle-model run
     (:func:`cyclerail.simulation.simulate_batch`) in fixed-rail mode of ``revolutions`` at the

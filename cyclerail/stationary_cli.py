@@ -146,9 +146,32 @@ def cmd_stationary(a) -> int:
     return 0 if n_ok == n else 1
 
 
+def _check_calibrate_options(a) -> None:
+    """The numeric options of ``calibrate``, checked before any data is read or program compiled."""
+    from cyclerail.parameters import ParameterError
+
+    bad = []
+    if any(n < 0 for n in a.steps) or sum(a.steps) == 0:
+        bad.append(f"--steps N_EQ N_OUT: integers >= 0, not both 0, got {a.steps[0]} {a.steps[1]}")
+    if a.lr is not None and not a.lr > 0:
+        bad.append(f"--lr: > 0, got {a.lr:g}")
+    if a.checkpoint_every < 1:
+        bad.append(f"--checkpoint-every: an integer >= 1, got {a.checkpoint_every}")
+    if a.cv_folds is not None and (a.cv_folds < 0 or a.cv_folds == 1):
+        bad.append(f"--cv-folds: 0 (none) or an integer >= 2, got {a.cv_folds}")
+    for opt, v in (("--imv-smoothness", a.imv_smoothness), ("--scalar-prior", a.scalar_prior)):
+        if v is not None and not v >= 0:
+            bad.append(f"{opt}: >= 0, got {v:g}")
+    if a.sm_iterations < 1 or a.sm_steps < 1:
+        bad.append(f"--sm-iterations / --sm-steps: integers >= 1, got {a.sm_iterations} / {a.sm_steps}")
+    if bad:
+        raise ParameterError("calibrate: " + "; ".join(bad))
+
+
 def cmd_calibrate(a) -> int:
     from cyclerail.fitting import calibrate as C
 
+    _check_calibrate_options(a)
     if a.model == "cycle":
         return _calibrate_cycle(a)
     a.leakage = a.leakage or "linear"

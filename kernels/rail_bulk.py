@@ -5,7 +5,10 @@ functions ``F_t``, ``F_p`` or the coefficient ``a``; the choice made here (lowes
 reproduces a diesel-like fluid over 1–3000 bar, 20–120 °C) is
 
 - ``F_t(T) = t0 + t1·(T − T_ref)`` (Pa): the temperature-dependent part that the tanh switches
-  on over the first ``a`` pascal (the stiffening of the liquid as entrained gas is dissolved);
+  on over the first ``a`` pascal (the stiffening of the liquid as entrained gas is dissolved).
+  Fitted to the project's fluid, which has no entrained gas, ``a`` comes out at a few kPa
+  (7.3 kPa for ``iso4113``), so ``tanh(P/a)`` is 1 from 0.3 bar up and ``F_t`` acts as a
+  temperature-dependent offset of ``k0``; the tanh only matters for a fluid with a soft start;
 - ``F_p(P) = k0 + k1·P`` (Pa): the linear pressure stiffening (``k1 ≈ dK/dP ≈ 10``).
 
 Coefficients are fitted to the project's fluid model by

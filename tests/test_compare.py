@@ -66,9 +66,24 @@ def test_comparison_files(rows, tmp_path):
     names = {p.name for p in paths}
     assert names == {"comparison.csv", "comparison.json", "comparison.md", "comparison.png"}
     data = json.loads((tmp_path / "comparison.json").read_text())
-    assert [d["case"] for d in data] == ["3", "11", "12"]
-    for q in QUANTITIES:
-        assert np.isfinite(data[0][f"{q}_cycle"]) and np.isfinite(data[0][f"{q}_mean_value"])
+    assert data["record"] == {} and [d["case"] for d in data["rows"]] == [3, 11, 12]  # (numbers, not strings)
+    for q, (_, _, unit, _) in QUANTITIES.items():  # every result column carries its unit, as in the CSV
+        u = unit.replace("/", "_")
+        d0, r0 = data["rows"][0], rows[0]
+        assert d0[f"{q}_cycle_{u}"] == pytest.approx(r0[f"{q}_cycle"]) and np.isfinite(d0[f"{q}_mean_value_{u}"])
+        assert d0[f"{q}_diff_percent"] == pytest.approx(100 * r0[f"{q}_rel_diff"])
+    with open(tmp_path / "comparison.csv") as fh:
+        header = fh.readline().strip().split(",")
+    assert header == list(data["rows"][0]) and "hpp_inlet_cycle_g_s" in header and "p_before_imv_mean_value_bar" in header
     md = (tmp_path / "comparison.md").read_text()
     assert md.count("\n") == 5 and "hpp_inlet cycle" in md
     assert (tmp_path / "comparison.png").stat().st_size > 10_000
+
+
+def test_cli_refuses_an_out_that_is_a_file_before_running(tmp_path, capsys):
+    from cyclerail.cli import main
+
+    f = tmp_path / "taken"
+    f.write_text("x")
+    assert main(["compare", "--out", str(f)]) == 2  # (at once: no cycle-model run first)
+    assert f"--out: {f} is a file" in capsys.readouterr().err

@@ -76,3 +76,18 @@ def test_cycle_model_space_mapping_on_four_points():
     f0, f1 = (r["fine_loss"] for r in res.iterations)
     assert np.isfinite(f0) and f1 < f0, (f0, f1)
     assert all(r["fine_failed"] == 0 for r in res.iterations)
+
+
+def test_cli_checks_the_numeric_options_before_reading_anything(capsys, tmp_path):
+    """``calibrate --steps -1 5`` and the like: exit 2 naming the option and its range, before the
+    data file is read (a missing file would otherwise be the first error)."""
+    from cyclerail.cli import main
+
+    missing = str(tmp_path / "none.csv")
+    for args, msg in ((["--steps", "-1", "5"], "--steps N_EQ N_OUT: integers >= 0, not both 0, got -1 5"),
+                      (["--steps", "0", "0"], "not both 0"), (["--lr", "0"], "--lr: > 0, got 0"),
+                      (["--cv-folds", "1"], "--cv-folds: 0 (none) or an integer >= 2, got 1"),
+                      (["--checkpoint-every", "0"], "--checkpoint-every: an integer >= 1"),
+                      (["--imv-smoothness", "-2"], "--imv-smoothness: >= 0, got -2")):
+        assert main(["calibrate", "--data", missing, "--out", str(tmp_path / "x.toml"), *args]) == 2, args
+        assert msg in capsys.readouterr().err, args

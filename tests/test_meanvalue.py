@@ -83,6 +83,26 @@ def test_batch_by_threads_equals_one_thread():
     assert two.means["hpp_delivered"].shape == (3,)
 
 
+def test_batch_modes_agree_and_the_default_follows_the_leakage_law(batch):
+    """``batch_mode="map"`` (the points one after the other, ``lax.map``) = the ``vmap`` batch, and
+    the default picks ``vmap`` for a batch with the physical leakage law and ``map`` for one that
+    runs only the linear law (measured faster that way on CPU, ``meanvalue.batch_mode_for``)."""
+    assert batch.meta["batch_mode"] == "vmap"  # (mixed laws)
+    mapped = mv.simulate_mean_value_batch(PS, inputs.stack_schedules([SCHEDS[k] for k in ORDER]),
+                                          fixed_rail=[FIXED[k] for k in ORDER], leakage=[LEAK[k] for k in ORDER],
+                                          linear_leakage=LIN, n_save=N_SAVE, batch_mode="map")
+    assert mapped.meta["batch_mode"] == "map"
+    # (not bitwise: vectorised code rounds differently and the adaptive steps follow: means 1.6e-8,
+    # the free rail's transient 3.8e-7 measured, within the solver's rtol of 1e-6)
+    for k in ("hpp_inlet", "hpp_delivered", "hpp_leakage", "injected", "imv"):
+        np.testing.assert_allclose(mapped.means[k], batch.means[k], rtol=1e-7, err_msg=k)
+    np.testing.assert_allclose(mapped.traces["p_rail"], batch.traces["p_rail"], rtol=2e-6)
+    assert mv.batch_mode_for(["linear", "linear"]) == "map"
+    assert mv.batch_mode_for(["linear", "physical"]) == "vmap"
+    with pytest.raises(ParameterError, match="batch_mode: one of"):
+        mv.simulate_mean_value_batch(PS, inputs.stack_schedules([SCHEDS["geo"]] * 2), batch_mode="pmap")
+
+
 def test_a_failed_point_of_a_batch_is_named_or_marked(batch, monkeypatch):
     """A batch point whose solve failed (here diffrax's verdict replaced, for the shared batch's
     compiled program): ``on_failure="raise"`` names it, ``"status"`` returns the other points as

@@ -395,19 +395,28 @@ def test_points_csv_from_excel_misspelt_columns_and_extra_fields(tmp_path):
     f.write_text("engine_speed_rpm, injection_time_ms, imv_current_A,injection_time_ms\n1500,1,1.2,2\n")
     with pytest.raises(cr.ParameterError, match=r"'injection_time_ms' appear more than once"):
         read_points_csv(f)
-    f.write_text("engine_speed_rpm, imv_current_A, fuel_temperature_C, injection_time_ms\n1500, 1.2, , 2\n")
-    ops, _ = read_points_csv(f)  # a blank cell after a space is empty: the default
-    assert float(ops.fuel_temperature[0]) == pytest.approx(313.15) and float(ops.injection_time[0]) == pytest.approx(2e-3)
+    # a blank cell (after a space too) of an input column is an error, not its default (or, for the
+    # speed, a TypeError); leaving the column out takes the default
+    for cells, col in (("1500, 1.2, , 2", "fuel_temperature_C"), (", 1.2, 40, 2", "engine_speed_rpm"),
+                       ("1500, , 40, 2", "imv_current_A")):
+        f.write_text(f"engine_speed_rpm, imv_current_A, fuel_temperature_C, injection_time_ms\n1500, 1.2, 40, 2\n"
+                     f"{cells}\n")
+        with pytest.raises(cr.ParameterError, match=rf"excel.csv:3: {col} is empty \(fill it in every row, or leave"):
+            read_points_csv(f)
+    f.write_text("engine_speed_rpm,imv_current_A,imv_area_percent\n1500,1.2,\n1500,,50\n")  # one IMV form per row
+    assert [float(v) for v in read_points_csv(f)[0].imv_by_area] == [0.0, 1.0]
     for col, meant in (("fuel_temp_C", "fuel_temperature_C"), ("Fuel_Temperature_C", "fuel_temperature_C"),
-                       ("injection_time", "injection_time_ms")):
+                       ("injection_time", "injection_time_ms"), ("injection_tme_ms", "injection_time_ms"),
+                       ("fuel_temperatur_C", "fuel_temperature_C")):
         f.write_text(f"engine_speed_rpm,imv_current_A,{col}\n1200,1.3,90\n")
         with pytest.warns(UserWarning, match=rf"column '{col}' is not an input column \(did you mean {meant}\?\)"):
             ops, _ = read_points_csv(f)
         assert float(ops.fuel_temperature[0]) == pytest.approx(313.15)  # the default, as the note says
         assert float(ops.injection_time[0]) == 0.0
-    f.write_text("engine_speed_rpm,imv_current_A,rail_pressure\n1200,1.3,1500\n")
-    with pytest.warns(UserWarning, match=r"column 'rail_pressure' .*did you mean rail_pressure_bar"):
-        read_points_csv(f)
+    for col in ("rail_pressure", "rail_presure_bar"):
+        f.write_text(f"engine_speed_rpm,imv_current_A,{col}\n1200,1.3,1500\n")
+        with pytest.warns(UserWarning, match=rf"column '{col}' .*did you mean rail_pressure_bar"):
+            read_points_csv(f)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         read_points_csv(f, rail_pressure_bar=1500.0)  # the caller gives the rail pressure: no note

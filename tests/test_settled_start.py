@@ -87,6 +87,12 @@ def test_settled_batch_equals_single_runs_and_frees_the_rail_after_the_start(run
     held = mv.simulate_mean_value(PS, OP, 0.5, fixed_rail=True, rail_pressure_bar=900.0, n_save=N_SAVE,
                                   options=OPTS, start="settled")
     assert held.meta["start"] == "settled" and _relative_rates(held, OP) < 1e-6
+    # the points one after the other (batch_mode="map", settle solve and run in 2 threads) = vmap
+    mapped = mv.simulate_mean_value_batch(PS, ops, 0.5, fixed_rail=[True, False], n_save=N_SAVE, options=OPTS,
+                                          start="settled", workers=2, batch_mode="map")
+    assert mapped.meta["start"] == ["settled", "settled"] and mapped.meta["batch_mode"] == "map"
+    np.testing.assert_allclose(mapped.traces["p_rail"], res.traces["p_rail"], rtol=1e-7)
+    np.testing.assert_allclose(mapped.traces["m_hpp_delivered"], res.traces["m_hpp_delivered"], rtol=1e-7)
 
 
 def test_a_point_without_a_held_equilibrium_starts_cold(runs, monkeypatch):
