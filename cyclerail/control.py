@@ -84,6 +84,7 @@ __all__ = [
     "plant_state_from_stationary", "plant_rhs", "initial_state", "closed_loop_field", "simulate_closed_loop",
     "solve_closed_loop", "scenario_from_rows", "scenario_from_spec", "read_scenario_csv", "constant_scenario",
     "step_metrics", "metrics_table", "tune_pi", "default_controller", "plot_closed_loop", "SCENARIO_COLUMNS",
+    "trace_names", "imv_unit",
     "plant_of",
 ]
 
@@ -268,17 +269,43 @@ SCENARIO_COLUMNS = {
     "hpv_voltage_V": ("hpv_cmd", 1.0, 0.0, 0.0, 48.0),
 }
 _DEFAULTS = {"fuel_temperature_C": 40.0, "hpv_voltage_V": 0.0, "injection_time_ms": 0.0}
+SCENARIO_REQUIRED = ("time_s", "rail_pressure_setpoint_bar", "engine_speed_rpm")  # + imv_current_A or imv_voltage_V
 
 
-def scenario_from_rows(rows: list[dict], where: str = "scenario") -> Scenario:
+def _check_columns(cols: set, where: str) -> None:
+    """Every column a scenario reads: an unknown one (a misspelt optional column would otherwise
+    be left out, its default used) is an error naming it, its close matches and the accepted names."""
+    import difflib
+
+    accepted = ["time_s", *SCENARIO_COLUMNS]
+    unknown = [c for c in sorted(cols, key=str) if c not in accepted]
+    if unknown:
+        hints = []
+        for c in unknown:
+            near = difflib.get_close_matches(str(c), accepted, n=1, cutoff=0.5) or [
+                a for a in accepted if len(str(c)) >= 3 and str(c).casefold() in a.casefold()][:1]
+            hints.append(f"{c!r} (did you mean {near[0]}?)" if near else repr(c))
+        raise ParameterError(f"{where}: unknown column(s) {', '.join(hints)}; a scenario's columns are "
+                             f"{', '.join(accepted)}")
+
+
+def scenario_from_rows(rows: list[dict], where: str = "scenario", defaults: dict | None = None) -> Scenario:
     """Validated :class:`Scenario` from rows of file-unit values (keys of :data:`SCENARIO_COLUMNS`
-    plus ``time_s``). Needed: ``time_s``, ``rail_pressure_setpoint_bar``, ``engine_speed_rpm``,
-    one of ``imv_current_A`` / ``imv_voltage_V``; optional with defaults ``injection_time_ms``
-    (0), ``fuel_temperature_C`` (40), ``hpv_voltage_V`` (0). Errors name the row and the column."""
+    plus ``time_s``; any other key is an error). Needed: ``time_s``, ``rail_pressure_setpoint_bar``,
+    ``engine_speed_rpm``, one of ``imv_current_A`` / ``imv_voltage_V``; optional with defaults
+    ``injection_time_ms`` (0), ``fuel_temperature_C`` (40), ``hpv_voltage_V`` (0) — ``defaults``
+    replaces these (``cyclerail closed-loop`` passes its ``--injection-time-ms``,
+    ``--fuel-temperature-C``, ``--hpv-voltage-V``). Errors name the row and the column."""
+    fill = dict(_DEFAULTS)
+    for k, v in (defaults or {}).items():
+        if k not in _DEFAULTS:
+            raise ParameterError(f"scenario defaults: keys among {sorted(_DEFAULTS)}, got {k!r}")
+        fill[k] = v
     if len(rows) < 2:
         raise ParameterError(f"{where}: needs at least 2 rows, has {len(rows)}")
     cols = set(rows[0])
-    for need in ("time_s", "rail_pressure_setpoint_bar", "engine_speed_rpm"):
+    _check_columns(cols, where)
+    for need in SCENARIO_REQUIRED:
         if need not in cols:
             raise ParameterError(f"{where}: needs a column {need}; has {sorted(cols)}")
     imv = [c for c in ("imv_current_A", "imv_voltage_V") if c in cols]
@@ -295,7 +322,7 @@ def scenario_from_rows(rows: list[dict], where: str = "scenario") -> Scenario:
         for col in ["rail_pressure_setpoint_bar", "engine_speed_rpm", imv[0], "injection_time_ms", "fuel_temperature_C",
                     "hpv_voltage_V"]:
             raw = row.get(col)
-            raw = _DEFAULTS[col] if raw in (None, "") and col in _DEFAULTS else raw
+            raw = fill[col] if raw in (None, "") and col in fill else raw
             try:
                 v = float(raw)
             except (TypeError, ValueError):
@@ -312,15 +339,27 @@ def scenario_from_rows(rows: list[dict], where: str = "scenario") -> Scenario:
                     imv_command="voltage" if imv[0] == "imv_voltage_V" else "current")
 
 
-def read_scenario_csv(path: str | Path) -> Scenario:
-    """Read a scenario CSV (columns: :func:`scenario_from_rows`)."""
+def read_scenario_csv(path: str | Path, defaults: dict | None = None) -> Scenario:
+    """Read a scenario CSV (columns and ``defaults``: :func:`scenario_from_rows`)."""
     path = Path(path)
     try:
         with open(path, newline="") as fh:
-            rows = [{(k or "").strip(): v for k, v in r.items()} for r in csv.DictReader(fh)]
+            reader = csv.DictReader(fh)
+            rows = [{(k or "").strip(): v for k, v in r.items()} for r in reader]
+            header = [(c or "").strip() for c in reader.fieldnames or []]
     except OSError as exc:
         raise ParameterError(f"cannot read scenario {path}: {exc.strerror}") from None
-    return scenario_from_rows(rows, where=str(path))
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"cannot read scenario {path}: not a UTF-8 text file ({exc.reason})") from None
+    dup = sorted({c for c in header if header.count(c) > 1 and c})
+    if dup:
+        raise ParameterError(f"{path}: column(s) {', '.join(dup)} appear more than once")
+    # a trailing comma (an unnamed, empty column) is accepted; an unnamed column with values is not
+    if any(str(r.get("") or "").strip() for r in rows):
+        raise ParameterError(f"{path}: a column without a name holds values (a header field is missing)")
+    for r in rows:
+        r.pop("", None)
+    return scenario_from_rows(rows, where=str(path), defaults=defaults)
 
 
 def constant_scenario(duration_s: float, setpoint_bar: float, speed_rpm: float, imv_cmd: float,
@@ -556,15 +595,33 @@ def initial_state(params, plant0: dict, ctrl: Controller) -> dict:
     return {"plant": dict(plant0), "ctrl": {n: {"I": z, "z": p} for n in ("imv", "hpv")}, "cost": z}
 
 
+def imv_unit(imv_actuator: str) -> str:
+    """Unit of the IMV command: ``"V"`` with the voltage actuator, else ``"A"``."""
+    return "V" if imv_actuator == "voltage" else "A"
+
+
+def trace_names(imv_actuator: str = "current") -> dict:
+    """Names (with units) of the actuator traces of a closed-loop run (:class:`ClosedLoopResult`
+    ``traces``, ``closed_loop.csv``): ``{"u_imv", "u_imv_unsat", "u_hpv", "u_hpv_unsat",
+    "integ_imv", "integ_hpv", "cost"}`` -> e.g. ``imv_command_A`` (the applied command),
+    ``imv_command_unsat_A`` (before the actuator limits), ``imv_integrator_A`` (the integral
+    term, in the command's unit), ``hpv_command_V``, ``cost_bar2_s`` (∫e² dt so far)."""
+    ui = imv_unit(imv_actuator)
+    return {"u_imv": f"imv_command_{ui}", "u_imv_unsat": f"imv_command_unsat_{ui}", "u_hpv": "hpv_command_V",
+            "u_hpv_unsat": "hpv_command_unsat_V", "integ_imv": f"imv_integrator_{ui}", "integ_hpv": "hpv_integrator_V",
+            "cost": "cost_bar2_s"}
+
+
 def _save(t, y, args):
     params, ctrl, scen, opts = args[:4]
     c = _commands(t, y, ctrl, scen)
     plant = y["plant"]
-    out = {"p_rail_bar": plant["p_rail"], "setpoint_bar": c["r"], "u_imv": c["u_imv"], "u_hpv": c["u_hpv"],
-           "u_imv_unsat": c["u_imv_lin"], "u_hpv_unsat": c["u_hpv_lin"], "cost": y["cost"],
+    n = trace_names(opts.imv_actuator)
+    out = {"p_rail_bar": plant["p_rail"], "setpoint_bar": c["r"], n["u_imv"]: c["u_imv"], n["u_hpv"]: c["u_hpv"],
+           n["u_imv_unsat"]: c["u_imv_lin"], n["u_hpv_unsat"]: c["u_hpv_lin"], n["cost"]: y["cost"],
            "imv_current_A": _imv_effective_current(params, plant, c["u_imv"], opts.imv_actuator),
            "speed_rpm": c["cond"]["speed"] * 60 / (2 * math.pi), "injection_time_ms": 1e3 * c["cond"]["injection_time"],
-           "integ_imv": y["ctrl"]["imv"]["I"], "integ_hpv": y["ctrl"]["hpv"]["I"]}
+           n["integ_imv"]: y["ctrl"]["imv"]["I"], n["integ_hpv"]: y["ctrl"]["hpv"]["I"]}
     return out
 
 
@@ -613,8 +670,10 @@ def _bucket(n: int) -> int:
 
 @dataclass
 class ClosedLoopResult:
-    """Traces of a closed-loop (or open-loop) run: ``traces[name]`` (numpy, one per saved time),
-    ``time_s``; ``metrics`` (:func:`step_metrics`); ``cost_bar2_s`` = ∫e² dt; ``steps``."""
+    """Traces of a closed-loop (or open-loop) run: ``traces[name]`` (numpy, one per saved time;
+    names with units: ``p_rail_bar``, ``setpoint_bar``, the actuator traces of :func:`trace_names`
+    such as ``imv_command_A``, ``hpv_command_V``, ``cost_bar2_s``), ``time_s``; ``metrics``
+    (:func:`step_metrics`); ``cost_bar2_s`` = ∫e² dt; ``steps``."""
 
     time_s: np.ndarray
     traces: dict
@@ -669,7 +728,7 @@ def simulate_closed_loop(params, ctrl: Controller, scen: Scenario, plant0: dict,
                                  f"finite: {bool(np.all(np.isfinite(saved['p_rail_bar'])))})")
     t = saved.pop("time_s")
     traces = saved
-    res = ClosedLoopResult(time_s=t, traces=traces, metrics=[], cost_bar2_s=float(traces["cost"][-1]),
+    res = ClosedLoopResult(time_s=t, traces=traces, metrics=[], cost_bar2_s=float(traces["cost_bar2_s"][-1]),
                            steps=int(steps), mode=ctrl.mode, meta={"imv_actuator": opts.imv_actuator,
                                                                    **mv.leakage_record(opts.mv, lin)})
     res.metrics = step_metrics(t, traces["p_rail_bar"], traces["setpoint_bar"], np.asarray(scen.time),
@@ -734,6 +793,10 @@ def step_metrics(t, y, r, row_t, row_r, tolerance: float = TOLERANCE) -> list[di
     return out
 
 
+def _settle_cell(v) -> str:
+    return f"{v:.3f}" if math.isfinite(v) else "not settled"
+
+
 def metrics_table(metrics: list[dict]) -> str:
     """Plain-text table of :func:`step_metrics`."""
     head = (f"{'t0 (s)':>7} {'t1 (s)':>7} {'from':>7} {'to':>7} {'settle after t1 (s)':>19} {'overshoot %':>11} "
@@ -741,7 +804,7 @@ def metrics_table(metrics: list[dict]) -> str:
     lines = [head]
     for m in metrics:
         lines.append(f"{m['t_start_s']:7.3f} {m['t_end_change_s']:7.3f} {m['from_bar']:7.1f} {m['to_bar']:7.1f} "
-                     f"{m['settling_time_s']:19.3f} "
+                     f"{_settle_cell(m['settling_time_s']):>19} "
                      f"{m['overshoot_percent']:11.2f} {m['steady_state_error_percent']:8.3f} "
                      f"{m['rms_error_bar']:11.2f} {m['max_abs_error_bar']:8.1f}  {'yes' if m['within_tolerance'] else 'NO'}")
     return "\n".join(lines)
@@ -814,7 +877,7 @@ def tuning_loss(actuator: str, n_save: int, opts: ControlOptions):
     def loss(theta, ctrl, params, scen, plant0, leakage=None):
         c = _with_gains(ctrl, actuator, theta)
         saved, _, _ = solve_closed_loop(params, c, scen, plant0, leakage, n_save=n_save, opts=opts)
-        return saved["cost"][-1]
+        return saved["cost_bar2_s"][-1]
 
     return loss
 
@@ -839,12 +902,13 @@ def plot_closed_loop(res: ClosedLoopResult, out_dir, name: str = "closed_loop.pn
     axs[0].set_ylabel("pressure (bar)")
     axs[0].legend(fontsize=8)
     axs[0].set_title(title or f"closed loop, mode {res.mode} (mean-value plant)", fontsize=9)
-    unit = "V" if res.meta.get("imv_actuator") == "voltage" else "A"
-    axs[1].plot(t, tr["u_imv"], lw=1, label=f"IMV command ({unit})")
-    axs[1].plot(t, tr["u_imv_unsat"], lw=0.8, ls=":", label="IMV unsaturated")
+    unit = imv_unit(res.meta.get("imv_actuator", "current"))
+    n = trace_names(res.meta.get("imv_actuator", "current"))
+    axs[1].plot(t, tr[n["u_imv"]], lw=1, label=f"IMV command ({unit})")
+    axs[1].plot(t, tr[n["u_imv_unsat"]], lw=0.8, ls=":", label="IMV unsaturated")
     axs[1].set_ylabel(f"IMV ({unit})")
     ax2 = axs[1].twinx()
-    ax2.plot(t, tr["u_hpv"], lw=1, color="C2", label="HPV voltage (V)")
+    ax2.plot(t, tr[n["u_hpv"]], lw=1, color="C2", label="HPV voltage (V)")
     ax2.set_ylabel("HPV (V)")
     h1, l1 = axs[1].get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()

@@ -193,7 +193,7 @@ def identify_mean_value(params, op: OperatingPoint, *, input: str = "hpv", ampli
     res = control.simulate_closed_loop(params, ctrl, scen, plant0, opts=opts, n_save=ns, pad_rows=pad_rows)
     t = res.time_s
     fs = 1.0 / (t[1] - t[0])
-    u = res.traces[f"u_{input}"] - (u_hpv0 if input == "hpv" else u_imv0)
+    u = res.traces[control.trace_names(opts.imv_actuator)[f"u_{input}"]] - (u_hpv0 if input == "hpv" else u_imv0)
     y = res.traces["p_rail_bar"] - float(st.rail_pressure_bar)
     keep = t >= period_s - 1e-9
     nper = int(round(period_s * fs))

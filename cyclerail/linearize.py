@@ -148,14 +148,25 @@ class LinearModel:
         """1/|Re λ| of the slowest pole (s)."""
         return float(1.0 / abs(self.poles[0].real))
 
+    @property
+    def max_rate_at_point(self) -> float:
+        """Largest |ẋ| at the point over the states (``meta["rates_at_point"]``, each in its
+        solver unit per s): a check that the point is stationary."""
+        return float(max(abs(v) for v in self.meta["rates_at_point"].values()))
+
     def to_dict(self) -> dict:
+        """The JSON record: the attributes, with the units in the keys of ``x0``
+        (``p_rail_bar``, …) and ``u0`` (``imv_A``, ``hpv_V``, …)."""
         f = lambda a: np.asarray(a, dtype=float).tolist()  # noqa: E731
         poles = self.poles
+        x_units = dict(zip(self.state_names, self.state_units))
+        u_units = dict(zip(self.input_names, self.input_units))
         return {"A": f(self.A), "B": f(self.B), "C": f(self.C), "D": f(self.D), "state_names": self.state_names,
                 "state_units": self.state_units, "input_names": self.input_names, "input_units": self.input_units,
                 "output_names": self.output_names, "poles_real_per_s": f(poles.real), "poles_imag_per_s": f(poles.imag),
                 "dc_gain": {f"{o}/{i}": self.dc_gain(i, o) for i in self.input_names for o in self.output_names},
-                "x0": {k: float(v) for k, v in self.x0.items()}, "u0": {k: float(v) for k, v in self.u0.items()},
+                "x0": {_with_unit(k, x_units.get(k, "-")): float(v) for k, v in self.x0.items()},
+                "u0": {_with_unit(k, u_units.get(k, "-")): float(v) for k, v in self.u0.items()},
                 "y0": {k: float(v) for k, v in self.y0.items()}, "point": self.point, **self.meta}
 
     def save(self, out_dir) -> list[Path]:
@@ -169,6 +180,11 @@ class LinearModel:
         np.savez(pn, A=self.A, B=self.B, C=self.C, D=self.D, state_names=np.array(self.state_names),
                  input_names=np.array(self.input_names), output_names=np.array(self.output_names))
         return [pj, pn]
+
+
+def _with_unit(name: str, unit: str) -> str:
+    """``p_rail``, ``bar`` -> ``p_rail_bar``; ``pump_flow``, ``g/s`` -> ``pump_flow_g_s`` (``-``: no suffix)."""
+    return name if unit == "-" else f"{name}_{unit.replace('/', '_')}"
 
 
 # --------------------------------------------------------------------------------------------
@@ -266,8 +282,10 @@ def linearize(params, op: OperatingPoint | None = None, *, stationary=None, inpu
         inputs: any of :data:`INPUTS`.
         opts: :class:`cyclerail.control.ControlOptions` (IMV actuator, mean-value options).
     Returns:
-        :class:`LinearModel`; ``meta["max_rate_at_point"]`` is the largest |ẋ| at the point (a
-        check that it is stationary, solver units/s).
+        :class:`LinearModel`; ``point`` describes the point with its stationary rail pressure;
+        ``meta["rates_at_point"]``: ẋ at the point per state (solver unit per s, e.g.
+        ``p_rail_bar_per_s``; :attr:`LinearModel.max_rate_at_point` the largest: a check that
+        it is stationary); ``meta["parameters"]``: the set's name where ``params`` is a ParameterSet.
     """
     P, lin, opts = control.plant_of(params, opts)
     inputs = tuple(inputs)
@@ -288,17 +306,20 @@ def linearize(params, op: OperatingPoint | None = None, *, stationary=None, inpu
     cond = {"speed": op.speed, "injection_time": op.injection_time, "fuel_temperature": op.fuel_temperature,
             "u_imv": jnp.asarray(u0["imv"]), "u_hpv": jnp.asarray(u0["hpv"])}
     A, B, C, D, dx0, y0 = (np.asarray(a) for a in _jacobians(opts, names, inputs)(x, u, fixed, P, cond, lin))
+    at = dataclasses.replace(op, rail_pressure=jnp.asarray(float(plant["p_rail"]) * BAR))  # the stationary pressure
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
         raise mv.SimulationError(f"linearize: non-finite Jacobian at {op.describe()}")
     return LinearModel(A=A, B=B, C=C, D=D, state_names=list(names), state_units=[_UNITS.get(k, "-") for k in names],
                        input_names=list(inputs), input_units=[_input_unit(k, opts) for k in inputs],
                        output_names=list(OUTPUTS), x0={k: float(plant[k]) for k in names},
                        u0={k: u0[k] for k in inputs}, y0=dict(zip(OUTPUTS, map(float, y0))),
-                       point=op.describe(), meta={"max_rate_at_point": float(np.max(np.abs(dx0))),
-                                                  "imv_actuator": opts.imv_actuator,
-                                                  "mean_value_options": {k: v for k, v in
-                                                                         dataclasses.asdict(opts.mv).items()},
-                                                  **mv.leakage_record(opts.mv, lin)})
+                       point=at.describe(),
+                       meta={**({"parameters": params.name} if hasattr(params, "params") else {}),  # a ParameterSet
+                             "rates_at_point": {f"{_with_unit(k, _UNITS.get(k, '-'))}_per_s": float(r)
+                                                for k, r in zip(names, dx0)},
+                             "imv_actuator": opts.imv_actuator,
+                             "mean_value_options": dict(dataclasses.asdict(opts.mv)),
+                             **mv.leakage_record(opts.mv, lin)})
 
 
 def trim(params, op: OperatingPoint, target_bar: float, *, input: str = "hpv", bracket=None,

@@ -73,7 +73,8 @@ def _run(ps, op, st, scen, ctrl):
 def test_linearization_poles_and_dc_gains(ps, pts):
     op, st, lin = pts["hpv"]
     # a stationary point: every state rate ~ 0
-    assert lin.meta["max_rate_at_point"] < 1e-6
+    assert lin.max_rate_at_point < 1e-6 and set(lin.meta["rates_at_point"]) == {f"{n}_{u.replace('/', '_')}_per_s"
+                                                                              for n, u in zip(lin.state_names, lin.state_units)}
     # the HPV coil of paper (12) is a first-order lag with its own pole at -R/L: 3 ohm / 5 mH = -600 1/s,
     # decoupled from the hydraulics (nothing feeds back into the coil current)
     assert np.min(np.abs(lin.poles - (-600.0))) < 1e-6
@@ -117,7 +118,7 @@ def test_a_parameter_set_brings_its_leakage_law_and_coefficients(ps, pts):
         {k: coef[k] for k in lin.meta["linear_leakage"]})
     # the plant of the Jacobian is the one that is stationary there (with other coefficients its
     # line pressure would drift: the (2.42) leakage leaves the line)
-    assert lin.meta["max_rate_at_point"] < 1e-6
+    assert lin.max_rate_at_point < 1e-6
     P, lin_c, opts = C.plant_of(ps_lin, C.ControlOptions())
     assert opts.mv.leakage == "linear"
     with pytest.warns(UserWarning, match="runs the physical leakage law on a set calibrated with the linear"):
@@ -158,7 +159,7 @@ def test_step_response_matches_small_step_nonlinear(ps, pts):
         res = _run(ps, op, st, scen, C.default_controller("open"))
         t = res.time_s
         dy = res.traces["p_rail_bar"] - float(st.rail_pressure_bar)
-        ylin = lin.response(t, res.traces[f"u_{name}"] - u0, name)
+        ylin = lin.response(t, res.traces[C.trace_names()[f"u_{name}"]] - u0, name)
         assert np.max(np.abs(dy[t < 0.1])) < 1e-6  # started exactly at the stationary point
         final = ylin[-1]
         assert abs(final) > 1.0  # a visible response (bar)
@@ -200,8 +201,14 @@ def test_closed_loop_tracks_setpoint_steps_within_1_percent(ps, pts):
         assert 0.0 < x["settling_time_s"] < 1.0
     # lambda tuning on a first-order plant: no overshoot to speak of
     assert m[1]["overshoot_percent"] < 5.0
+    # every trace (closed_loop.csv's columns) names its unit; the IMV command's follows the actuator
+    assert set(res.traces) == {"p_rail_bar", "setpoint_bar", "imv_current_A", "speed_rpm", "injection_time_ms",
+                               "imv_command_A", "imv_command_unsat_A", "imv_integrator_A", "hpv_command_V",
+                               "hpv_command_unsat_V", "hpv_integrator_V", "cost_bar2_s"}
+    assert res.traces["cost_bar2_s"][-1] == res.cost_bar2_s
+    assert {"imv_command_V", "imv_command_unsat_V", "imv_integrator_V"} <= set(C.trace_names("voltage").values())
     # the IMV mode with a closed HPV: the HPV command stays at its feedforward value
-    assert np.all(res.traces["u_hpv"] == pytest.approx(24.0))
+    assert np.all(res.traces["hpv_command_V"] == pytest.approx(24.0))
 
     # HPV-only mode at the HPV point tracks too
     op2, st2, lin2 = pts["hpv"]
@@ -210,7 +217,7 @@ def test_closed_loop_tracks_setpoint_steps_within_1_percent(ps, pts):
     p2 = float(st2.rail_pressure_bar)
     res2 = _run(ps, op2, st2, _rows(op2, st2, [(0.2, "rail_pressure_setpoint_bar", 1.05 * p2)], 1.5), ctrl2)
     assert res2.metrics[-1]["steady_state_error_percent"] < 1.0
-    assert res2.traces["u_hpv"][-1] > float(op2.hpv_voltage)  # more voltage for more pressure
+    assert res2.traces["hpv_command_V"][-1] > float(op2.hpv_voltage)  # more voltage for more pressure
 
 
 def test_anti_windup(ps, pts):
@@ -231,15 +238,15 @@ def test_anti_windup(ps, pts):
     t = out[0.0].time_s
     sat = (t > 0.5) & (t < 1.5)
     for r in out.values():  # the limit is respected and holds the pressure below the setpoint
-        assert np.min(r.traces["u_imv"]) > u_lo - 0.01
+        assert np.min(r.traces["imv_command_A"]) > u_lo - 0.01
         assert np.all(r.traces["p_rail_bar"][sat] < 1.9 * p0)
     # windup: the unsaturated command runs far beyond the limit without, stays near it with anti-windup
-    assert np.min(out[0.0].traces["u_imv_unsat"][sat]) < u_lo - 0.2
-    assert np.min(out[100.0].traces["u_imv_unsat"][sat]) > u_lo - 0.05
+    assert np.min(out[0.0].traces["imv_command_unsat_A"][sat]) < u_lo - 0.2
+    assert np.min(out[100.0].traces["imv_command_unsat_A"][sat]) > u_lo - 0.05
     # after the setpoint returns (t = 1.5 s): the wound-up integrator first has to unwind, so the IMV
     # stays at its open limit and the pressure stays up; with anti-windup the IMV closes at once
     unwind = (t > 1.55) & (t < 1.65)
-    assert np.all(out[0.0].traces["u_imv"][unwind] < u_lo + 0.01)
+    assert np.all(out[0.0].traces["imv_command_A"][unwind] < u_lo + 0.01)
     p_sat = float(out[0.0].traces["p_rail_bar"][np.searchsorted(t, 1.5)])  # ~1.4 p0, the open-limit pressure
     assert p_sat > 1.2 * p0
     assert np.min(out[0.0].traces["p_rail_bar"][unwind]) > 0.97 * p_sat
@@ -267,7 +274,7 @@ def test_gain_gradient_matches_finite_differences_and_tuning_descends(ps, pts):
 
     def J(th):
         c = C._with_gains(ctrl, "imv", jnp.asarray(th))
-        return float(fn(ps.params, c, scen_p, plant0)[0]["cost"][-1])
+        return float(fn(ps.params, c, scen_p, plant0)[0]["cost_bar2_s"][-1])
 
     h = 1e-3
     fd = [(J(th0 + h * e) - J(th0 - h * e)) / (2 * h) for e in np.eye(2)]
@@ -322,6 +329,12 @@ def test_cli_linearize_writes_files(ps, pts, tmp_path, capsys):
     _, _, lin = pts["hpv"]
     np.testing.assert_allclose(np.asarray(d["A"]), lin.A, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(np.sort(d["poles_real_per_s"]), np.sort(lin.poles.real), rtol=1e-9)
+    # units in the keys, the set's name, the point at its stationary rail pressure (not the 500-bar guess)
+    assert set(d["x0"]) == {f"{k}_{u.replace('/', '_')}" for k, u in zip(d["state_names"], d["state_units"])}
+    assert "p_rail_bar" in d["x0"] and d["u0"] == {"imv_A": pytest.approx(1.0), "hpv_V": pytest.approx(1.0)}
+    assert "max_rate_at_point" not in d and max(map(abs, d["rates_at_point"].values())) < 1e-6
+    assert d["parameters"] == "xpi_default (edited)" and d["versions"]["cyclerail"] == cr.__version__
+    assert d["point"].endswith(f"rail {d['y0']['p_rail_bar']:.5g} bar") and "rail 500 bar" not in d["point"]
     z = np.load(out / "linear_model.npz")
     assert z["B"].shape == (n, 2)
     for f in ("bode_imv.png", "bode_hpv.png"):
@@ -363,17 +376,187 @@ def test_cli_closed_loop_rejects_bad_input_before_solving(tmp_path, capsys, monk
     assert not (tmp_path / "unused").exists()
 
 
+def test_scenario_columns_are_checked_and_defaults_replaceable(tmp_path):
+    """Scenario columns: an unknown (e.g. misspelt) column is an error naming it, a close match and
+    the accepted names (before, it was ignored and its channel took the default); the optional
+    columns' defaults can be replaced (the CLI passes its point options)."""
+    f = tmp_path / "s.csv"
+    f.write_text("time_s,setpoint,rpm,A\n0,900,800,1.55\n1,900,800,1.55\n")
+    with pytest.raises(ParameterError, match=r"unknown column\(s\) 'A', 'rpm' \(did you mean engine_speed_rpm\?\), "
+                                             r"'setpoint' \(did you mean rail_pressure_setpoint_bar\?\); .*time_s, "
+                                             r"rail_pressure_setpoint_bar"):
+        C.read_scenario_csv(f)
+    head = "time_s,rail_pressure_setpoint_bar,engine_speed_rpm,imv_current_A"
+    f.write_text(f"{head},injection_time\n0,900,800,1.55,3\n1,900,800,1.55,3\n")
+    with pytest.raises(ParameterError, match=r"'injection_time' \(did you mean injection_time_ms\?\)"):
+        C.read_scenario_csv(f)
+    f.write_text(f"{head},\n0,900,800,1.55,\n1,900,800,1.55,\n")  # a trailing comma: an empty unnamed column
+    s = C.read_scenario_csv(f, defaults={"injection_time_ms": 3.0, "hpv_voltage_V": 24.0})
+    assert np.asarray(s.injection_time) == pytest.approx(3e-3) and np.asarray(s.hpv_cmd) == pytest.approx(24.0)
+    assert np.asarray(C.read_scenario_csv(f).injection_time) == pytest.approx(0.0)  # the library's default
+    f.write_text(f"{head},injection_time_ms\n0,900,800,1.55,1\n1,900,800,1.55,1\n")  # the column wins
+    assert np.asarray(C.read_scenario_csv(f, defaults={"injection_time_ms": 3.0}).injection_time) == pytest.approx(1e-3)
+    with pytest.raises(ParameterError, match="unknown column"):
+        C.scenario_from_rows([{"time_s": 0.0, "rail_pressure_setpoint_bar": 900, "engine_speed_rpm": 800,
+                               "imv_current_A": 1.5, "speed": 1}] * 2)
+
+
+def _no_solve(monkeypatch):
+    def no_solve(*a, **k):
+        raise AssertionError("a solve ran before the options were checked")
+
+    for name in ("stationary_point", "linearize", "trim"):
+        monkeypatch.setattr(L, name, no_solve)
+
+
+def test_cli_control_options_are_checked_before_any_solve(tmp_path, capsys, monkeypatch):
+    """Option errors of `linearize` and `closed-loop` come before any solve (they came after 17-28 s
+    of compilation) and name the option as typed, with its range (exit status 2); an --out that is
+    a file is an error naming it (before: a FileExistsError traceback after the computation)."""
+    from cyclerail.cli import main
+
+    _no_solve(monkeypatch)
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    out = ["--out", str(tmp_path / "unused")]
+    for args, msg in (
+            (["linearize", "--inputs", "imv,hpx", *out], "--inputs: unknown input 'hpx' (did you mean hpv?); the "
+                                                         "inputs are imv, hpv, injection_time, speed"),
+            (["linearize", "--inputs", "imv,imv", *out], "--inputs: imv given more than once"),
+            (["linearize", "--trim-input", "imv", *out], "--trim-input: only with --target-bar"),
+            (["linearize", "--pump-lag-ms", "-3", *out], "--pump-lag-ms: in [0.01, 10000] ms"),
+            (["closed-loop", "--pump-lag-ms", "-3", *out], "--pump-lag-ms: in [0.01, 10000] ms"),
+            (["closed-loop", "--design-lambda-s", "-1", *out], "--design-lambda-s: a closed-loop time constant > 0 s"),
+            (["closed-loop", "--mode", "open", "--design-lambda-s", "0.1", *out], "--mode open runs none"),
+            (["closed-loop", "--imv-kp", "-1", *out], "--imv-kp: a finite gain >= 0 (A/bar, V/bar with"),
+            (["closed-loop", "--save-dt-s", "3", *out], "--save-dt-s: in [1e-4, 2] s"),  # the default scenario
+            (["linearize", "--out", str(afile)], f"--out {afile}: exists and is not a directory"),
+            (["closed-loop", "--out", str(afile)], f"--out {afile}: exists and is not a directory"),
+            (["closed-loop", "--out", str(afile / "sub")], f"{afile} is a file")):
+        assert main(args) == 2, args
+        err = capsys.readouterr().err
+        assert msg in err, (args, err)
+    assert not (tmp_path / "unused").exists()
+    # --scenario and --scenario-csv together: argparse's usage error (before: the CSV silently won)
+    with pytest.raises(SystemExit) as e:
+        main(["closed-loop", "--scenario", "p0:0:900,end:1", "--scenario-csv", str(afile), *out])
+    assert e.value.code == 2
+    assert "not allowed with argument --scenario" in capsys.readouterr().err
+
+
+def test_cli_closed_loop_scenario_csv(tmp_path, capsys, monkeypatch):
+    """`--scenario-csv`: unknown columns are an error (before: ignored); a missing injection_time_ms
+    takes --injection-time-ms (before: 0 ms against a start solved at 3 ms: the rail ran away); the
+    start point is the first row's conditions; options the file's columns override are an error."""
+    from cyclerail.cli import main
+
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def stationary(ps, op, opts):
+        seen["op"] = op
+        raise Stop
+
+    read = C.read_scenario_csv
+    monkeypatch.setattr(C, "read_scenario_csv", lambda *a, **k: seen.setdefault("scen", read(*a, **k)))
+    monkeypatch.setattr(L, "stationary_point", stationary)
+    f = tmp_path / "s.csv"
+    out = ["--out", str(tmp_path / "unused")]
+    f.write_text("time_s,setpoint,rpm,A\n0,900,800,1.55\n1,900,800,1.55\n")
+    assert main(["closed-loop", "--scenario-csv", str(f), *out]) == 2
+    assert "unknown column(s) 'A', 'rpm' (did you mean engine_speed_rpm?)" in capsys.readouterr().err
+    f.write_text("time_s,rail_pressure_setpoint_bar,engine_speed_rpm,imv_current_A\n0,900,1000,1.5\n1,900,1000,1.5\n")
+    with pytest.raises(Stop):
+        main(["closed-loop", "--scenario-csv", str(f), "--injection-time-ms", "2.5", "--fuel-temperature-C", "60", *out])
+    assert np.asarray(seen["scen"].injection_time) == pytest.approx(2.5e-3)
+    assert np.asarray(seen["scen"].fuel_temperature) == pytest.approx(333.15)
+    op = seen["op"]  # the first row's conditions, the missing columns from the options
+    assert float(op.speed) * 60 / (2 * np.pi) == pytest.approx(1000.0) and float(op.imv_current) == pytest.approx(1.5)
+    assert float(op.injection_time) == pytest.approx(2.5e-3) and float(op.fuel_temperature) == pytest.approx(333.15)
+    for args, msg in ((["--speed-rpm", "900"], "--speed-rpm: not used with --scenario-csv"),
+                      (["--imv-actuator", "voltage"], "its IMV column is imv_current_A, but --imv-actuator voltage "
+                                                      "needs imv_voltage_V")):
+        assert main(["closed-loop", "--scenario-csv", str(f), *args, *out]) == 2, args
+        assert msg in capsys.readouterr().err, args
+    assert not (tmp_path / "unused").exists()
+
+
+def test_cli_control_help_states_units_and_defaults(capsys):
+    """The help texts: every option has one, the gains state their unit and default (those of
+    default_controller), the default point's stationary pressure is the one the run gives (823.0 bar
+    on xpi_default, README; the help said 910.7), --scenario-csv names its columns."""
+    from cyclerail import control_cli
+    from cyclerail.cli import build_parser, main
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command").choices
+    for cmd in ("linearize", "closed-loop"):
+        missing = [a.option_strings for a in sub[cmd]._actions if not a.help]
+        assert not missing, (cmd, missing)
+    for cmd in ("imv", "hpv"):
+        pid = getattr(C.default_controller("both"), cmd)
+        assert control_cli.DEFAULT_GAINS[cmd] == pytest.approx(
+            (float(pid.kp_per_bar), float(pid.ki_per_bar_s), float(pid.kd_s_per_bar)))
+    scale = float(C.default_controller("imv", "voltage").imv.kp_per_bar) / float(C.default_controller().imv.kp_per_bar)
+    assert control_cli.IMV_VOLTAGE_GAIN_SCALE == pytest.approx(scale)
+    with pytest.raises(SystemExit):
+        main(["closed-loop", "--help"])
+    h = " ".join(capsys.readouterr().out.split())
+    assert "default 0.00016 A/bar (0.00064 V/bar)" in h and "default 0.126 V/(bar s)" in h
+    assert "823.0 bar" in h and "910.7" not in h
+    for col in ("time_s", *C.SCENARIO_COLUMNS):  # every column the scenario reads
+        assert col in control_cli.SCENARIO_CSV_HELP, col
+
+
+def test_cli_closed_loop_records_gains_and_writes_units(ps, pts, tmp_path, capsys, monkeypatch):
+    """closed_loop.csv names a unit in every column; metrics.csv writes a settling time never reached
+    as an empty cell (JSON: null); summary.json records the gains used (designed, or an option),
+    the scenario as given, the start point, the overrides and the package versions."""
+    import csv as _csv
+
+    from cyclerail.cli import main
+
+    real = C.simulate_closed_loop  # the module's compiled program (saved points, padded rows)
+    monkeypatch.setattr(C, "simulate_closed_loop", lambda *a, **k: real(*a, **{**k, "n_save": N_SAVE,
+                                                                             "pad_rows": PAD_ROWS}))
+    out = tmp_path / "loop"
+    spec = "p0:0:900,step:0.1:1000,end:0.15"  # 50 ms after the step: not settled
+    assert main(["closed-loop", "--set", "structure.hpv_enabled=true", "--imv-current-A", "1.55",
+                 "--injection-time-ms", "3", "--hpv-voltage-V", "24", "--design-lambda-s", "0.1", "--imv-ki", "1e-3",
+                 "--scenario", spec, "--save-dt-s", "1e-3", "--no-plots", "--out", str(out)]) == 0
+    capsys.readouterr()
+    with open(out / "closed_loop.csv") as fh:
+        head = next(_csv.reader(fh))
+    assert {"imv_command_A", "imv_command_unsat_A", "imv_integrator_A", "hpv_command_V", "hpv_command_unsat_V",
+            "hpv_integrator_V", "cost_bar2_s"} <= set(head)
+    assert not {"cost", "u_imv", "u_hpv", "integ_imv", "integ_hpv"} & set(head)
+    with open(out / "metrics.csv") as fh:
+        rows = list(_csv.DictReader(fh))
+    d = json.loads((out / "summary.json").read_text())
+    assert rows[-1]["settling_time_s"] == "" and d["metrics"][-1]["settling_time_s"] is None
+    assert "nan" not in (out / "metrics.csv").read_text()
+    g = L.design_pi(pts["imv"][2], "imv", 0.1)
+    imv = d["controller"]["imv"]
+    assert imv["kp_A_per_bar"] == pytest.approx(g["kp_per_bar"], rel=1e-6) and imv["ki_A_per_bar_s"] == 1e-3
+    assert imv["gains_from"] == {"kp": "designed, --design-lambda-s 0.1", "ki": "--imv-ki", "kd": "default"}
+    assert set(d["controller"]) == {"imv"} and imv["u_max_A"] == 2.2
+    assert d["scenario"] == {"spec": spec} and d["parameters"] == "xpi_default (edited)"  # (the --set)
+    assert d["overrides"] == {"structure.hpv_enabled": True} and d["versions"]["cyclerail"] == cr.__version__
+    assert d["start_point"].endswith(f"rail {float(pts['imv'][1].rail_pressure_bar):.5g} bar")
+
+
 @pytest.mark.slow
 def test_control_clis_run_with_their_defaults(tmp_path, capsys):
     """`cyclerail linearize` and `cyclerail closed-loop` with no point options (800 rpm, 1.55 A,
-    3 ms, xpi_default without the HPV): the default point has a stationary point (910.7 bar,
-    mean-value model), and the README's closed-loop scenario runs from it. (The earlier default,
+    3 ms, xpi_default without the HPV): the default point has a stationary point (823.0 bar,
+    mean-value model; 910.7 bar before the gap-viscosity correction of 2026-12-21), and the README's closed-loop scenario runs from it. (The earlier default,
     1.0 A and 1 ms, had none: the pump out-delivers the rail below the MDV trigger.)"""
     from cyclerail.cli import main
 
     assert main(["linearize", "--out", str(tmp_path / "lin")]) == 0
     out = capsys.readouterr().out
-    assert "rail 910." in out and "DC gain rail pressure / imv" in out and "/ hpv" not in out
+    assert "rail 823.0" in out and "DC gain rail pressure / imv" in out and "/ hpv" not in out
     assert main(["closed-loop", "--mode", "imv", "--scenario", "p0:0:650,step:0.5:900,ramp:1:1600:3000,end:3",
                  "--no-plots", "--out", str(tmp_path / "loop")]) == 0
     assert (tmp_path / "loop" / "metrics.csv").exists()
