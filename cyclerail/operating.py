@@ -180,7 +180,7 @@ def _note_near_misses(path, cols, supplied=()) -> None:
 
 
 def read_points_csv(path: str | Path, rail_pressure_bar: float | None = None,
-                    required: tuple[str, ...] = ()) -> tuple[OperatingPoint, list[dict]]:
+                    required: tuple[str, ...] = (), may_be_empty: tuple[str, ...] = ()) -> tuple[OperatingPoint, list[dict]]:
     """Read an operating-point table. Returns the batch and the raw rows (for pass-through).
 
     Columns (:data:`CSV_ALIASES`): a speed and an IMV command are always needed; the others take
@@ -189,7 +189,9 @@ def read_points_csv(path: str | Path, rail_pressure_bar: float | None = None,
     points, whose rail balance depends on it): those must be present. An input column that is
     there must be filled in every row (an empty cell is an error naming its line and column),
     except in a table with both IMV columns (``imv_current_A`` and ``imv_area_percent``), where
-    each row fills exactly one of them."""
+    each row fills exactly one of them, and in the columns named in ``may_be_empty``, whose empty
+    cells take the default (the stationary solve's ``rail_pressure_bar``: a measured pressure,
+    which a row never measured does not have; there it is only Newton's start)."""
     path = Path(path)
     try:
         # utf-8-sig: a file saved by Excel starts with a byte-order mark, which is not part of the
@@ -233,7 +235,8 @@ def read_points_csv(path: str | Path, rail_pressure_bar: float | None = None,
         both_imv = {"imv_current_A", "imv_area_percent"} <= cols  # (each row: one of them, checked below)
         for col in CSV_ALIASES:  # an input column, once there, is filled in every row: a blank cell
             # would otherwise take the default silently (or, for the speed, have no value at all)
-            if col in row and not row[col] and not (both_imv and col in ("imv_current_A", "imv_area_percent")):
+            if (col in row and not row[col] and col not in may_be_empty
+                    and not (both_imv and col in ("imv_current_A", "imv_area_percent"))):
                 raise ParameterError(f"{path}:{n}: {col} is empty (fill it in every row, or leave the column "
                                      f"out to take its default)")
     pts = []

@@ -88,7 +88,7 @@ def cmd_stationary(a) -> int:
     from cyclerail.cli import _load_params as _load_with_sets, _parse_sets
 
     ps = _load_with_sets(a.params or DEFAULT_PARAMS[a.model], a.set)
-    ops, rows = read_points_csv(a.points, required=("injection_time_ms",))
+    ops, rows = read_points_csv(a.points, required=("injection_time_ms",), may_be_empty=("rail_pressure_bar",))
     out_cols = OUT_COLUMNS
     if a.model == "cycle":  # the stationary pressure's standard error from the cycle-to-cycle scatter
         out_cols = OUT_COLUMNS[:1] + ("predicted_rail_pressure_scatter_bar",) + OUT_COLUMNS[1:]

@@ -415,15 +415,15 @@ def test_mass_is_conserved_in_every_volume(batch):
 
 
 def test_an_imv_commanded_by_area_has_no_current_trace(batch, tmp_path):
-    """A point whose IMV is commanded by area has no IMV current: its trace is NaN (the CSV's
-    ``nan``), not the schedule channel's unused 0 A; a point commanded by current keeps its own."""
+    """A point whose IMV is commanded by area has no IMV current: its trace is NaN (an empty
+    cell in the CSV), not the schedule channel's unused 0 A; a point commanded by current keeps its own."""
     geo, tv = _pt(batch, "geo"), _pt(batch, "tv")
     assert np.all(np.isnan(geo.traces["imv_current"])) and np.all(np.isfinite(geo.traces["imv_area"]))
     assert np.all(np.isfinite(tv.traces["imv_current"])) and np.all(tv.traces["imv_current"] > 0)
     import csv
 
     rows = list(csv.DictReader(open(geo.to_csv(tmp_path / "geo.csv"))))
-    assert {r["imv_current_A"] for r in rows} == {"nan"}
+    assert {r["imv_current_A"] for r in rows} == {""}  # (an empty cell: the value does not exist)
 
 
 def test_the_mdv_warning_gives_the_advice_that_fits_the_run(batch, capsys):

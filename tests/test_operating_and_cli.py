@@ -430,3 +430,12 @@ def test_points_csv_from_excel_misspelt_columns_and_extra_fields(tmp_path):
         read_points_csv(f)  # contains an input's name / near none: no note
         read_points_csv(TRAINING_POINTS_CSV)
         read_points_csv(DEFAULT_POINTS)
+
+
+def test_simulate_refuses_an_out_that_is_a_file(tmp_path, capsys):
+    from cyclerail.cli import main
+
+    f = tmp_path / "taken"
+    f.write_text("x")
+    assert main(["simulate", "--model", "mean-value", "--out", str(f)]) == 2
+    assert f"--out: {f} is a file" in capsys.readouterr().err
