@@ -24,6 +24,28 @@ from cyclerail.bench_cli import add_bench_parser
 from cyclerail.control_cli import add_closed_loop_parser, add_linearize_parser
 
 
+def check_out_dir(path) -> Path:
+    """An ``--out`` directory: an existing, writable directory or one that can be created; else a
+    ParameterError naming the path (exit status 2), before any computation. Not created here."""
+    import os
+
+    from cyclerail.parameters import ParameterError
+
+    out = Path(path)
+    if out.exists():
+        if not out.is_dir():
+            raise ParameterError(f"--out {path}: exists and is not a directory")
+        if not os.access(out, os.W_OK | os.X_OK):
+            raise ParameterError(f"--out {path}: the directory is not writable")
+        return out
+    parent = next(q for q in out.absolute().parents if q.exists())
+    if not parent.is_dir():
+        raise ParameterError(f"--out {path}: cannot create the directory, {parent} is a file")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ParameterError(f"--out {path}: cannot create the directory, {parent} is not writable")
+    return out
+
+
 def _parse_sets(items: list[str] | None) -> dict:
     """``--set section.key=value`` -> {key: value}; values parsed as TOML-like literals."""
     out = {}

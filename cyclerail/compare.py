@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -106,28 +107,37 @@ def markdown_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+_INT = re.compile(r"[-+]?\d+")
+_FLOAT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
+
+
 def _number(v):
-    """A CSV cell of the input table as the number it holds (``"9"`` → 9), else unchanged."""
+    """A CSV cell of the input table as the number it holds, for the JSON (``"9"`` → 9, ``"1.5e3"``
+    → 1500.0); other text, and integers written with leading zeros (``"007"``: an identifier),
+    ``nan`` or ``1_000``, as it is."""
     if not isinstance(v, str):
         return v
-    for kind in (int, float):
-        try:
-            return kind(v)
-        except ValueError:
-            pass
+    t = v.strip()
+    if re.fullmatch(r"[-+]?0\d+", t):
+        return v
+    if _INT.fullmatch(t):
+        return int(t)
+    if _FLOAT.fullmatch(t):
+        return float(t)
     return v
 
 
-def file_row(r: dict) -> dict:
+def file_row(r: dict, numbers: bool = True) -> dict:
     """A row of :func:`compare_models` as the files write it: every result column with its unit
     (``hpp_inlet_cycle_g_s``, ``p_before_imv_mean_value_bar``), the relative difference in percent
     (``hpp_inlet_diff_percent``: mean-value minus cycle, over the cycle value; NaN where the cycle
-    value is ~0), the input columns as numbers."""
+    value is ~0); the input columns as numbers where they hold one (``numbers``, the JSON) or as
+    read (the CSV: a pass-through column is written as it came)."""
     out = {}
     results = {f"{q}_{m}": (q, m) for q in QUANTITIES for m in ("cycle", "mean_value", "rel_diff")}
     for k, v in r.items():
         if k not in results:
-            out[k] = _number(v)
+            out[k] = _number(v) if numbers else v
             continue
         q, m = results[k]
         if m == "rel_diff":
@@ -152,7 +162,7 @@ def write_comparison(rows: list[dict], out_dir, plots: bool = True, record: dict
         w = csv.DictWriter(fh, fieldnames=cols)
         w.writeheader()
         cell = lambda v: "" if isinstance(v, float) and v != v else (f"{v:.6g}" if isinstance(v, float) else v)  # noqa: E731
-        w.writerows([{k: cell(v) for k, v in r.items()} for r in frows])
+        w.writerows([{k: cell(v) for k, v in file_row(r, numbers=False).items()} for r in rows])
     paths.append(p)
     p = out / "comparison.json"
     from cyclerail.simulation import strict_json
@@ -220,8 +230,9 @@ def cmd_compare(a) -> int:
     pts = a.points or DEFAULT_POINTS
     if not Path(pts).exists():
         raise ParameterError(f"--points: no such file {pts}")  # exit status 2, as every input error
-    if Path(a.out).exists() and not Path(a.out).is_dir():  # (before minutes of cycle-model runs)
-        raise ParameterError(f"--out: {a.out} is a file; the output is a directory")
+    from cyclerail.cli import check_out_dir
+
+    check_out_dir(a.out)  # (before minutes of cycle-model runs)
     print(f"comparing the cycle and mean-value models at the points of {pts} ...", flush=True)
     rows = compare_models(ps, pts, revolutions=a.revolutions, warmup_revolutions=a.warmup_revolutions,
                           progress=lambda d, t: print(f"  cycle model {d}/{t} points", flush=True))

@@ -343,14 +343,21 @@ def read_scenario_csv(path: str | Path, defaults: dict | None = None) -> Scenari
     """Read a scenario CSV (columns and ``defaults``: :func:`scenario_from_rows`)."""
     path = Path(path)
     try:
-        with open(path, newline="") as fh:
+        # utf-8-sig: a byte-order mark (a file saved by Excel) is not part of the first name
+        with open(path, newline="", encoding="utf-8-sig") as fh:
             reader = csv.DictReader(fh)
-            rows = [{(k or "").strip(): v for k, v in r.items()} for r in reader]
+            raw = list(reader)
             header = [(c or "").strip() for c in reader.fieldnames or []]
     except OSError as exc:
         raise ParameterError(f"cannot read scenario {path}: {exc.strerror}") from None
     except UnicodeDecodeError as exc:
         raise ParameterError(f"cannot read scenario {path}: not a UTF-8 text file ({exc.reason})") from None
+    rows = []
+    for n, r in enumerate(raw, start=2):
+        extra = r.pop(None, None)  # fields past the header's (DictReader keeps them as a list under None)
+        if extra and any((v or "").strip() for v in extra):
+            raise ParameterError(f"{path}:{n}: {len(header) + len(extra)} fields, the header has {len(header)}")
+        rows.append({(k or "").strip(): v for k, v in r.items()})
     dup = sorted({c for c in header if header.count(c) > 1 and c})
     if dup:
         raise ParameterError(f"{path}: column(s) {', '.join(dup)} appear more than once")

@@ -135,23 +135,11 @@ def _error(msg: str):
 
 
 def _check_out(path: str) -> Path:
-    """The output directory: an existing directory, or one that can be created (checked before
-    any computation, created by :func:`_make_out` when the results are written)."""
-    import os
+    """The output directory (:func:`cyclerail.cli.check_out_dir`: checked before any computation,
+    created by :func:`_make_out` when the results are written)."""
+    from cyclerail.cli import check_out_dir
 
-    out = Path(path)
-    if out.exists():
-        if not out.is_dir():
-            raise _error(f"--out {path}: exists and is not a directory")
-        if not os.access(out, os.W_OK | os.X_OK):
-            raise _error(f"--out {path}: the directory is not writable")
-        return out
-    parent = next(q for q in out.absolute().parents if q.exists())
-    if not parent.is_dir():
-        raise _error(f"--out {path}: cannot create the directory, {parent} is a file")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise _error(f"--out {path}: cannot create the directory, {parent} is not writable")
-    return out
+    return check_out_dir(path)
 
 
 def _make_out(out: Path) -> Path:

@@ -1153,7 +1153,9 @@ def batch_mode_for(leakage_laws) -> str:
     linear leakage law (2.42), else ``"vmap"``; ``"vmap"`` on accelerators. Why (41 benchmark
     points, 0.5 s each, rail held, 2026-12-21, one process, ms per call of the run alone, settled
     start): ``xpi_calibrated_linear`` map 18–19, vmap 22–26 with one thread, map 10–12 against
-    vmap 19–25 with two; cold start, two threads, map 176 against vmap 238. ``xpi_default``
+    vmap 19–25 with two; cold start, two threads, map 176 against vmap 238 (the whole public
+    call, the two modes in turn, medians of 15: settled 21.1 against 33.9 ms, cold 175 against
+    214 ms). ``xpi_default``
     (physical leakage): map 35–38, vmap 12–19 with one thread; map 22–23 against vmap 14–15 with
     two. The physical law's quadrature is dear in the sequential mode of a ``lax.map`` point and
     cheap per point in a ``vmap`` batch; the linear law under ``lax.map`` skips it (a branch)."""
@@ -1611,22 +1613,23 @@ def simulate_mean_value_batch(params, inputs, duration_s: float | None = None, *
                               averaging_start_s: float | None = None, leakage=None,
                               workers: int | None = None, on_failure: str = "raise",
                               start: str = "cold", batch_mode: str | None = None) -> MeanValueResult:
-    """A batch of runs in one ``vmap``-ed, jit-compiled solve (leading axis of ``inputs``).
+    """A batch of runs in one jit-compiled solve (leading axis of ``inputs``; ``batch_mode``).
 
     On CPU the batch is dealt into ``workers`` parts (default
-    :func:`cyclerail.simulation.default_workers`: one per core), each a ``vmap`` run from its own
-    thread (:class:`cyclerail.simulation._Threaded`; 41 points × 0.5 s, core solve: 1.67× on 2
-    cores, 2026-12-12).
+    :func:`cyclerail.simulation.default_workers`: one per core), each run from its own thread
+    (:class:`cyclerail.simulation._Threaded`; 41 points × 0.5 s, core solve: 1.67× on 2 cores,
+    2026-12-12).
 
     ``inputs``: a batched OperatingPoint (``operating.stack`` / ``read_points_csv``; each held for
     ``duration_s``) or a batched InputSchedule (``inputs.stack_schedules``: same number of rows).
     ``rail_pressure_bar``: None, a scalar or one value per point. ``fixed_rail`` (bool) and
     ``leakage`` (None = ``options.leakage``, ``"physical"``/``"linear"``) may also be given per
-    point: they are traced switches, one compilation serves every mix. Other arguments as
+    point: they are traced switches, one compilation per batch mode serves every mix (the default
+    mode changes with the mix of laws, :func:`batch_mode_for`: a new compilation). Other arguments as
     :func:`simulate_mean_value` (``options=None``: :func:`default_options`). ``on_failure``: as
     :func:`cyclerail.simulation.simulate_batch` (``"raise"``, or ``"status"``: failed points NaN,
     ``res.status[i]`` says why). ``start``: as :func:`simulate_mean_value` (the settled start is
-    one compiled Newton solve of all points, ``lax.map``, before the run).
+    one compiled Newton solve of all points before the run, in the batch's mode).
 
     ``batch_mode``: ``"vmap"`` vectorizes the points (what pays on a GPU); ``"map"`` runs them one
     after the other inside the compiled program (``lax.map``): each point keeps its own step

@@ -149,8 +149,8 @@ def _note_near_misses(path, cols, supplied=()) -> None:
     without this the input it was meant for silently takes its default. A column is taken for
     input ``a`` (name ``stem_unit``) when it is ``a`` in another case (``Fuel_Temperature_C``), ``a``
     without its unit (``injection_time``), ``a``'s stem cut short with the same unit
-    (``fuel_temp_C``), ``a``'s stem with another unit (``hpv_voltage_mV``), or ``a`` with a typo
-    (``rail_presure_bar``: similarity ratio ≥ 0.92, ``difflib``). Not when the file has
+    (``fuel_temp_C``), ``a``'s stem with another unit (``hpv_voltage_mV``), or ``a`` with one
+    letter missing, added or replaced (``rail_presure_bar``; ``difflib``'s edit script). Not when the file has
     the input (for speed and IMV: either of its columns), nor for inputs in ``supplied`` (given by
     the caller, e.g. ``--rail-pressure-bar``). Other names (``oil_temperature_C``,
     ``rail_pressure_set_bar``, ``injection_timing_ms``) are ordinary pass-through columns."""
@@ -167,10 +167,18 @@ def _note_near_misses(path, cols, supplied=()) -> None:
         return (c.casefold() == a.casefold() or c == stem_a
                 or (unit_c == unit_a and len(stem_c) >= 4 and stem_a.startswith(stem_c))
                 or (stem_c == stem_a and unit_c != unit_a)
-                # a typo: a letter missing, added or swapped (rail_presure_bar, injection_tme_ms);
-                # ratio >= 0.92 is one or two edits in names of this length, while the pass-through
-                # names above score 0.89 (rail_pressure_set_bar, injection_timing_ms)
-                or difflib.SequenceMatcher(None, c.casefold(), a.casefold()).ratio() >= 0.92)
+                or one_letter_typo(c.casefold(), a.casefold()))
+
+    def one_letter_typo(c, a):
+        # a single letter missing, added or replaced (rail_presure_bar, injection_tme_ms), from
+        # difflib's edit script; a digit or a longer insertion (rail_pressure_1_bar,
+        # fuel_temperature_in_C, injection_timing_ms) is a column of its own
+        ops = [o for o in difflib.SequenceMatcher(None, c, a, autojunk=False).get_opcodes() if o[0] != "equal"]
+        if len(ops) != 1:
+            return False
+        _, i1, i2, j1, j2 = ops[0]
+        changed = c[i1:i2] + a[j1:j2]
+        return max(i2 - i1, j2 - j1) == 1 and changed.isalpha()
 
     for c in sorted(cols - set(CSV_ALIASES)):
         near = [a for a in CSV_ALIASES if group[a] not in given and looks_like(c, a)]
@@ -236,6 +244,7 @@ def read_points_csv(path: str | Path, rail_pressure_bar: float | None = None,
         for col in CSV_ALIASES:  # an input column, once there, is filled in every row: a blank cell
             # would otherwise take the default silently (or, for the speed, have no value at all)
             if (col in row and not row[col] and col not in may_be_empty
+                    and not (col == "rail_pressure_bar" and rail_pressure_bar is not None)  # (given by the caller)
                     and not (both_imv and col in ("imv_current_A", "imv_area_percent"))):
                 raise ParameterError(f"{path}:{n}: {col} is empty (fill it in every row, or leave the column "
                                      f"out to take its default)")

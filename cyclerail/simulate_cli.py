@@ -293,11 +293,9 @@ def _simulate(a) -> int:
         from cyclerail.inputs import check_hpv_inputs
 
         check_hpv_inputs(ps, a.inputs_schedule, str(a.inputs))
-    out = Path(a.out)
-    if out.exists() and not out.is_dir():
-        from cyclerail.parameters import ParameterError
+    from cyclerail.cli import check_out_dir
 
-        raise ParameterError(f"--out: {out} is a file; the output is a directory")
+    out = check_out_dir(a.out)
     out.mkdir(parents=True, exist_ok=True)
     opts = SolverOptions() if a.rtol is None else SolverOptions(rtol=a.rtol, atol=a.rtol)
     fixed = not a.free_rail

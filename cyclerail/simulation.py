@@ -351,7 +351,7 @@ class CycleResult:
     def to_json(self) -> dict:
         summary = ([self.point(i).summary_row() for i in range(len(self.points))] if self.batched
                    else self.summary_row())
-        return {"points": self.points, "params": self.params_name, "fixed_rail": self.fixed_rail,
+        return {"model": "cycle", "points": self.points, "params": self.params_name, "fixed_rail": self.fixed_rail,
                 "warmup_revolutions": self.warmup_revolutions, "status": self.status, "summary": summary,
                 "stats": {k: np.asarray(v).tolist() for k, v in self.stats.items()}, **self.meta}
 

@@ -86,4 +86,6 @@ def test_cli_refuses_an_out_that_is_a_file_before_running(tmp_path, capsys):
     f = tmp_path / "taken"
     f.write_text("x")
     assert main(["compare", "--out", str(f)]) == 2  # (at once: no cycle-model run first)
-    assert f"--out: {f} is a file" in capsys.readouterr().err
+    assert f"--out {f}: exists and is not a directory" in capsys.readouterr().err
+    assert main(["compare", "--out", str(f / "sub")]) == 2  # a directory under a file
+    assert f"cannot create the directory, {f} is a file" in capsys.readouterr().err

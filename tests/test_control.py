@@ -394,6 +394,13 @@ def test_scenario_columns_are_checked_and_defaults_replaceable(tmp_path):
     s = C.read_scenario_csv(f, defaults={"injection_time_ms": 3.0, "hpv_voltage_V": 24.0})
     assert np.asarray(s.injection_time) == pytest.approx(3e-3) and np.asarray(s.hpv_cmd) == pytest.approx(24.0)
     assert np.asarray(C.read_scenario_csv(f).injection_time) == pytest.approx(0.0)  # the library's default
+    # rows with a trailing comma under a header without one, and a byte-order mark: accepted; a
+    # value past the header's fields: an error naming the line
+    f.write_bytes(f"\ufeff{head}\n0,900,800,1.55,\n1,900,800,1.55,\n".encode("utf-8"))
+    assert np.asarray(C.read_scenario_csv(f).speed) == pytest.approx(800 * np.pi / 30)
+    f.write_text(f"{head}\n0,900,800,1.55\n1,900,800,1.55,7\n")
+    with pytest.raises(ParameterError, match=r"s.csv:3: 5 fields, the header has 4"):
+        C.read_scenario_csv(f)
     f.write_text(f"{head},injection_time_ms\n0,900,800,1.55,1\n1,900,800,1.55,1\n")  # the column wins
     assert np.asarray(C.read_scenario_csv(f, defaults={"injection_time_ms": 3.0}).injection_time) == pytest.approx(1e-3)
     with pytest.raises(ParameterError, match="unknown column"):

@@ -154,7 +154,7 @@ def test_cli_simulate_points_table(tmp_path, capsys):
     assert [r["case"] for r in rows] == ["7", "8"] and all(r["status"] == "converged" for r in rows)
     assert float(rows[1]["mean_hpp_delivered_g_s"]) > float(rows[0]["mean_hpp_delivered_g_s"]) > 0
     summary = json.loads((out / "summary.json").read_text())
-    assert len(summary["summary"]) == 2
+    assert len(summary["summary"]) == 2 and summary["model"] == "cycle"  # (as the mean-value model's file)
     header = (out / "traces.csv").open().readline()
     assert header.startswith("point,crank_angle_deg")
 
@@ -403,6 +403,8 @@ def test_points_csv_from_excel_misspelt_columns_and_extra_fields(tmp_path):
                      f"{cells}\n")
         with pytest.raises(cr.ParameterError, match=rf"excel.csv:3: {col} is empty \(fill it in every row, or leave"):
             read_points_csv(f)
+    f.write_text("engine_speed_rpm,imv_current_A,rail_pressure_bar\n1500,1.2,\n")  # the caller gives the rail
+    assert float(read_points_csv(f, rail_pressure_bar=1200.0)[0].rail_pressure[0]) == pytest.approx(1.2e8)
     f.write_text("engine_speed_rpm,imv_current_A,imv_area_percent\n1500,1.2,\n1500,,50\n")  # one IMV form per row
     assert [float(v) for v in read_points_csv(f)[0].imv_by_area] == [0.0, 1.0]
     for col, meant in (("fuel_temp_C", "fuel_temperature_C"), ("Fuel_Temperature_C", "fuel_temperature_C"),
@@ -438,4 +440,4 @@ def test_simulate_refuses_an_out_that_is_a_file(tmp_path, capsys):
     f = tmp_path / "taken"
     f.write_text("x")
     assert main(["simulate", "--model", "mean-value", "--out", str(f)]) == 2
-    assert f"--out: {f} is a file" in capsys.readouterr().err
+    assert f"--out {f}: exists and is not a directory" in capsys.readouterr().err
