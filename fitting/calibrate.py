@@ -229,7 +229,19 @@ def load_data(path) -> CalibrationData:
         from cyclerail.parameters import ParameterError
 
         raise ParameterError(f"{path}: calibration needs the measured columns {missing}")
-    targets = {k: np.array([float(r[k]) for r in rows]) for k in TARGETS}
+    def measured(i, k):  # (a clear error for an empty or non-numeric target cell, not a ValueError)
+        from cyclerail.parameters import ParameterError
+
+        try:
+            v = float(rows[i][k])
+        except ValueError:
+            raise ParameterError(f"{path}: row {i + 1}: {k} must be a measured number, got {rows[i][k]!r} "
+                                 f"(calibration needs every target in every row)") from None
+        if not np.isfinite(v):
+            raise ParameterError(f"{path}: row {i + 1}: {k} must be finite, got {rows[i][k]!r}")
+        return v
+
+    targets = {k: np.array([measured(i, k) for i in range(len(rows))]) for k in TARGETS}
     sigma = {k: SIGMA[k][0] + SIGMA[k][1] * np.abs(targets[k]) for k in TARGETS}
     return CalibrationData(ops, rows, targets, sigma, str(path))
 

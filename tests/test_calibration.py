@@ -375,3 +375,16 @@ def test_equation_error_phase_that_stalls_hands_over_to_the_output_error_phase(m
     phases = [h[1] for h in res.loss_history]
     assert phases[:3] == [1, 1, 1] and phases[3:] == [2, 2, 2, 2]  # 3 phase-1 steps, then all of phase 2
     assert res.stopped_early is None and np.isfinite(res.final_loss)
+
+
+def test_load_data_names_an_empty_target_cell(tmp_path):
+    """A measured table with an empty target cell: an error naming the row and the column (before, a
+    ValueError traceback from float(''))."""
+    lines = open(TRAIN).read().splitlines()
+    head = lines[0].split(",")
+    row = lines[1].split(",")
+    row[head.index("total_flow_g_s")] = ""
+    f = tmp_path / "t.csv"
+    f.write_text("\n".join([lines[0], ",".join(row)] + lines[2:4]) + "\n")
+    with pytest.raises(cr.ParameterError, match=r"row 1: total_flow_g_s must be a measured number, got ''"):
+        C.load_data(f)
