@@ -57,7 +57,6 @@ states are added to its Jacobian) with the scenario row times as ``step_ts``.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import functools
 import math
@@ -341,31 +340,11 @@ def scenario_from_rows(rows: list[dict], where: str = "scenario", defaults: dict
 
 def read_scenario_csv(path: str | Path, defaults: dict | None = None) -> Scenario:
     """Read a scenario CSV (columns and ``defaults``: :func:`scenario_from_rows`)."""
+    from cyclerail.operating import read_csv_table
+
     path = Path(path)
-    try:
-        # utf-8-sig: a byte-order mark (a file saved by Excel) is not part of the first name
-        with open(path, newline="", encoding="utf-8-sig") as fh:
-            reader = csv.DictReader(fh)
-            raw = list(reader)
-            header = [(c or "").strip() for c in reader.fieldnames or []]
-    except OSError as exc:
-        raise ParameterError(f"cannot read scenario {path}: {exc.strerror}") from None
-    except UnicodeDecodeError as exc:
-        raise ParameterError(f"cannot read scenario {path}: not a UTF-8 text file ({exc.reason})") from None
-    rows = []
-    for n, r in enumerate(raw, start=2):
-        extra = r.pop(None, None)  # fields past the header's (DictReader keeps them as a list under None)
-        if extra and any((v or "").strip() for v in extra):
-            raise ParameterError(f"{path}:{n}: {len(header) + len(extra)} fields, the header has {len(header)}")
-        rows.append({(k or "").strip(): v for k, v in r.items()})
-    dup = sorted({c for c in header if header.count(c) > 1 and c})
-    if dup:
-        raise ParameterError(f"{path}: column(s) {', '.join(dup)} appear more than once")
-    # a trailing comma (an unnamed, empty column) is accepted; an unnamed column with values is not
-    if any(str(r.get("") or "").strip() for r in rows):
-        raise ParameterError(f"{path}: a column without a name holds values (a header field is missing)")
-    for r in rows:
-        r.pop("", None)
+    # (rows with a trailing comma under a header without one are accepted: a spreadsheet's export)
+    _, rows, _ = read_csv_table(path, "scenario", empty_extra_fields_ok=True)
     return scenario_from_rows(rows, where=str(path), defaults=defaults)
 
 

@@ -187,6 +187,40 @@ def _note_near_misses(path, cols, supplied=()) -> None:
                           f"through unused, and {near[0]} takes its default", UserWarning, stacklevel=3)
 
 
+def read_csv_table(path, what: str, empty_extra_fields_ok: bool = False) -> tuple[list[str], list[dict], list[int]]:
+    """A CSV table as ``(header, rows, line_of)``: the stripped column names, one ``{name: stripped
+    cell}`` per row (nameless columns left out) and each row's file line, after the checks every
+    table of the package shares. A byte-order mark (a file saved by Excel) is not part of the first
+    name; blank lines are skipped. Errors (ParameterError, naming ``path`` and the line): the file
+    cannot be read or is not UTF-8 (``what`` names the table), no rows, a column name twice, a row
+    with more or fewer fields than the header (more: allowed where every extra field is empty and
+    ``empty_extra_fields_ok``, a spreadsheet's trailing comma), values in a column without a name."""
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            reader = csv.reader(fh)
+            table = [(reader.line_num, r) for r in reader if r]  # (blank lines skipped, as csv.DictReader)
+    except OSError as exc:
+        raise ParameterError(f"cannot read {what} {path}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"cannot read {what} {path}: not a UTF-8 text file ({exc.reason})") from None
+    if len(table) < 2:
+        raise ParameterError(f"{path}: no rows")
+    header = [h.strip() for h in table[0][1]]
+    dup = sorted({h for h in header if h and header.count(h) > 1})
+    if dup:
+        raise ParameterError(f"{path}: column(s) {', '.join(repr(h) for h in dup)} appear more than once")
+    for n, r in table[1:]:
+        extra = r[len(header):]
+        if len(r) < len(header) or (extra and not (empty_extra_fields_ok and not any(v.strip() for v in extra))):
+            # a missing or an extra field shifts nothing silently
+            raise ParameterError(f"{path}:{n}: {len(r)} fields, the header has {len(header)}")
+    blank = [k for k, h in enumerate(header) if not h]  # a trailing comma: accepted if its column is empty
+    if any(r[k].strip() for _, r in table[1:] for k in blank):
+        raise ParameterError(f"{path}: a column without a name holds values (a header field is missing)")
+    rows = [{h: v.strip() for h, v in zip(header, r) if h} for _, r in table[1:]]
+    return header, rows, [n for n, _ in table[1:]]
+
+
 def read_points_csv(path: str | Path, rail_pressure_bar: float | None = None,
                     required: tuple[str, ...] = (), may_be_empty: tuple[str, ...] = ()) -> tuple[OperatingPoint, list[dict]]:
     """Read an operating-point table. Returns the batch and the raw rows (for pass-through).
@@ -201,30 +235,7 @@ def read_points_csv(path: str | Path, rail_pressure_bar: float | None = None,
     cells take the default (the stationary solve's ``rail_pressure_bar``: a measured pressure,
     which a row never measured does not have; there it is only Newton's start)."""
     path = Path(path)
-    try:
-        # utf-8-sig: a file saved by Excel starts with a byte-order mark, which is not part of the
-        # first column's name; names and cells are stripped (a space after each comma)
-        with open(path, newline="", encoding="utf-8-sig") as fh:
-            reader = csv.reader(fh)
-            table = [(reader.line_num, r) for r in reader if r]  # (blank lines skipped, as csv.DictReader)
-    except OSError as exc:
-        raise ParameterError(f"cannot read operating points {path}: {exc.strerror}") from None
-    except UnicodeDecodeError as exc:
-        raise ParameterError(f"cannot read operating points {path}: not a UTF-8 text file ({exc.reason})") from None
-    if len(table) < 2:
-        raise ParameterError(f"{path}: no rows")
-    header = [h.strip() for h in table[0][1]]
-    dup = sorted({h for h in header if h and header.count(h) > 1})
-    if dup:
-        raise ParameterError(f"{path}: column(s) {', '.join(repr(h) for h in dup)} appear more than once")
-    for n, r in table[1:]:
-        if len(r) != len(header):  # a missing or an extra field shifts nothing silently
-            raise ParameterError(f"{path}:{n}: {len(r)} fields, the header has {len(header)}")
-    blank = [k for k, h in enumerate(header) if not h]  # a trailing comma: accepted if its column is empty
-    if any(r[k].strip() for _, r in table[1:] for k in blank):
-        raise ParameterError(f"{path}: a column without a name holds values (a header field is missing)")
-    rows = [{h: v.strip() for h, v in zip(header, r) if h} for _, r in table[1:]]
-    line_of = [n for n, _ in table[1:]]  # file line of each row (messages)
+    header, rows, line_of = read_csv_table(path, "operating points")
     cols = set(rows[0])
     if not ({"engine_speed_rpm", "speed_rpm"} & cols):
         raise ParameterError(f"{path}: needs a column engine_speed_rpm (or speed_rpm); has {sorted(cols)}")
