@@ -229,23 +229,16 @@ def read_inputs_csv(path: str | Path, fuel_temperature_C: float | None = None,
     would hold is not obvious). Rows are lines 2… of the file; errors name the line and column.
     Raises :class:`~cyclerail.parameters.ParameterError`.
     """
+    from cyclerail.operating import read_csv_table
+
     path = Path(path)
-    try:
-        with open(path, newline="") as fh:
-            reader = csv.DictReader(fh)
-            rows = list(reader)
-            header = list(reader.fieldnames or [])
-    except OSError as exc:
-        raise ParameterError(f"cannot read inputs {path}: {exc.strerror}") from None
+    # (the checks every table shares: byte-order mark, duplicate columns, field counts, nameless columns)
+    header, rows, line_of = read_csv_table(path, "inputs")
     if len(rows) < 2:
         raise ParameterError(f"{path}: needs at least 2 rows, has {len(rows)}")
     if len(rows) > MAX_ROWS:
         raise ParameterError(f"{path}: at most {MAX_ROWS} rows, has {len(rows)}")
-    cols = [(c or "").strip() for c in header]
-    blank = [c for c in header if not (c or "").strip()]  # a trailing comma: accepted if its column is empty
-    if blank and any(str(r.get(c) or "").strip() for r in rows for c in blank):
-        raise ParameterError(f"{path}: a column without a name holds values (a header field is missing)")
-    cset = set(cols) - {""}
+    cset = set(header) - {""}
     unknown = sorted(c for c in cset if c not in INPUT_COLUMNS and c != "time_s")
     if unknown:  # a misspelled optional column would otherwise be left out, its default used
         raise ParameterError(f"{path}: unknown column(s) {', '.join(repr(c) for c in unknown)}; the columns of an "
@@ -271,10 +264,7 @@ def read_inputs_csv(path: str | Path, fuel_temperature_C: float | None = None,
     defaults = {"fuel_temperature_C": 40.0 if fuel_temperature_C is None else fuel_temperature_C, "rail_pressure_bar": 1000.0 if rail_pressure_bar is None
                 else rail_pressure_bar, "hpv_voltage_V": hpv_voltage_V}
     data: dict[str, list[float]] = {k: [] for k in ("time",) + _CHANNELS}
-    for line, row in enumerate(rows, start=2):
-        if None in row:  # csv.DictReader: the fields beyond the header's
-            raise ParameterError(f"{path}:{line}: {len(header) + len(row[None])} fields, the header has {len(header)}")
-        row = {(k or "").strip(): v for k, v in row.items()}
+    for line, row in zip(line_of, rows):
         vals = {}
         for col in used:
             text = row.get(col)

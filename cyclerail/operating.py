@@ -194,7 +194,8 @@ def read_csv_table(path, what: str, empty_extra_fields_ok: bool = False) -> tupl
     name; blank lines are skipped. Errors (ParameterError, naming ``path`` and the line): the file
     cannot be read or is not UTF-8 (``what`` names the table), no rows, a column name twice, a row
     with more or fewer fields than the header (more: allowed where every extra field is empty and
-    ``empty_extra_fields_ok``, a spreadsheet's trailing comma), values in a column without a name."""
+    ``empty_extra_fields_ok``, a spreadsheet's trailing comma), values in a column without a name
+    (checked first: it names the cause where a header field is missing)."""
     try:
         with open(path, newline="", encoding="utf-8-sig") as fh:
             reader = csv.reader(fh)
@@ -209,14 +210,14 @@ def read_csv_table(path, what: str, empty_extra_fields_ok: bool = False) -> tupl
     dup = sorted({h for h in header if h and header.count(h) > 1})
     if dup:
         raise ParameterError(f"{path}: column(s) {', '.join(repr(h) for h in dup)} appear more than once")
+    blank = [k for k, h in enumerate(header) if not h]  # a trailing comma: accepted if its column is empty
+    if any(k < len(r) and r[k].strip() for _, r in table[1:] for k in blank):
+        raise ParameterError(f"{path}: a column without a name holds values (a header field is missing)")
     for n, r in table[1:]:
         extra = r[len(header):]
         if len(r) < len(header) or (extra and not (empty_extra_fields_ok and not any(v.strip() for v in extra))):
             # a missing or an extra field shifts nothing silently
             raise ParameterError(f"{path}:{n}: {len(r)} fields, the header has {len(header)}")
-    blank = [k for k, h in enumerate(header) if not h]  # a trailing comma: accepted if its column is empty
-    if any(r[k].strip() for _, r in table[1:] for k in blank):
-        raise ParameterError(f"{path}: a column without a name holds values (a header field is missing)")
     rows = [{h: v.strip() for h, v in zip(header, r) if h} for _, r in table[1:]]
     return header, rows, [n for n, _ in table[1:]]
 

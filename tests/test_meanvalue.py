@@ -766,3 +766,15 @@ def test_core_solve_takes_a_parameter_sets_law_and_refuses_placeholder_coefficie
         mv.solve(cr.load_params("xpi_calibrated"), sched, n_save=2, leakage="linear")
     mv.solve(cr.load_params("xpi_calibrated"), sched, n_save=2)  # its own law: physical
     assert seen["linear"] is False
+
+
+def test_inputs_csv_shares_the_table_checks(tmp_path):
+    """An inputs file gets the checks of every table (``operating.read_csv_table``): a column named
+    twice is an error (``csv.DictReader`` silently kept the last one), a byte-order mark is not part
+    of the first name."""
+    f = tmp_path / "in.csv"
+    f.write_text("time_s,engine_speed_rpm,imv_current_A,injection_time_ms,injection_time_ms\n0,1000,1.2,2,5\n1,1000,1.2,2,5\n")
+    with pytest.raises(ParameterError, match=r"'injection_time_ms' appear more than once"):
+        inputs.read_inputs_csv(f)
+    f.write_bytes("\ufefftime_s,engine_speed_rpm,imv_current_A,injection_time_ms\n0,1000,1.2,2\n1,1000,1.2,2\n".encode("utf-8"))
+    assert inputs.read_inputs_csv(f).n_rows == 2
