@@ -129,10 +129,6 @@ def _compiled(n_save: int, opts: SolverOptions, max_steps: int):
     return jax.jit(functools.partial(_solve_chunk, n_save=n_save, opts=opts, max_steps=max_steps))
 
 
-# flow names of ``TransientResult.flows`` whose trace column follows the mean-value model's name
-TRACE_NAMES = {"static_leakage": "static_leak"}
-
-
 @dataclass
 class TransientResult:
     """A cycle-model run over time-varying inputs.
@@ -162,7 +158,7 @@ class TransientResult:
         cols.update({f"{k}_bar": v for k, v in self.pressures.items()})
         pad = lambda a: np.concatenate([[np.nan], a])  # noqa: E731  flows belong to the interval ending at t
         # (named as the mean-value model's traces of the same --inputs run: m_<flow>_g_s)
-        cols.update({f"m_{TRACE_NAMES.get(k, k)}_g_s": pad(v) for k, v in self.flows.items()})
+        cols.update({f"m_{k}_g_s": pad(v) for k, v in self.flows.items()})
         return cols
 
     def to_csv(self, path) -> Path:

@@ -131,10 +131,10 @@ TRACES = {
     "m_icv_limit": ("m_icv_limit", 1 / GRAM, "g/s"), "m_hpp_leakage": ("m_leak", 1 / GRAM, "g/s"),
     "m_hpp_delivered": ("m_ocv", 1 / GRAM, "g/s"), "m_imv": ("m_imv", 1 / GRAM, "g/s"),
     "m_orifice": ("m_orifice", 1 / GRAM, "g/s"), "m_injected": ("m_injected", 1 / GRAM, "g/s"),
-    "m_pilot": ("m_pilot", 1 / GRAM, "g/s"), "m_static_leak": ("m_static_leak", 1 / GRAM, "g/s"),
+    "m_pilot": ("m_pilot", 1 / GRAM, "g/s"), "m_static_leakage": ("m_static_leak", 1 / GRAM, "g/s"),
     "m_mdv": ("m_mdv", 1 / GRAM, "g/s"), "m_hpv": ("m_hpv", 1 / GRAM, "g/s"),
     "geometric_share": ("geometric_share", 1.0, "-"),
-    "speed": ("speed_rpm", 1.0, "rpm"), "imv_current": ("imv_current", 1.0, "A"),
+    "engine_speed": ("speed_rpm", 1.0, "rpm"), "imv_current": ("imv_current", 1.0, "A"),
     "imv_area": ("imv_area", 1e6, "mm2"), "injection_time": ("injection_time", 1e3, "ms"),
     "fuel_temperature": ("fuel_temperature", 1.0, "C"), "mdv_latch": ("mdv_latch", 1.0, "-"),
 }  # (fuel_temperature: K in the model, shown in °C as the inputs give it: _build subtracts 273.15)
@@ -1349,8 +1349,9 @@ class MeanValueResult:
         if self.batched:
             return {"model": self.model, "points": self.points, "params": self.params_name,
                     "fixed_rail": self.fixed_rail, "status": self.status,
+                    "averaging_start_s": np.asarray(self.averaging_start_s, dtype=float).tolist(),
                     "summary": [self.point(i).summary_row() for i in range(len(self.points))],
-                    **self.meta}
+                    "stats": {k: np.asarray(v).tolist() for k, v in self.stats.items()}, **self.meta}
         return {"model": self.model, "points": self.points, "params": self.params_name, "fixed_rail": self.fixed_rail,
                 "status": self.status, "averaging_start_s": float(self.averaging_start_s), "summary": self.summary_row(),
                 "stats": {k: np.asarray(v).tolist() for k, v in self.stats.items()}, **self.meta}
@@ -1376,7 +1377,7 @@ def _summarize(ys, time_s, i0, fixed_rail):
     tr = {k: np.asarray(v) for k, v in ys.items() if k not in ("cum", "state")}
     fin_keys = {"hpp_inlet": "m_hpp_inlet", "hpp_delivered": "m_hpp_delivered", "hpp_leakage": "m_hpp_leakage",
                 "imv": "m_imv", "orifice": "m_orifice", "injected": "m_injected", "pilot": "m_pilot",
-                "static_leakage": "m_static_leak", "mdv": "m_mdv", "hpv": "m_hpv", "geometric": "m_geometric",
+                "static_leakage": "m_static_leakage", "mdv": "m_mdv", "hpv": "m_hpv", "geometric": "m_geometric",
                 "icv_limit": "m_icv_limit"}
     for name, key in fin_keys.items():
         final[name] = out(tr[key][..., -1] / GRAM)
@@ -1777,7 +1778,7 @@ def plot_mean_value(res: MeanValueResult, out_dir: str | Path) -> list[Path]:
     ax.plot(t, tr["m_orifice"], lw=1, label="into rail (orifice)")
     ax.plot(t, tr["m_injected"], lw=1, label="injected")
     ax.plot(t, tr["m_pilot"], lw=1, label="pilot")
-    ax.plot(t, tr["m_static_leak"] + tr["m_mdv"] + tr["m_hpv"], lw=1, label="static leak + MDV + HPV")
+    ax.plot(t, tr["m_static_leakage"] + tr["m_mdv"] + tr["m_hpv"], lw=1, label="static leak + MDV + HPV")
     ax.set_ylabel("mass flow (g/s)")
     ax.set_xlabel("time (s)")
     ax.set_title(f"Rail flows (thesis (2.43))\n{title}", fontsize=9)
@@ -1786,7 +1787,7 @@ def plot_mean_value(res: MeanValueResult, out_dir: str | Path) -> list[Path]:
     save(fig, "mv_rail_flows.png")
 
     fig, axs = plt.subplots(3, 1, figsize=(9, 6.5), sharex=True)
-    axs[0].plot(t, tr["speed"], lw=1)
+    axs[0].plot(t, tr["engine_speed"], lw=1)
     axs[0].set_ylabel("speed (rpm)")
     axs[0].set_title(f"Inputs\n{title}", fontsize=9)
     axs[1].plot(t, tr["imv_current"], lw=1, label="IMV current (A)")
@@ -1859,7 +1860,7 @@ def run_mean_value(a, ps, out: Path) -> tuple[MeanValueResult, list[Path], dict]
         paths.append(res.to_csv(out / "traces.csv"))
         if not a.no_plots:
             paths += res.plot(out)
-        _print(res)
+        _print(res, imv_curve_source(ps))
     elif a.points:
         fixed = not a.free_rail
         ops, rows = operating.read_points_csv(a.points, rail_pressure_bar=a.rail_pressure_bar)
@@ -1875,7 +1876,8 @@ def run_mean_value(a, ps, out: Path) -> tuple[MeanValueResult, list[Path], dict]
         if cold:
             print(f"settled start: no rail-held equilibrium of LP1, LP2 and the line at row(s) "
                   f"{', '.join(map(str, cold))}; they started cold")
-        _write_rows(out / "summary.csv", points_summary_rows(res, rows, ops, a.rail_pressure_bar))
+        _write_rows(out / "summary.csv", points_summary_rows(res, rows, ops, a.rail_pressure_bar,
+                                                                imv_curve_source(ps)))
         _write_batch_traces(out / "traces.csv", res)
         paths += [out / "summary.csv", out / "traces.csv"]
     else:
@@ -1889,14 +1891,14 @@ def run_mean_value(a, ps, out: Path) -> tuple[MeanValueResult, list[Path], dict]
         paths.append(res.to_csv(out / "traces.csv"))
         if not a.no_plots:
             paths += res.plot(out)
-        _print(res)
+        _print(res, imv_curve_source(ps))
     wall = _time.perf_counter() - t_start
     record = {"model": "mean-value", "fixed_rail": fixed, "leakage_model": res.meta["leakage_model"],
               "options": opts.__dict__, "start": res.meta["start"], "wall_time_s": wall}
     return res, paths, record
 
 
-def _print(res: MeanValueResult) -> None:
+def _print(res: MeanValueResult, imv_source: str | None = None) -> None:
     m, s = res.means, res.summary
     if res.meta.get("start", "cold") != "cold":
         print(f"start: {res.meta['start']}")
@@ -1910,7 +1912,7 @@ def _print(res: MeanValueResult) -> None:
     print(f"  rail pressure mean/min/max over the same window {s['mean_p_rail_bar']:.1f}/{s['min_p_rail_bar']:.1f}/{s['max_p_rail_bar']:.1f} bar, "
           f"before/after IMV {s['mean_p_lp1_bar']:.2f}/{s['mean_p_lp2_bar']:.2f} bar, "
           f"geometric limit {100 * s['geometric_limit_share']:.0f} % of the time")
-    print_mdv_warning(res, _by_area(res))
+    print_mdv_warning(res, _by_area(res), imv_source)
 
 
 def unused_leakage_overrides(overrides: dict | None, leakage: str,
@@ -1925,12 +1927,12 @@ def unused_leakage_overrides(overrides: dict | None, leakage: str,
             f"calibrated with, which does not read the plunger-gap parameters; they act under the physical law ({how})")
 
 
-def print_mdv_warning(res, by_area: bool) -> None:
+def print_mdv_warning(res, by_area: bool, imv_source: str | None = None) -> None:
     """Print :func:`mdv_warning` for a single run (either model) whose MDV tripped (with the rail
     held, the fixed-rail wording, as the rows of a table)."""
     if res.summary["mdv_tripped"]:
         print("  " + mdv_warning(res.params_name, float(res.summary["mdv_trip_time_s"]), by_area,
-                                 fixed_rail=getattr(res, "fixed_rail", False) is True))
+                                 fixed_rail=getattr(res, "fixed_rail", False) is True, imv_source=imv_source))
 
 
 def _by_area(res: MeanValueResult) -> bool:
@@ -1938,9 +1940,26 @@ def _by_area(res: MeanValueResult) -> bool:
     return bool(np.all(np.isnan(np.asarray(res.traces["imv_current"]))))
 
 
-def mdv_warning(params_name: str, trip_time_s: float, by_area: bool, where: str = "", fixed_rail: bool = False) -> str:
+IMV_CURVE_KEY = "imv.table_effective_area_mm2"
+
+
+def imv_curve_source(ps) -> str | None:
+    """Where a parameter set's IMV curve comes from (its ``imv.table_effective_area_mm2`` source),
+    or None for a bare parameter pytree (no provenance)."""
+    return getattr(ps, "sources", {}).get(IMV_CURVE_KEY)
+
+
+def mdv_warning(params_name: str, trip_time_s: float, by_area: bool, where: str = "", fixed_rail: bool = False,
+                imv_source: str | None = None) -> str:
     """The CLI's warning for a run whose MDV tripped (``where``: e.g. "row 3: "); with the rail held
-    (``fixed_rail``) only a rail pressure above the trigger trips it."""
+    (``fixed_rail``) only a rail pressure above the trigger trips it.
+
+    ``imv_source``: the provenance of the set's IMV curve (:func:`imv_curve_source`). A run
+    commanded by IMV current whose curve is not a calibration (its source does not start with
+    "calibrated", as the ones ``cyclerail calibrate`` writes do) gets the advice to use a
+    calibrated curve, with the source quoted: the shipped reference set's curve is a first
+    guess, and so is any set copied from it. Without a source (a bare pytree), the advice goes
+    by the set's name (the reference set only)."""
     from cyclerail.parameters import DEFAULT_SETS, REFERENCE_SET
 
     if fixed_rail:
@@ -1952,10 +1971,16 @@ def mdv_warning(params_name: str, trip_time_s: float, by_area: bool, where: str 
            f"pump delivered more than the rail lost at these inputs")
     if by_area:
         return msg + " (the IMV area commanded is too large for the rail's outflow)"
+    shipped = f"the shipped {', '.join(sorted(set(DEFAULT_SETS.values())))} or xpi_calibrated"
+    if imv_source is not None:
+        if imv_source.strip().lower().startswith("calibrated"):
+            return msg
+        return msg + (f"; this set's IMV curve ({IMV_CURVE_KEY}) is not a calibration (its source: "
+                      f"{imv_source!r}): inputs given as IMV currents need a calibrated curve, e.g. {shipped}, "
+                      f"or one fitted by cyclerail calibrate")
     if params_name.removesuffix(" (edited)") == REFERENCE_SET:
-        return msg + (f"; inputs given as IMV currents need a set whose IMV curve is calibrated, e.g. the "
-                      f"shipped {', '.join(sorted(set(DEFAULT_SETS.values())))} or xpi_calibrated, not the "
-                      f"uncalibrated reference set {REFERENCE_SET}")
+        return msg + (f"; inputs given as IMV currents need a set whose IMV curve is calibrated, e.g. {shipped}, "
+                      f"not the uncalibrated reference set {REFERENCE_SET}")
     return msg
 
 

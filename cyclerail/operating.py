@@ -99,9 +99,15 @@ class OperatingPoint(eqx.Module):
                 f"fuel {g(self.fuel_temperature) - 273.15:.4g} C, rail {g(self.rail_pressure) / 1e5:.5g} bar")
 
 
-def _check(name: str, value, where: str = "") -> float:
+def option_name(key: str) -> str:
+    """The command-line option of an operating-point field: ``speed_rpm`` -> ``--speed-rpm``."""
+    return "--" + key.replace("_", "-")
+
+
+def _check(name: str, value, where: str = "", as_options: bool = False) -> float:
     unit, lo, hi, _, doc = FIELDS[name]
     key = f"{name}_{unit}"
+    key = option_name(key) if as_options else key
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -113,22 +119,25 @@ def _check(name: str, value, where: str = "") -> float:
 
 def operating_point(speed_rpm, imv_current_A=None, imv_area_percent=None, injection_time_ms=0.0,
                     fuel_temperature_C=40.0, rail_pressure_bar=1000.0, hpv_voltage_V=0.0,
-                    where: str = "") -> OperatingPoint:
-    """Validated :class:`OperatingPoint` from file units. Give the IMV by current *or* by area %."""
+                    where: str = "", as_options: bool = False) -> OperatingPoint:
+    """Validated :class:`OperatingPoint` from file units. Give the IMV by current *or* by area %.
+
+    ``where`` prefixes every error (a file and line); ``as_options``: errors name the fields as
+    the command-line options that set them (``--speed-rpm: ...``, :func:`option_name`)."""
     if imv_current_A is None and imv_area_percent is None:
         raise ParameterError(f"{where}give the IMV command: imv_current_A or imv_area_percent")
     if imv_current_A is not None and imv_area_percent is not None:
         raise ParameterError(f"{where}give imv_current_A or imv_area_percent, not both")
     by_area = imv_area_percent is not None
     vals = dict(
-        speed=_check("speed", speed_rpm, where) * 2 * math.pi / 60,
-        imv_current=_check("imv_current", 0.0 if by_area else imv_current_A, where),
-        imv_area_fraction=(_check("imv_area", imv_area_percent, where) / 100 if by_area else 0.0),
+        speed=_check("speed", speed_rpm, where, as_options) * 2 * math.pi / 60,
+        imv_current=_check("imv_current", 0.0 if by_area else imv_current_A, where, as_options),
+        imv_area_fraction=(_check("imv_area", imv_area_percent, where, as_options) / 100 if by_area else 0.0),
         imv_by_area=1.0 if by_area else 0.0,
-        injection_time=_check("injection_time", injection_time_ms, where) * 1e-3,
-        fuel_temperature=_check("fuel_temperature", fuel_temperature_C, where) + 273.15,
-        rail_pressure=_check("rail_pressure", rail_pressure_bar, where) * 1e5,
-        hpv_voltage=_check("hpv_voltage", hpv_voltage_V, where),
+        injection_time=_check("injection_time", injection_time_ms, where, as_options) * 1e-3,
+        fuel_temperature=_check("fuel_temperature", fuel_temperature_C, where, as_options) + 273.15,
+        rail_pressure=_check("rail_pressure", rail_pressure_bar, where, as_options) * 1e5,
+        hpv_voltage=_check("hpv_voltage", hpv_voltage_V, where, as_options),
     )
     return OperatingPoint(**{k: jnp.asarray(v, dtype=jnp.float64) for k, v in vals.items()})
 

@@ -77,7 +77,7 @@ def point_from_args(a):
         kw["rail_pressure_bar"] = a.rail_pressure_bar
     kw["injection_time_ms"] = 0.0 if a.injection_time_ms is None else a.injection_time_ms
     kw["fuel_temperature_C"] = fuel_temperature_default(a)
-    return operating.operating_point(**kw)
+    return operating.operating_point(**kw, as_options=True)
 
 
 def fuel_temperature_default(a) -> float:
@@ -162,7 +162,8 @@ def table_row(row: dict, rail_pressure_bar: float | None) -> dict:
     return row
 
 
-def points_summary_rows(res, rows: list[dict], ops, rail_pressure_bar: float | None) -> list[dict]:
+def points_summary_rows(res, rows: list[dict], ops, rail_pressure_bar: float | None,
+                        imv_source: str | None = None) -> list[dict]:
     """The ``summary.csv`` rows of a ``--points`` run (either model): each input row
     (:func:`table_row`), the point's summary numbers and its ``status``
     (:func:`cyclerail.simulation.point_status`); a number that does not exist (a failed point's, or
@@ -188,7 +189,7 @@ def points_summary_rows(res, rows: list[dict], ops, rail_pressure_bar: float | N
             print(f"  WARNING: row {i + 1} ({res.points[i]}): {st}", flush=True)
         elif np.isfinite(trip):
             print("  " + mdv_warning(res.params_name, trip, bool(by_area[i]), where=f"row {i + 1}: ",
-                                     fixed_rail=bool(fixed[i])), flush=True)
+                                     fixed_rail=bool(fixed[i]), imv_source=imv_source), flush=True)
         out.append(row)
     if kept:
         print(f"  note: input column(s) {', '.join(kept)} are named like output columns; kept as "
@@ -281,6 +282,7 @@ def cmd_simulate(a) -> int:
 def _simulate(a) -> int:
     from cyclerail import operating, parameters, runtime
     from cyclerail.cli import _parse_sets
+    from cyclerail.meanvalue import imv_curve_source
     from cyclerail.simulation import SolverOptions, simulate, simulate_batch
 
     # one sequential mean-value run: XLA's CPU client with a one-thread pool, before the first
@@ -349,7 +351,7 @@ def _simulate(a) -> int:
               f"{res.summary['max_p_rail_bar']:.1f} bar")
         from cyclerail.meanvalue import print_mdv_warning
 
-        print_mdv_warning(res, by_area=float(np.asarray(sched.imv_by_area)) > 0.5)
+        print_mdv_warning(res, by_area=float(np.asarray(sched.imv_by_area)) > 0.5, imv_source=imv_curve_source(ps))
     elif a.points:
         ops, rows = operating.read_points_csv(a.points, rail_pressure_bar=a.rail_pressure_bar)
         n = ops.batch_shape[0]
@@ -358,7 +360,7 @@ def _simulate(a) -> int:
         res = simulate_batch(ps, ops, revolutions=a.revolutions, warmup_revolutions=a.warmup_revolutions,
                              save_step_deg=a.save_step_deg, fixed_rail=fixed, options=opts, on_failure="status",
                              progress=lambda done, total: print(f"  {done}/{total} points", flush=True))
-        summary_rows = points_summary_rows(res, rows, ops, a.rail_pressure_bar)
+        summary_rows = points_summary_rows(res, rows, ops, a.rail_pressure_bar, imv_curve_source(ps))
         _write_rows(out / "summary.csv", summary_rows)
         _write_batch_traces(out / "traces.csv", res)
         paths = [out / "summary.csv", out / "traces.csv"]
@@ -375,7 +377,7 @@ def _simulate(a) -> int:
         paths = [res.to_csv(out / "traces.csv")]
         if not a.no_plots:
             paths += res.plot(out)
-        _print_summary(res, by_area=float(op.imv_by_area) > 0.5)
+        _print_summary(res, by_area=float(op.imv_by_area) > 0.5, imv_source=imv_curve_source(ps))
     wall = time.perf_counter() - t0
     record["wall_time_s"] = wall
     js = out / "summary.json"
@@ -393,7 +395,7 @@ def _simulate(a) -> int:
     return 0
 
 
-def _print_summary(res, by_area: bool) -> None:
+def _print_summary(res, by_area: bool, imv_source: str | None = None) -> None:
     m, s = res.means, res.summary
     n = int(round(float(np.asarray(res.crank_angle_deg)[-1]) / 360.0))
     print(f"cycle means over revolutions {res.warmup_revolutions + 1}..{n}, after {res.warmup_revolutions} of "
@@ -412,7 +414,7 @@ def _print_summary(res, by_area: bool) -> None:
               f"{s['final_p_rail_bar']:.1f} bar")
     from cyclerail.meanvalue import print_mdv_warning
 
-    print_mdv_warning(res, by_area)
+    print_mdv_warning(res, by_area, imv_source)
 
 
 def _write_rows(path: Path, rows: list[dict]) -> None:

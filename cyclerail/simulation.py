@@ -132,7 +132,7 @@ TRACES = {
     "m_injected": ("m_injected", 1 / GRAM, "g/s"),
     "m_pilot": ("m_pilot", 1 / GRAM, "g/s"),
     "m_hpv": ("m_hpv", 1 / GRAM, "g/s"),
-    "m_static_leak": ("m_static_leak", 1 / GRAM, "g/s"),
+    "m_static_leakage": ("m_static_leak", 1 / GRAM, "g/s"),
     "m_mdv": ("m_mdv", 1 / GRAM, "g/s"),
     "m_air_bleed": ("m_air_bleed", 1 / GRAM, "g/s"),
     "m_venturi": ("m_venturi", 1 / GRAM, "g/s"),

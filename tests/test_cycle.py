@@ -110,8 +110,8 @@ def test_mass_conservation_every_volume_over_one_second(ps):
     # the saved traces of the smooth outflows integrate to their cumulative flows (trapezoids on
     # the 10° grid; g/s · s = g; the venturi's flow follows the LP2 ripple of the intake strokes,
     # which that grid aliases: 4 % off)
-    for k in ("static_leak", "air_bleed"):
-        assert np.trapezoid(res.traces[f"m_{k}"], res.time_s) * 1e-3 == pytest.approx(c[k], rel=0.02), k
+    for trace, k in (("m_static_leakage", "static_leak"), ("m_air_bleed", "air_bleed")):
+        assert np.trapezoid(res.traces[trace], res.time_s) * 1e-3 == pytest.approx(c[k], rel=0.02), k
     # on the uncalibrated xpi_default the pump over-delivers at 1.25 A: the rail climbs to the MDV
     # trigger within ~0.06 s and the MDV then regulates it, so the rail balance above covers its flow
     assert c["mdv"] > 0 and res.traces["m_mdv"][0] == 0 and res.traces["m_mdv"].max() > 1.0

@@ -50,7 +50,7 @@ def test_constant_inputs_reproduce_the_constant_point_driver():
     assert np.sum(res.flows["hpp_delivered"] * dt) / T == pytest.approx(res.means["hpp_delivered"], rel=1e-12)
     # traces.csv names its flows as the mean-value model's traces of the same run (m_<flow>_g_s)
     cols = res.trace_columns()
-    assert {"m_hpp_inlet_g_s", "m_static_leak_g_s", "m_injected_g_s", "p_rail_bar"} <= set(cols)
+    assert {"m_hpp_inlet_g_s", "m_static_leakage_g_s", "m_injected_g_s", "p_rail_bar"} <= set(cols)
     assert np.isnan(cols["m_hpp_inlet_g_s"][0])  # (the first row has no interval: an empty cell in the CSV)
 
 

@@ -436,6 +436,14 @@ def test_the_mdv_warning_gives_the_advice_that_fits_the_run(batch, capsys):
     ref = mv.mdv_warning("xpi_default", 0.1, False)
     assert "xpi_calibrated_linear" in ref and "not the uncalibrated reference set xpi_default" in ref
     assert "IMV curve" not in mv.mdv_warning("xpi_calibrated_linear", 0.1, False)
+    # with the set's provenance the advice follows the IMV curve's source, not the set's name: a
+    # user's copy of the reference set gets it, a calibrated curve does not
+    for name, expect in (("xpi_default", True), ("xpi_calibrated_linear", False), ("xpi_calibrated_cycle", False)):
+        src = mv.imv_curve_source(cr.load_params(name))
+        w = mv.mdv_warning("my_copy.toml", 0.1, False, imv_source=src)
+        assert ("is not a calibration" in w and repr(src) in w and "xpi_calibrated_linear" in w) is expect, (name, w)
+        assert "is not a calibration" not in mv.mdv_warning("my_copy.toml", 0.1, True, imv_source=src)  # by area
+    assert mv.imv_curve_source(cr.load_params("xpi_default").params) is None  # a bare pytree has no provenance
     from types import SimpleNamespace
 
     for fixed, text in ((True, "the fixed rail pressure is above its trigger"), (False, "In open loop")):
@@ -448,7 +456,7 @@ def test_time_varying_inputs_are_interpolated_between_rows(batch):
     r = _pt(batch, "tv")
     t, rpm, cur, et = (np.asarray(v, dtype=float) for v in TV_ROWS)
     ts = r.time_s
-    np.testing.assert_allclose(r.traces["speed"], np.interp(ts, t, rpm), rtol=1e-12)
+    np.testing.assert_allclose(r.traces["engine_speed"], np.interp(ts, t, rpm), rtol=1e-12)
     np.testing.assert_allclose(r.traces["imv_current"], np.interp(ts, t, cur), rtol=1e-12)
     np.testing.assert_allclose(r.traces["injection_time"], np.interp(ts, t, et), rtol=1e-12)
     # the IMV area follows the IMV curve at the interpolated current (shared kernel)

@@ -137,7 +137,8 @@ def test_console_script_runs_simulate(tmp_path):
     assert summary["run"]["parameters"] == "xpi_calibrated_cycle"  # the shipped default of the cycle model
     r = subprocess.run([sys.executable, "-m", "cyclerail", "simulate", "--speed-rpm", "99999", "--out", str(out)],
                        capture_output=True, text=True, timeout=300)
-    assert r.returncode == 2 and "speed_rpm" in r.stderr
+    # the error names the option the user typed, with its range
+    assert r.returncode == 2 and "error: --speed-rpm: 99999 is outside the allowed range [100, 4000] rpm" in r.stderr
 
 
 def test_cli_simulate_points_table(tmp_path, capsys):
@@ -182,6 +183,10 @@ def test_cli_mean_value_points_table_warns_of_a_tripped_mdv(tmp_path, capsys):
     assert float(rows[0]["mdv_tripped"]) == 0 and float(rows[1]["mdv_tripped"]) == 1
     assert [(r["input_status"], r["input_mdv_tripped"]) for r in rows] == [("old", "x"), ("old", "y")]
     assert "kept as input_status, input_mdv_tripped" in printed
+    # summary.json: one summary per row and, as the cycle model's table, the solver's step counts
+    js = json.loads((out / "summary.json").read_text())
+    assert js["model"] == "mean-value" and len(js["summary"]) == 2 and js["averaging_start_s"] == [0.06, 0.06]
+    assert len(js["stats"]["accepted_steps"]) == 2 and min(js["stats"]["accepted_steps"]) > 0
 
 
 @pytest.mark.parametrize("argv,pattern", [
