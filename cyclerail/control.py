@@ -673,21 +673,48 @@ class ClosedLoopResult:
         return write_columns_csv(path, {"time_s": self.time_s, **self.traces})
 
 
+def _check_imv_actuator(params, imv_actuator: str, what: str | None = None) -> None:
+    """The IMV parameters the ``"spool"`` / ``"voltage"`` actuator needs > 0 (the spool of paper
+    (4)–(5); with ``"voltage"`` the coil of (3) too): some of them, e.g. ``imv.spool_damping``,
+    may be 0 in a parameter set (the default current actuator does not use them). Needs only the
+    parameters: the CLI runs it before any solve. ``what``: how the caller names the actuator
+    choice in the message (default ``imv_actuator='spool'``; the CLI: ``--imv-actuator spool``).
+    Raises :class:`ParameterError` naming the parameter's key, its allowed range and unit (the
+    file's)."""
+    from cyclerail.parameters.schema import section_fields
+    from cyclerail.units import from_si
+
+    if imv_actuator == "current":
+        return
+    what = what or f"imv_actuator={imv_actuator!r}"
+    need = ("spool_mass", "spool_spring_rate", "spool_damping", "force_constant")
+    if imv_actuator == "voltage":
+        need += ("resistance", "inductance")
+    fields = {f.name: f for f in section_fields("imv")}
+    for k in need:
+        f = fields[k]
+        v = float(from_si(float(getattr(params.imv, k)), f.unit))
+        if not (v > 0 and math.isfinite(v)):
+            raise ParameterError(f"imv.{f.key}: must be in (0, {f.hi:g}] {f.unit} with {what}, got {v:g}")
+
+
+def _check_controller(params, ctrl: Controller, opts: ControlOptions) -> None:
+    """Everything :func:`simulate_closed_loop` checks that needs no scenario: the HPV where the
+    mode runs its controller, the controllers' fields, the IMV actuator's parameters."""
+    if ctrl.mode in ("hpv", "both"):
+        _need_hpv(params, f"controller mode {ctrl.mode!r}")
+    for name in ("imv", "hpv"):
+        getattr(ctrl, name).check(f"controller.{name}")
+    _check_imv_actuator(params, opts.imv_actuator)
+
+
 def _check_inputs(params, ctrl: Controller, scen: Scenario, opts: ControlOptions):
     if (opts.imv_actuator == "voltage") != (scen.imv_command == "voltage"):
         raise ParameterError(f"scenario IMV command is a {scen.imv_command} (column "
                              f"{'imv_voltage_V' if scen.imv_command == 'voltage' else 'imv_current_A'}) but "
                              f"imv_actuator={opts.imv_actuator!r} needs "
                              f"{'imv_voltage_V' if opts.imv_actuator == 'voltage' else 'imv_current_A'}")
-    if ctrl.mode in ("hpv", "both"):
-        _need_hpv(params, f"controller mode {ctrl.mode!r}")
-    for name in ("imv", "hpv"):
-        getattr(ctrl, name).check(f"controller.{name}")
-    if opts.imv_actuator != "current":
-        im = params.imv
-        for k in ("spool_mass", "spool_spring_rate", "spool_damping", "force_constant"):
-            if float(getattr(im, k)) <= 0:
-                raise ParameterError(f"imv.{k}: must be > 0 for imv_actuator={opts.imv_actuator!r}")
+    _check_controller(params, ctrl, opts)
 
 
 def simulate_closed_loop(params, ctrl: Controller, scen: Scenario, plant0: dict, *,

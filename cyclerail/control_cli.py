@@ -40,7 +40,8 @@ SCENARIO_CSV_HELP = (
     "--imv-actuator voltage); optional injection_time_ms, hpv_voltage_V, fuel_temperature_C, which take "
     "--injection-time-ms, --hpv-voltage-V, --fuel-temperature-C where the file has no such column (an option "
     "changed from its default next to a column that sets it is an error); any other column is an error. The run "
-    "starts at the stationary point of the first row's conditions (--speed-rpm and --imv-current-A are not used)")
+    "starts at the stationary point of the first row's conditions (so --speed-rpm and --imv-current-A, whose "
+    "columns are required, stay at their defaults)")
 
 
 def _common(p) -> None:
@@ -49,19 +50,26 @@ def _common(p) -> None:
                    help="parameter set name or TOML file (default: the uncalibrated reference set xpi_default, "
                         "the paper's system, on which the default point has a stationary point: 823.0 bar "
                         "with the HPV off, mean-value model)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="parameter override, e.g. structure.hpv_enabled=true")
-    p.add_argument("--speed-rpm", type=float, default=d["speed_rpm"], help="default %(default)s")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="parameter override, repeatable, e.g. structure.hpv_enabled=true")
+    p.add_argument("--speed-rpm", type=float, default=d["speed_rpm"],
+                   help="engine speed at the point, rpm (default %(default)s)")
     p.add_argument("--imv-current-A", type=float, default=d["imv_current_A"],
-                   help="IMV current at the point (feedforward command; with --imv-actuator voltage the voltage "
+                   help="IMV current at the point, A (feedforward command; with --imv-actuator voltage the voltage "
                         "is this current times imv.resistance; default %(default)s)")
-    p.add_argument("--injection-time-ms", type=float, default=d["injection_time_ms"], help="default %(default)s")
-    p.add_argument("--hpv-voltage-V", type=float, default=d["hpv_voltage_V"], help="default %(default)s")
-    p.add_argument("--fuel-temperature-C", type=float, default=d["fuel_temperature_C"], help="default %(default)s")
+    p.add_argument("--injection-time-ms", type=float, default=d["injection_time_ms"],
+                   help="injection time at the point, ms (default %(default)s)")
+    p.add_argument("--hpv-voltage-V", type=float, default=d["hpv_voltage_V"],
+                   help="HPV coil voltage at the point, V (feedforward command; used where the set has "
+                        "structure.hpv_enabled; default %(default)s)")
+    p.add_argument("--fuel-temperature-C", type=float, default=d["fuel_temperature_C"],
+                   help="fuel temperature, deg C (default %(default)s)")
     p.add_argument("--rail-pressure-bar", type=float, default=None,
-                   help="initial guess of the stationary rail pressure (default 500)")
+                   help="initial guess of the stationary rail pressure, bar (default 500)")
     p.add_argument("--imv-actuator", choices=("current", "spool", "voltage"), default="current",
                    help="IMV command: current into the IMV curve, current through the spool (paper 4-5), or "
-                        "voltage through coil and spool (paper 3-5)")
+                        "voltage through coil and spool (paper 3-5); spool and voltage need the spool parameters "
+                        "imv.spool_* > 0 (default %(default)s)")
     lo, hi = 1e-5 * 1e3, 10.0 * 1e3  # cyclerail.meanvalue.PUMP_LAG_RANGE_S in ms (checked by _opts)
     p.add_argument("--pump-lag-ms", type=float, default=None,
                    help=f"paper (8) pump dynamics, tau in ms, in [{lo:g}, {hi:g}] (default: none, the delivered "
@@ -72,10 +80,13 @@ def add_linearize_parser(sub) -> None:
     p = sub.add_parser("linearize", help="tangent linearization of the mean-value model at a stationary point")
     _common(p)
     p.add_argument("--op", default=None, help="the point as one string 'speed_rpm=800,imv_current_A=1,"
-                   "injection_time_ms=1,hpv_voltage_V=1' (overrides the single options)")
-    p.add_argument("--inputs", default=None, help="comma-separated: imv, hpv, injection_time, speed (default: imv, "
-                   "and hpv where the set has structure.hpv_enabled)")
-    p.add_argument("--target-bar", type=float, default=None, help="trim the point to this stationary rail pressure")
+                   "injection_time_ms=1,hpv_voltage_V=1' (keys: those and fuel_temperature_C, rail_pressure_bar; "
+                   "a key given overrides its single option)")
+    p.add_argument("--inputs", default=None, help="comma-separated: imv (A, V with --imv-actuator voltage), hpv (V), "
+                   "injection_time (ms), speed (rpm) (default: imv, and hpv where the set has structure.hpv_enabled)")
+    p.add_argument("--target-bar", type=float, default=None,
+                   help="trim the point to this stationary rail pressure, bar, in (2, 3000) and below "
+                        "mdv.trigger_pressure where the set has the MDV")
     p.add_argument("--trim-input", choices=("hpv", "imv"), default=None,
                    help="command adjusted by --target-bar (only with it; default: hpv where the set has the HPV, "
                         "else imv)")
@@ -103,12 +114,14 @@ def add_closed_loop_parser(sub) -> None:
     p = sub.add_parser("closed-loop", help="rail-pressure control scenario on the mean-value model (PI(D), paper modes)")
     _common(p)
     p.add_argument("--mode", choices=("imv", "hpv", "both", "open"), default="imv",
-                   help="controllers run: IMV, HPV, both, or none (open loop on the feedforward commands; "
-                        "default %(default)s)")
+                   help="controllers run: IMV, HPV, both, or none (open loop on the feedforward commands); hpv "
+                        "and both need structure.hpv_enabled (default %(default)s)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--scenario", default=None,
-                   help="events 'p0:0:BAR,step:T:BAR,ramp:T:BAR:BAR_PER_S,et:T:MS,rpm:T:RPM,end:T' around the "
-                        "point options (default: a +10 %% step at 0.2 s from the stationary point, end at 2 s)")
+                   help="events 'p0:0:BAR,step:T:BAR,ramp:T:BAR:BAR_PER_S,et:T:MS,rpm:T:RPM,end:T' (T in s: the "
+                        "initial setpoint, setpoint steps and ramps, injection-time and speed steps, the end) "
+                        "around the point options (default: a +10 %% step at 0.2 s from the stationary point, end "
+                        "at 2 s)")
     g.add_argument("--scenario-csv", default=None, metavar="FILE", help=SCENARIO_CSV_HELP)
     for a in ("imv", "hpv"):
         for k in ("kp", "ki", "kd"):
@@ -207,6 +220,8 @@ def _opts(a, ps):
         if not lo <= a.pump_lag_ms <= hi:
             raise _error(f"--pump-lag-ms: in [{lo:g}, {hi:g}] ms (the pump lag tau of paper (8)), got {a.pump_lag_ms:g}")
         o = dataclasses.replace(o, pump_lag_s=a.pump_lag_ms * 1e-3)
+    # the spool / coil parameters of --imv-actuator spool|voltage (some may be 0 in a set): before any solve
+    control._check_imv_actuator(ps.params, a.imv_actuator, f"--imv-actuator {a.imv_actuator}")
     return control.ControlOptions(imv_actuator=a.imv_actuator, mv=o)
 
 
@@ -253,8 +268,9 @@ def cmd_linearize(a) -> int:
     if a.target_bar is not None:
         a.trim_input = a.trim_input or ("hpv" if hpv else "imv")
         op, st = L.trim(ps, op, a.target_bar, input=a.trim_input, opts=opts)
-        print(f"trimmed {a.trim_input} to {float(op.hpv_voltage if a.trim_input == 'hpv' else op.imv_current):.6g} "
-              f"for {a.target_bar:g} bar")
+        trimmed = (f"HPV voltage to {float(op.hpv_voltage):.6g} V" if a.trim_input == "hpv"
+                   else f"IMV current to {float(op.imv_current):.6g} A")
+        print(f"trimmed the {trimmed} for {a.target_bar:g} bar")
     else:
         st = L.stationary_point(ps, op, opts)
     lin = L.linearize(ps, op, stationary=st, inputs=inputs, opts=opts)
@@ -265,8 +281,8 @@ def cmd_linearize(a) -> int:
     print("poles (1/s): " + ", ".join(f"{z.real:.5g}{z.imag:+.4g}j" for z in lin.poles))
     w = np.logspace(-1, 4, 400)
     for i, u in zip(lin.input_names, lin.input_units):
-        print(f"DC gain rail pressure / {i}: {lin.dc_gain(i):.5g} bar/{u}; pump flow / {i}: "
-              f"{lin.dc_gain(i, 'pump_flow_g_s'):.5g} g/s/{u}")
+        print(f"DC gain rail pressure / {i}: {lin.dc_gain(i):.5g} {L._ratio_unit('bar', u)}; pump flow / {i}: "
+              f"{lin.dc_gain(i, 'pump_flow_g_s'):.5g} {L._ratio_unit('g/s', u)}")
         paths.append(L.plot_bode([lin], out / f"bode_{i}.png", inp=i, w=w,
                                  title=f"{L.INPUTS[i]} → rail pressure, {lin.point}"))
     for p in paths:
@@ -372,6 +388,7 @@ def _gains_record(ctrl, mode: str, imv_actuator: str, sources: dict) -> dict:
 def cmd_closed_loop(a) -> int:
     from cyclerail import control
     from cyclerail import linearize as L
+    from cyclerail.parameters import ParameterError
 
     ps = _load(a)
     _check_closed_loop_options(a)
@@ -381,8 +398,8 @@ def cmd_closed_loop(a) -> int:
     op = _op(a)
     ctrl = control.default_controller(a.mode, opts.imv_actuator)
     sources = {n: {k: "default" for k in ("kp", "ki", "kd")} for n in ("imv", "hpv")}
-    if a.mode in ("hpv", "both"):  # the checks that need no stationary point come before it (~25 s to compile)
-        control._need_hpv(ps.params, f"--mode {a.mode}")
+    if a.mode in ("hpv", "both") and not ps.params.structure.hpv_enabled:  # before the stationary point (~25 s)
+        raise _error(f"--mode {a.mode} needs the HPV: the set has none; add --set structure.hpv_enabled=true")
     idle = [f"--{n}-{k}" for n in ("imv", "hpv") if a.mode not in (n, "both") for k in ("kp", "ki", "kd")
             if getattr(a, f"{n}_{k}") is not None]
     if idle:
@@ -407,6 +424,7 @@ def cmd_closed_loop(a) -> int:
             if v is not None:
                 ctrl = control.eqx.tree_at(lambda c: getattr(getattr(c, name), f), ctrl, control.jnp.asarray(v))
                 sources[name][k] = f"--{name}-{k}"
+    control._check_controller(ps.params, ctrl, opts)  # every path (the default scenario is made later)
     if scen is not None:
         control._check_inputs(ps.params, ctrl, scen, opts)
     out = _check_out(a.out)
@@ -425,14 +443,21 @@ def cmd_closed_loop(a) -> int:
         lin = L.linearize(ps, op, stationary=st, inputs=("imv", "hpv") if ps.params.structure.hpv_enabled
                           else ("imv",), opts=opts)
         for name in [n for n in ("imv", "hpv") if a.mode in (n, "both")]:
-            g = L.design_pi(lin, name, a.design_lambda_s)
+            if getattr(a, f"{name}_kp") is not None and getattr(a, f"{name}_ki") is not None:
+                continue  # both gains given: nothing to design
+            try:
+                g = L.design_pi(lin, name, a.design_lambda_s)
+            except ParameterError as exc:  # e.g. a DC gain of the wrong sign (or 0) at the start point
+                raise _error(f"--design-lambda-s: no {name} gains designed at the start point ({exc}); give "
+                             f"--{name}-kp and --{name}-ki instead") from None
             for k, f in (("kp", "kp_per_bar"), ("ki", "ki_per_bar_s")):
                 if getattr(a, f"{name}_{k}") is None:  # a gain option overrides the designed gain
                     ctrl = control.eqx.tree_at(lambda c: getattr(getattr(c, name), f), ctrl,
                                                control.jnp.asarray(g[f]))
                     sources[name][k] = f"designed, --design-lambda-s {a.design_lambda_s:g}"
-            print(f"designed {name}: kp {g['kp_per_bar']:.4g}, ki {g['ki_per_bar_s']:.4g} (DC gain "
-                  f"{g['dc_gain_bar_per_unit']:.4g} bar/unit, tau {g['time_constant_s']:.4g} s)")
+            u = lin.input_units[lin.input_names.index(name)]
+            print(f"designed {name}: kp {g['kp_per_bar']:.4g} {u}/bar, ki {g['ki_per_bar_s']:.4g} {u}/(bar s) "
+                  f"(DC gain {g['dc_gain_bar_per_unit']:.4g} bar/{u}, tau {g['time_constant_s']:.4g} s)")
     plant0 = control.plant_state_from_stationary(ps, st.state, imv_cmd, opts)
     res = control.simulate_closed_loop(ps, ctrl, scen, plant0, opts=opts,
                                        n_save=int(round(span / a.save_dt_s)) + 1)

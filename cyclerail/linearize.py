@@ -54,6 +54,7 @@ __all__ = ["LinearModel", "linearize", "trim", "stationary_point", "INPUTS", "OU
 INPUTS = {"imv": "IMV command", "hpv": "HPV voltage (V)", "injection_time": "injection time (ms)",
           "speed": "engine speed (rpm)"}
 OUTPUTS = ("p_rail_bar", "pump_flow_g_s")
+_OUTPUT_UNITS = {"p_rail_bar": "bar", "pump_flow_g_s": "g/s"}
 
 
 def _input_unit(name: str, opts: control.ControlOptions) -> str:
@@ -156,7 +157,9 @@ class LinearModel:
 
     def to_dict(self) -> dict:
         """The JSON record: the attributes, with the units in the keys of ``x0``
-        (``p_rail_bar``, …) and ``u0`` (``imv_A``, ``hpv_V``, …)."""
+        (``p_rail_bar``, …), ``u0`` (``imv_A``, ``hpv_V``, …), ``y0`` (the output names) and
+        ``dc_gain`` (:func:`_dc_gain_key`: ``p_rail_bar_per_imv_A``, ``pump_flow_g_s_per_hpv_V``, …;
+        the same numbers as :meth:`dc_gain`)."""
         f = lambda a: np.asarray(a, dtype=float).tolist()  # noqa: E731
         poles = self.poles
         x_units = dict(zip(self.state_names, self.state_units))
@@ -164,7 +167,8 @@ class LinearModel:
         return {"A": f(self.A), "B": f(self.B), "C": f(self.C), "D": f(self.D), "state_names": self.state_names,
                 "state_units": self.state_units, "input_names": self.input_names, "input_units": self.input_units,
                 "output_names": self.output_names, "poles_real_per_s": f(poles.real), "poles_imag_per_s": f(poles.imag),
-                "dc_gain": {f"{o}/{i}": self.dc_gain(i, o) for i in self.input_names for o in self.output_names},
+                "dc_gain": {_dc_gain_key(i, u, o): self.dc_gain(i, o) for i, u in u_units.items()
+                            for o in self.output_names},
                 "x0": {_with_unit(k, x_units.get(k, "-")): float(v) for k, v in self.x0.items()},
                 "u0": {_with_unit(k, u_units.get(k, "-")): float(v) for k, v in self.u0.items()},
                 "y0": {k: float(v) for k, v in self.y0.items()}, "point": self.point, **self.meta}
@@ -185,6 +189,19 @@ class LinearModel:
 def _with_unit(name: str, unit: str) -> str:
     """``p_rail``, ``bar`` -> ``p_rail_bar``; ``pump_flow``, ``g/s`` -> ``pump_flow_g_s`` (``-``: no suffix)."""
     return name if unit == "-" else f"{name}_{unit.replace('/', '_')}"
+
+
+def _ratio_unit(num: str, den: str) -> str:
+    """``bar``, ``A`` -> ``bar/A``; ``g/s``, ``A`` -> ``(g/s)/A``."""
+    return f"({num})/{den}" if "/" in num else f"{num}/{den}"
+
+
+def _dc_gain_key(inp: str, unit: str, out: str) -> str:
+    """Key of a DC gain in ``linear_model.json``: the output with its unit (an :data:`OUTPUTS`
+    name), ``_per_``, the input with its unit: ``p_rail_bar_per_imv_A`` (bar per A of IMV
+    current), ``p_rail_bar_per_imv_V`` (the voltage actuator), ``pump_flow_g_s_per_hpv_V``
+    ((g/s) per V), ``p_rail_bar_per_injection_time_ms``, ``p_rail_bar_per_speed_rpm``."""
+    return f"{out}_per_{_with_unit(inp, unit)}"
 
 
 # --------------------------------------------------------------------------------------------
@@ -423,7 +440,7 @@ def plot_bode(models: list, path, inp="hpv", out="p_rail_bar", w=None, labels=No
         axs[1].semilogx(est["w"], est["phase_deg"], ":", lw=1.4)
         axs[2].semilogx(est["w"], est["coherence"], ":", lw=1.4)
     unit = models[0].input_units[models[0].input_names.index(inp)] if models else ""
-    axs[0].set_ylabel(f"|G| (dB, {out.split('_')[-1]}/{unit})")
+    axs[0].set_ylabel(f"|G| (dB, {_ratio_unit(_OUTPUT_UNITS.get(out, str(out)), unit)})")
     axs[0].set_title(title or f"{INPUTS.get(inp, inp)} → {out}", fontsize=9)
     axs[0].legend(fontsize=7)
     axs[1].set_ylabel("phase (deg)")

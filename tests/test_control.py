@@ -332,6 +332,11 @@ def test_cli_linearize_writes_files(ps, pts, tmp_path, capsys):
     # units in the keys, the set's name, the point at its stationary rail pressure (not the 500-bar guess)
     assert set(d["x0"]) == {f"{k}_{u.replace('/', '_')}" for k, u in zip(d["state_names"], d["state_units"])}
     assert "p_rail_bar" in d["x0"] and d["u0"] == {"imv_A": pytest.approx(1.0), "hpv_V": pytest.approx(1.0)}
+    # the DC gains: output and input with their units, the numbers of LinearModel.dc_gain
+    assert d["dc_gain"] == {"p_rail_bar_per_imv_A": pytest.approx(lin.dc_gain("imv"), rel=1e-9),
+                            "pump_flow_g_s_per_imv_A": pytest.approx(lin.dc_gain("imv", "pump_flow_g_s"), rel=1e-9),
+                            "p_rail_bar_per_hpv_V": pytest.approx(lin.dc_gain("hpv"), rel=1e-9),
+                            "pump_flow_g_s_per_hpv_V": pytest.approx(lin.dc_gain("hpv", "pump_flow_g_s"), rel=1e-9)}
     assert "max_rate_at_point" not in d and max(map(abs, d["rates_at_point"].values())) < 1e-6
     assert d["parameters"] == "xpi_default (edited)" and d["versions"]["cyclerail"] == cr.__version__
     assert d["point"].endswith(f"rail {d['y0']['p_rail_bar']:.5g} bar") and "rail 500 bar" not in d["point"]
@@ -339,7 +344,27 @@ def test_cli_linearize_writes_files(ps, pts, tmp_path, capsys):
     assert z["B"].shape == (n, 2)
     for f in ("bode_imv.png", "bode_hpv.png"):
         assert (out / f).stat().st_size > 10_000
-    assert "poles (1/s)" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "poles (1/s)" in printed and " bar/V; pump flow / hpv: " in printed and " (g/s)/V\n" in printed
+
+
+def test_linear_model_record_names_the_units_of_every_gain():
+    """linear_model.json's dc_gain keys carry the output's and the input's unit (before:
+    "p_rail_bar/imv", no input unit); an IMV by voltage and the HPV, both in V, keep apart."""
+    lm = L.LinearModel(A=np.array([[-2.0]]), B=np.array([[4.0, 1.0, 6.0, 8.0]]), C=np.array([[1.0], [0.5]]),
+                       D=np.zeros((2, 4)), state_names=["p_rail"], state_units=["bar"],
+                       input_names=["imv", "hpv", "injection_time", "speed"], input_units=["V", "V", "ms", "rpm"],
+                       output_names=list(L.OUTPUTS), x0={"p_rail": 900.0},
+                       u0={"imv": 6.0, "hpv": 24.0, "injection_time": 3.0, "speed": 800.0},
+                       y0={"p_rail_bar": 900.0, "pump_flow_g_s": 9.0}, point="")
+    d = json.loads(json.dumps(lm.to_dict()))
+    assert d["dc_gain"] == {"p_rail_bar_per_imv_V": 2.0, "pump_flow_g_s_per_imv_V": 1.0,
+                            "p_rail_bar_per_hpv_V": 0.5, "pump_flow_g_s_per_hpv_V": 0.25,
+                            "p_rail_bar_per_injection_time_ms": 3.0, "pump_flow_g_s_per_injection_time_ms": 1.5,
+                            "p_rail_bar_per_speed_rpm": 4.0, "pump_flow_g_s_per_speed_rpm": 2.0}
+    assert lm.dc_gain("imv") == 2.0 and lm.dc_gain("speed", "pump_flow_g_s") == 2.0  # the API: (input, output)
+    assert d["u0"] == {"imv_V": 6.0, "hpv_V": 24.0, "injection_time_ms": 3.0, "speed_rpm": 800.0}
+    assert set(d["x0"]) == {"p_rail_bar"} and set(d["y0"]) == {"p_rail_bar", "pump_flow_g_s"}
 
 
 def test_cli_linearize_asks_for_the_hpv_before_solving(tmp_path, capsys):
@@ -367,12 +392,45 @@ def test_cli_closed_loop_rejects_bad_input_before_solving(tmp_path, capsys, monk
 
     monkeypatch.setattr(L, "stationary_point", no_solve)
 
-    for args, msg in ((["--mode", "hpv"], "--mode hpv needs the HPV"),
+    for args, msg in ((["--mode", "hpv"], "--mode hpv needs the HPV: the set has none; add --set "
+                                          "structure.hpv_enabled=true"),
                       (["--mode", "imv", "--hpv-kp", "1"], "--hpv-kp: gains of a controller that --mode imv does not run"),
                       (["--scenario", "bogus:0.1:3"], "must start with p0:0:BAR"),
                       (["--scenario", "p0:0:900,end:0.5", "--save-dt-s", "1"], "in [1e-4, 0.5] s (the scenario's span)")):
         assert main(["closed-loop", *args, "--out", str(tmp_path / "unused")]) == 2, args
         assert msg in capsys.readouterr().err, args
+    assert not (tmp_path / "unused").exists()
+
+
+def test_cli_imv_actuator_parameters_are_checked_before_any_solve(tmp_path, capsys, monkeypatch):
+    """`--imv-actuator spool|voltage` needs imv.spool_damping > 0, which a set may have at 0 (the
+    current actuator does not use it): the error comes before any solve on every path of
+    `closed-loop` (before: without a scenario, after the stationary solve, ~35 s) and of `linearize`
+    (before: not checked), naming the key, its range and the option."""
+    from cyclerail.cli import main
+
+    # the library: simulate_closed_loop (and tune_pi) name the ControlOptions field, before compiling
+    P = cr.load_params("xpi_default").replace({"imv.spool_damping_N_s_per_m": 0.0}).params
+    scen = C.constant_scenario(1.0, 900.0, 800.0, 1.55)
+    with pytest.raises(ParameterError, match=r"imv.spool_damping_N_s_per_m: .* with imv_actuator='spool', got 0"):
+        C.simulate_closed_loop(P, C.default_controller(), scen, {}, opts=C.ControlOptions(imv_actuator="spool"))
+    _no_solve(monkeypatch)
+    monkeypatch.setattr(C, "simulate_closed_loop", lambda *a, **k: pytest.fail("closed-loop solve before the check"))
+    f = tmp_path / "s.csv"
+    f.write_text("time_s,rail_pressure_setpoint_bar,engine_speed_rpm,imv_current_A\n0,900,800,1.55\n1,900,800,1.55\n")
+    fv = tmp_path / "v.csv"
+    fv.write_text("time_s,rail_pressure_setpoint_bar,engine_speed_rpm,imv_voltage_V\n0,900,800,6.2\n1,900,800,6.2\n")
+    out = ["--set", "imv.spool_damping_N_s_per_m=0", "--out", str(tmp_path / "unused")]
+    for act in ("spool", "voltage"):
+        csv_file = fv if act == "voltage" else f
+        for args in (["closed-loop"], ["closed-loop", "--design-lambda-s", "0.1"],
+                     ["closed-loop", "--scenario", "p0:0:900,step:0.1:1000,end:0.5"],
+                     ["closed-loop", "--scenario-csv", str(csv_file)], ["linearize"],
+                     ["linearize", "--target-bar", "1000"]):
+            assert main([*args, "--imv-actuator", act, *out]) == 2, (act, args)
+            err = capsys.readouterr().err
+            assert (f"imv.spool_damping_N_s_per_m: must be in (0, 10000] N_s_per_m with --imv-actuator {act}, "
+                    "got 0") in err, (act, args, err)
     assert not (tmp_path / "unused").exists()
 
 
