@@ -606,7 +606,7 @@ def _save(t, y, args):
     out = {"p_rail_bar": plant["p_rail"], "setpoint_bar": c["r"], n["u_imv"]: c["u_imv"], n["u_hpv"]: c["u_hpv"],
            n["u_imv_unsat"]: c["u_imv_lin"], n["u_hpv_unsat"]: c["u_hpv_lin"], n["cost"]: y["cost"],
            "imv_current_A": _imv_effective_current(params, plant, c["u_imv"], opts.imv_actuator),
-           "speed_rpm": c["cond"]["speed"] * 60 / (2 * math.pi), "injection_time_ms": 1e3 * c["cond"]["injection_time"],
+           "engine_speed_rpm": c["cond"]["speed"] * 60 / (2 * math.pi), "injection_time_ms": 1e3 * c["cond"]["injection_time"],
            n["integ_imv"]: y["ctrl"]["imv"]["I"], n["integ_hpv"]: y["ctrl"]["hpv"]["I"]}
     return out
 
@@ -926,7 +926,7 @@ def plot_closed_loop(res: ClosedLoopResult, out_dir, name: str = "closed_loop.pn
     h1, l1 = axs[1].get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
     axs[1].legend(h1 + h2, l1 + l2, fontsize=8)
-    axs[2].plot(t, tr["speed_rpm"] / 1000, lw=1, label="speed (krpm)")
+    axs[2].plot(t, tr["engine_speed_rpm"] / 1000, lw=1, label="speed (krpm)")
     axs[2].plot(t, tr["injection_time_ms"], lw=1, label="injection time (ms)")
     axs[2].legend(fontsize=8)
     axs[2].set_xlabel("time (s)")

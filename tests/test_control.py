@@ -202,7 +202,7 @@ def test_closed_loop_tracks_setpoint_steps_within_1_percent(ps, pts):
     # lambda tuning on a first-order plant: no overshoot to speak of
     assert m[1]["overshoot_percent"] < 5.0
     # every trace (closed_loop.csv's columns) names its unit; the IMV command's follows the actuator
-    assert set(res.traces) == {"p_rail_bar", "setpoint_bar", "imv_current_A", "speed_rpm", "injection_time_ms",
+    assert set(res.traces) == {"p_rail_bar", "setpoint_bar", "imv_current_A", "engine_speed_rpm", "injection_time_ms",
                                "imv_command_A", "imv_command_unsat_A", "imv_integrator_A", "hpv_command_V",
                                "hpv_command_unsat_V", "hpv_integrator_V", "cost_bar2_s"}
     assert res.traces["cost_bar2_s"][-1] == res.cost_bar2_s
