@@ -3,6 +3,7 @@
 import math
 import time
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ import cyclerail as cr
 from cyclerail import cycle
 from cyclerail.cycle_inputs import crank_angle, simulate_cycle_inputs
 from cyclerail.inputs import DRIVE_CYCLE_20MIN, constant_schedule, read_inputs_csv, schedule_from_points
+from cyclerail.kernels import injector, smooth
 
 PS = cr.load_params("xpi_default")
 RPM = 2 * math.pi / 60
@@ -96,6 +98,65 @@ DRIVE_WINDOWS = {
 }
 
 
+def _check_drive_window(ps, sched, res, mv):
+    """The physics asserted on a cycle-model run ``res`` over ``sched`` and the mean-value run
+    ``mv`` on the same inputs (see the test's docstring); returns the measured numbers."""
+    P = ps.params
+    inj, env = P.injector, P.environment
+    n = len(P.structure.active_cylinders)
+    t = np.asarray(res.time_s)
+    dt = np.diff(t)
+    # 1. every control volume of the cycle model: stored-mass change = integrated in - out
+    y0 = cycle.initial_state(P, sched.first(), False)
+    y1 = {k: (jnp.asarray(v) if not isinstance(v, dict) else v) for k, v in res.final_state.items()}
+    masses = jax.jit(cycle.stored_masses)  # (eager: ~9 s of op-by-op compiles; jitted ~1 s)
+    m0 = masses(y0, P, sched.first())
+    m1 = masses(y1, P, sched.at(float(sched.time[-1])))
+    c = {k: (np.asarray(res.final_state["cum"][k]) - np.asarray(y0["cum"][k])) * 1e-3 for k in y0["cum"]}  # kg
+    balance = {
+        "chamber": (c["icv"], c["ocv"] + c["leak"]),
+        "lp1": (c["lpp"], c["relief"] + c["air_bleed"] + c["imv"]),
+        "lp2": (c["imv"], c["venturi"] + np.sum(c["icv"])),
+        "line": (np.sum(c["ocv"]), c["orifice"]),
+        "rail": (c["orifice"], c["injected"] + c["pilot"] + c["static_leak"] + c["mdv"] + c["hpv"]),
+    }
+    for vol, (inflow, outflow) in balance.items():
+        err = np.abs(np.asarray(m1[vol]) - np.asarray(m0[vol]) - (inflow - outflow)) / np.maximum(np.abs(inflow), 1e-12)
+        assert np.all(err <= 1e-6), (vol, err)
+    # 2. exact time-mean rail pressures: the static leakage is linear in it, n*k*(p - p_tank)
+    nk, p_tank = n * float(inj.static_leakage_coefficient), float(env.tank_pressure)
+    p_int = np.asarray(res.flows["static_leakage"]) * 1e-3 / nk + p_tank  # Pa, mean over each saved interval
+    p_cyc = res.means["static_leakage"] * 1e-3 / nk + p_tank
+    p_mv = mv.means["static_leakage"] * 1e-3 / nk + p_tank
+    assert np.sum(p_int * dt) / np.sum(dt) == pytest.approx(p_cyc, rel=1e-9)
+    # 3. the injector law (2.43) x closed-form masses at the pressure the rail had (interval means),
+    #    the inputs at 10 points per interval
+    K = 10
+    tt = (t[:-1, None] + (np.arange(K)[None, :] + 0.5) / K * dt[:, None]).ravel()
+    op = jax.vmap(sched.at)(jnp.asarray(tt))
+    p = np.repeat(p_int, K)
+    fl = injector.mean_injector_flows(
+        op.speed * 60 / (2 * math.pi), n, op.injection_time, p, env.cylinder_pressure, p_tank,
+        P.fluid.density(p, op.fuel_temperature), inj.nozzle_effective_area, inj.delay_open, inj.delay_close,
+        inj.ramp_open, inj.ramp_close, inj.pilot_effective_area, inj.pilot_close_delay, inj.pilot_ramp,
+        inj.static_leakage_coefficient)
+    gate = smooth.smoothstep01(op.injection_time / cycle.ET_GATE_S)
+    span = t[-1] - t[0]
+    law = {k: 1e3 * float(jnp.sum((gate * getattr(fl, k)).reshape(-1, K).mean(axis=1) * dt)) / span
+           for k in ("injected", "pilot")}
+    out = dict(injected_vs_law=res.means["injected"] / law["injected"], pilot_vs_law=res.means["pilot"] / law["pilot"])
+    assert abs(out["injected_vs_law"] - 1.0) < 0.02 and abs(out["pilot_vs_law"] - 1.0) < 0.01, out
+    # 4. next to the mean-value model: the App. D gap of the pump inlet, the rail balance, sqrt(dp)
+    out.update(inlet_ratio=res.means["hpp_inlet"] / mv.means["hpp_inlet"],
+               injected_ratio=res.means["injected"] / mv.means["injected"], p_ratio=p_cyc / p_mv,
+               p_cyc_bar=p_cyc / 1e5, p_mv_bar=p_mv / 1e5)
+    assert 0.88 <= out["inlet_ratio"] <= 1.02, out
+    assert out["injected_ratio"] == pytest.approx(out["inlet_ratio"], rel=0.02), out
+    sqrt_ratio = math.sqrt((p_cyc - float(env.cylinder_pressure)) / (p_mv - float(env.cylinder_pressure)))
+    assert out["injected_ratio"] == pytest.approx(sqrt_ratio, rel=0.03), out
+    return out
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("window", list(DRIVE_WINDOWS))
 def test_drive_cycle_cut_cycle_model_next_to_mean_value(window):
@@ -104,7 +165,40 @@ def test_drive_cycle_cut_cycle_model_next_to_mean_value(window):
 
     With the cycle model's calibrated set: the drive cycle's IMV currents need a calibrated IMV
     curve (with the uncalibrated reference set xpi_default the rail reaches the MDV trigger within 0.2 s of either
-    window and the rest is limp-home regulation; before 2026-12-13 this test ran that)."""
+    window and the rest is limp-home regulation; before 2026-12-13 this test ran that).
+
+    What is asserted (:func:`_check_drive_window`), and where the numbers come from (measured on
+    the 5-s window 2026-12-22, 2-core CPU; the 2-minute cut does not finish in a session, ~8-9 h,
+    and is unmeasured: its bounds are the same physics):
+
+    1. Mass conservation of every control volume over the cut (chambers, LP1, gallery, line, rail):
+       stored-mass change = integrated in − out, ≤ 1e-6 of the inflow (measured ≤ 3.2e-8, chambers;
+       rail 5e-14), as the constant-point test in test_cycle.py.
+    2. The exact time-mean rail pressure of each model from its static injector leakage, which is
+       linear in it (paper (15) F_lkg = n·k·(p − p_tank)): cumulative masses average exactly, where
+       the saved states (every 0.1 s) alias the cycle model's rail pulsation (each ~0.4 g injection
+       takes 1.6 % of the ~26 g in the 30-cm³ rail: several hundred bar at β ≈ 2.5–3 GPa; the saved
+       samples, which ``summary["mean_p_rail_bar"]`` averages, read 1240–1850 bar after the start in
+       a pattern that repeats every 0.6 s = 11 engine cycles): 1514 bar against the summary's 1580
+       (mean-value model 1649 bar).
+    3. Same injector law in both models: the cycle model's injected and pilot masses over the cut
+       equal the mean-value closed forms (thesis (2.43) × the needle-lift and pilot-window
+       integrals, kernels/injector.py) at the pressure the rail had in each saved interval (the
+       inputs sampled 10 times per interval, the ET step at 602.6 s included): measured −0.53 % and
+       −0.04 %, bounds 2 % and 1 %; the injected residual is where the injections sit in the rail's
+       pulsation. An injection per revolution instead of per 2 misses it by 2×; the energising-time
+       step 0.2 s off (the warped crank time of cycle_inputs) moves the ratios by 2–3 % (measured by
+       shifting the law's inputs 0.2 s either way: injected −3.0 / +2.0 %, pilot ∓2.2 %).
+    4. Next to the mean-value model: where the IMV limits the inlet the mean-value model's pump
+       takes 7–11 % more than the cycle model's (README "Cycle model vs mean-value model", App. D
+       cases 2–5, 9), where the plungers limit it within 0.5 %: inlet ratio cycle/MV in
+       [1/1.11, 1/0.995] = [0.90, 1.005], widened to [0.88, 1.02] for the transient and the other
+       set (measured 0.946). Rail balance: the injected ratio follows the inlet ratio (leakage,
+       pilot and the stored mass a few % of the flow; measured 0.9495 against 0.9464, bound 2 %);
+       injected ∝ √Δp at the same energising times: the injected ratio is √(p ratio) of item 2
+       (0.9581, measured 0.9 % off: the pulsation phase of item 3 and the spread of p over the cut;
+       bound 3 %). Before: |injected ratio − 1| < 0.2 and |ratio of the aliased sample means − 1| < 0.3.
+    """
     from cyclerail.meanvalue import simulate_mean_value
 
     ps = cr.load_params("xpi_calibrated_cycle")
@@ -119,8 +213,4 @@ def test_drive_cycle_cut_cycle_model_next_to_mean_value(window):
     assert not mv.summary["mdv_tripped"] and np.max(res.pressures["p_rail"]) < 3000.0  # normal operation
     print("cycle:", res.summary, "\nmean-value:", mv.summary)
     print("cycle means:", res.means, "\nmean-value means:", mv.means)
-    # same inputs, same injector law: the injected mass over the cut agrees with the MV model
-    # to the extent the rail pressures agree (injected ∝ sqrt(Δp))
-    ratio = res.means["injected"] / mv.means["injected"]
-    p_ratio = res.summary["mean_p_rail_bar"] / mv.summary["mean_p_rail_bar"]
-    assert abs(ratio - 1.0) < 0.2 and abs(p_ratio - 1.0) < 0.3
+    print("checks:", _check_drive_window(ps, sched, res, mv))

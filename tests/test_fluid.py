@@ -253,13 +253,31 @@ def test_isentropic_temperature_rise(fluid):
     assert float(fluid.temperature_rise(p_ref)) == 0.0
     # 100 bar above 1 atm: 0.016*100 - 1e-6*100^2 = 1.59 K
     assert float(fluid.temperature_rise(p_ref + 100e5)) == pytest.approx(1.59, rel=1e-12)
-    for dp_bar in (100.0, 1000.0, 2000.0, 3000.0):  # 1.2-1.6 K per 100 bar on average
+    # mean rise per 100 bar, by hand: (0.016*dp - 1e-6*dp^2)/dp*100 = 1.6 - 1e-4*dp (dp in bar):
+    # 1.59, 1.5, 1.4, 1.3 K at 100, 1000, 2000, 3000 bar (was the band 1.2-1.6 K, which with the
+    # 100-bar value above still passed any b2 in [-1.34e-6, +0.03e-6] K/bar^2: a 34 % error)
+    for dp_bar in (100.0, 1000.0, 2000.0, 3000.0):
         per100 = float(fluid.temperature_rise(p_ref + dp_bar * 1e5)) / dp_bar * 100
-        assert 1.2 <= per100 <= 1.6
+        assert per100 == pytest.approx(1.6 - 1e-4 * dp_bar, rel=1e-12)
     assert float(kf.isentropic_temperature_rise(3.0, 1.0, 2.0, 0.5)) == pytest.approx(6.0)
 
 
 def test_compressed_density_and_isentropic_bulk_modulus(fluid):
+    """The isentropic bulk modulus of (2.1)+(2.4) and its ratio to the isothermal one (2.2).
+
+    Along the isentrope ρ_s(p) = ρ(p, T0 + ΔT(p)), so dρ_s/dp = (∂ρ/∂p)_T + (∂ρ/∂T)_p·dΔT/dp and
+    β_s/β_T = 1/(1 − α·β_T·dΔT/dp), α = −(∂ρ/∂T)_p/ρ, all at (p, T0 + ΔT). At 1800 bar, T0 = 50 °C,
+    by hand: Δp = 1798.98675 bar, ΔT = 0.016·Δp − 1e-6·Δp² = 25.5474 K (T = 75.547 °C),
+    dΔT/dp = 0.016e-5 − 2e-16·1.79898675e8 = 1.24020e-7 K/Pa; the ISO 4113 reference correlation
+    (Murnaghan, the CSV header; see ``murnaghan`` above) there: k0 = 1.5e9·exp(−5.5e-3·35.547) =
+    1.23362 GPa, β_T = k0 + 10.5·Δp = 3.12256 GPa, α = 8.7e-4/(1 − 8.7e-4·60.547) − 5.5e-3·Δp/β_T
+    = 9.18377e-4 − 3.16869e-4 = 6.01508e-4 1/K, so α·β_T·dΔT/dp = 0.232940 and β_s/β_T = 1.30368.
+    The Kolade fit gives 1.30584 (measured 2026-12-22; its β_T is 0.4 % and its α 0.13 % off the
+    reference there): bound 0.5 % around the reference's 1.30368. Plausibly wrong isentropes miss
+    it: b1 alone (no b2) 1.433, b2·Δp without the factor 2 in dΔT/dp 1.366, α and β_T taken at T0
+    instead of T0 + ΔT 1.329, no heating term 1.0. (Before: 1.05 < β_s/β_T < 1.5, which passed all
+    of these but the last.)
+    """
     p, T0 = 1800e5, 323.15
     dT = float(fluid.temperature_rise(p))
     assert float(fluid.compressed_density(p, T0)) == pytest.approx(
@@ -270,7 +288,16 @@ def test_compressed_density_and_isentropic_bulk_modulus(fluid):
     fd = (float(fluid.compressed_density(p + h, T0)) - float(fluid.compressed_density(p - h, T0))) / (2 * h)
     beta_s = float(fluid.compressed_bulk_modulus(p, T0))
     assert beta_s == pytest.approx(float(fluid.compressed_density(p, T0)) / fd, rel=1e-5)
-    assert 1.05 < beta_s / float(fluid.bulk_modulus(p, T0 + dT)) < 1.5
+    beta_T = float(fluid.bulk_modulus(p, T0 + dT))
+    ratio = beta_s / beta_T
+    # the chain rule above with α by a central difference of (2.1) in T and dΔT/dp by hand
+    assert dT == pytest.approx(0.016 * 1798.98675 - 1e-6 * 1798.98675**2, rel=1e-12)  # 25.5474 K
+    rho, hT = float(fluid.density(p, T0 + dT)), 0.01
+    alpha = -(float(fluid.density(p, T0 + dT + hT)) - float(fluid.density(p, T0 + dT - hT))) / (2 * hT) / rho
+    dTdp = 0.016e-5 - 2e-16 * (p - P_ATM)  # 1.24020e-7 K/Pa
+    assert ratio == pytest.approx(1.0 / (1.0 - alpha * beta_T * dTdp), rel=1e-6)
+    # the reference correlation's value, worked by hand in the docstring
+    assert ratio == pytest.approx(1.30368, rel=5e-3)
 
 
 def test_vapor_density(fluid):

@@ -127,14 +127,78 @@ def test_batch_equals_single(ps, ops, res, lin):
 
 
 def test_more_injection_lowers_the_rail_pressure(ps, ops, res, lin):
-    """Physics: same IMV flow, longer energising time -> the rail settles lower (injected ~ sqrt(p)·ET)."""
+    """Physics: same IMV flow, 10 % longer energising time -> the rail settles lower, at the root of
+    the rail balance worked by hand from the base point.
+
+    Rail balance at a stationary point (mean-value model, paper (15)):
+    ``inlet − leak(p_line) = injected(p, ET) + pilot(p, ET) + static(p)`` with, in plain math here,
+    injected = thesis (2.43) ``N·n/120`` × ``A·√(2ρ(p)(p − p_cyl))·D(ET)``, the closed-form needle-lift
+    integral ``D = ET + d_close − d_open − r_open/2 + r_close/2`` (full lift, kernels/injector.py);
+    pilot = ``N·n/120 · A_p·√(2ρ(p)(p − p_ret))·(ET + d_pc)``; static = ``n·k·(p − p_ret)``; the linear
+    plunger leakage (2.42) ``a1·I + a2·N + a3·p_line + a4`` (the set's sidecar); ρ = ρ(p, T_fuel) of
+    (2.1). The pump inlet is held at the base point's (an IMV-limited pump takes what the IMV passes,
+    whatever the rail: asserted unchanged at the 3 such points; at case 5, 500 rpm, whose gallery is
+    above tank, the inlet is the geometric flow and rises 0.25 % as the line pressure falls, so there
+    the new solve's inlet is used), and so is the line-to-rail orifice drop (0.8–21 bar; it changes
+    by < 1 bar, < 0.004 g/s through a3 = 4.1e-3 g/s/bar). A numpy bisection of that balance gives
+    p(1.1·ET); measured 2026-12-22 it matches the solver to ≤ 1e-4 (ratios 0.9066, 0.9002, 0.9186,
+    0.8574): bound 1e-3. Plausibly wrong laws, calibrated to the same base point, land elsewhere:
+    an injected flow linear in Δp by 2.3–6.6 %, D = ET (no delays) by 0.15–0.74 %, ρ left out of
+    the root by 0.18–0.60 %, a pilot window of ET alone by 0.04–0.22 % (each beyond 1e-3 at one
+    point at least).
+
+    Limits bracketing it: injection alone at constant delivery gives ``(D(ET)/D(1.1·ET))²`` ≈ 0.81–0.82
+    (the old comment's "(1/1.1)²", with the delays in D); the rail drops less because the plunger leakage falls with it
+    (delivery +4–6 %) and the pilot window ``ET + d_pc`` grows by less than 10 %. (Before:
+    0.7 < ratio < 0.97.)"""
     longer = eqx.tree_at(lambda o: o.injection_time, ops, ops.injection_time * 1.1)
     r2 = st.mean_value_stationary(ps, longer, opts=OPTS, linear_leakage=lin)
     assert r2.status == ["converged"] * 4
-    assert np.all(np.asarray(r2.rail_pressure_Pa) < np.asarray(res.rail_pressure_Pa))
-    # the injected flow stays ~ the HPP delivery: p drops by roughly (1/1.1)^2 where injection dominates
-    ratio = np.asarray(r2.rail_pressure_Pa / res.rail_pressure_Pa)
-    assert np.all(ratio > 0.7) and np.all(ratio < 0.97), ratio
+    p1, p2 = np.asarray(res.rail_pressure_Pa), np.asarray(r2.rail_pressure_Pa)
+    assert np.all(p2 < p1)
+
+    P = ps.params
+    inj, env = P.injector, P.environment
+    n = len(P.structure.active_cylinders)
+    rpm = np.array([p["speed_rpm"] for p in POINTS], dtype=float)
+    cur = np.array([p["imv_current_A"] for p in POINTS], dtype=float)
+    et2 = 1.1e-3 * np.array([p["injection_time_ms"] for p in POINTS])
+    do, dc, ro, rc, dpc = (float(getattr(inj, k)) for k in ("delay_open", "delay_close", "ramp_open",
+                                                                    "ramp_close", "pilot_close_delay"))
+    assert np.all(et2 / 1.1 + dc - do >= ro)  # full lift at both energising times (closed form above)
+    a_n, a_p, k_s = float(inj.nozzle_effective_area), float(inj.pilot_effective_area), float(inj.static_leakage_coefficient)
+    p_cyl, p_ret = float(env.cylinder_pressure), float(env.tank_pressure)
+    T = np.asarray(ops.fuel_temperature, dtype=float)
+    per_s = rpm * n / 120.0  # thesis (2.43), four-stroke: one injection per injector every 2 revolutions
+
+    def outflow_g_s(p):  # injected + pilot + static leakage, g/s
+        rho = np.asarray(P.fluid.density(jnp.asarray(p), jnp.asarray(T)))
+        m_inj = per_s * a_n * np.sqrt(2 * rho * (p - p_cyl)) * (et2 + dc - do - ro / 2 + rc / 2)
+        m_pil = per_s * a_p * np.sqrt(2 * rho * (p - p_ret)) * (et2 + dpc)
+        return 1e3 * (m_inj + m_pil + n * k_s * (p - p_ret))
+
+    gallery_above_tank = np.asarray(res.state["p_lp2"]) >= 1.0
+    assert gallery_above_tank.tolist() == [True, False, False, False]
+    q_in1, q_in2 = np.asarray(res.flows["hpp_inlet"]), np.asarray(r2.flows["hpp_inlet"])
+    np.testing.assert_allclose(q_in2[~gallery_above_tank], q_in1[~gallery_above_tank], rtol=1e-9)
+    q_in = np.where(gallery_above_tank, q_in2, q_in1)
+    drop_bar = np.asarray(res.state["p_line"]) - p1 / BAR
+
+    def balance(p):  # g/s, decreasing in p
+        leak = lin.a1_g_s_per_A * cur + lin.a2_g_s_per_rpm * rpm + lin.a3_g_s_per_bar * (p / BAR + drop_bar) + lin.a4_g_s
+        return q_in - leak - outflow_g_s(p)
+
+    lo, hi = 0.5 * p1, p1.copy()
+    assert np.all(balance(lo) > 0) and np.all(balance(hi) < 0)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        up = balance(mid) > 0
+        lo, hi = np.where(up, mid, lo), np.where(up, hi, mid)
+    np.testing.assert_allclose(p2, 0.5 * (lo + hi), rtol=1e-3)
+    # the limits: injection alone at constant delivery below, no change above
+    dur = lambda et: et + dc - do - ro / 2 + rc / 2  # noqa: E731
+    ratio = p2 / p1
+    assert np.all(ratio > (dur(et2 / 1.1) / dur(et2)) ** 2) and np.all(ratio < 1.0), ratio
 
 
 def test_cli_table_with_unseen_row_and_pass_through(tmp_path, ps, res):
