@@ -239,7 +239,9 @@ def stationary_point(params, op: OperatingPoint, opts: control.ControlOptions = 
 def _u0(params, op: OperatingPoint, opts: control.ControlOptions) -> dict:
     P = getattr(params, "params", params)
     if float(op.imv_by_area) > 0.5:
-        raise ParameterError("linearize: give the IMV by current (imv_current_A), the control inputs are currents")
+        raise ParameterError("linearize: give the IMV by current (imv_current_A), not by area: the IMV input is its "
+                             "command, a current (or the coil voltage with imv_actuator='voltage'), and an area "
+                             "has no current")
     i = op.imv_current
     return {"imv": float(i * P.imv.resistance) if opts.imv_actuator == "voltage" else float(i),
             "hpv": float(op.hpv_voltage), "injection_time": float(op.injection_time) * 1e3,
@@ -412,7 +414,9 @@ def design_pi(lin: LinearModel, inp: str = "imv", closed_loop_time_constant_s: f
     if not lam > 0:
         raise ParameterError(f"closed_loop_time_constant_s: > 0, got {lam!r}")
     if np.sign(K) != control.SIGN[inp]:
-        raise ParameterError(f"design_pi: DC gain {K:g} bar per unit of {inp} has the wrong sign for that actuator")
+        unit = lin.input_units[lin.input_names.index(inp)]
+        raise ParameterError(f"design_pi: DC gain {K:g} bar/{unit} from {inp} has the wrong sign for that actuator "
+                             f"(a larger command should {'raise' if control.SIGN[inp] > 0 else 'lower'} the rail pressure)")
     return {"kp_per_bar": tau / (abs(K) * lam), "ki_per_bar_s": 1.0 / (abs(K) * lam), "dc_gain_bar_per_unit": K,
             "time_constant_s": tau, "lambda_s": lam}
 

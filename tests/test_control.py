@@ -365,6 +365,13 @@ def test_linear_model_record_names_the_units_of_every_gain():
     assert lm.dc_gain("imv") == 2.0 and lm.dc_gain("speed", "pump_flow_g_s") == 2.0  # the API: (input, output)
     assert d["u0"] == {"imv_V": 6.0, "hpv_V": 24.0, "injection_time_ms": 3.0, "speed_rpm": 800.0}
     assert set(d["x0"]) == {"p_rail_bar"} and set(d["y0"]) == {"p_rail_bar", "pump_flow_g_s"}
+    # lambda tuning by hand on this first-order model: K = 2 bar/V from the IMV has the wrong sign
+    # (more IMV command closes the valve: it must lower the rail pressure), named with its unit;
+    # from the HPV, K = 0.5 bar/V, tau = 1/2 s: kp = tau/(|K| lam), ki = 1/(|K| lam)
+    with pytest.raises(cr.ParameterError, match=r"DC gain 2 bar/V from imv has the wrong sign .*should lower"):
+        L.design_pi(lm, "imv", 0.1)
+    g = L.design_pi(lm, "hpv", 0.1)
+    assert g["kp_per_bar"] == pytest.approx(0.5 / (0.5 * 0.1)) and g["ki_per_bar_s"] == pytest.approx(1 / (0.5 * 0.1))
 
 
 def test_cli_linearize_asks_for_the_hpv_before_solving(tmp_path, capsys):
