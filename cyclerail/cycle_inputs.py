@@ -138,6 +138,9 @@ class TransientResult:
     - ``flows[name]`` (N−1,) g/s: mean flow over each saved interval (cumulative-mass differences),
       names as ``CycleResult.means`` (``hpp_inlet``, ``hpp_delivered``, ``hpp_leakage``, ``injected`` …)
     - ``means[name]``: mean flows over the whole run (g/s); ``summary``: rail pressure statistics
+      of the saved rows (mean by trapezoids, min, max, final): with the cycle model's
+      injection-by-injection rail ripple a coarse save grid aliases them (README, "time-varying
+      inputs"); the flows are exact interval means
     - ``stats``: accepted/rejected steps, wall time
     """
 
