@@ -21,7 +21,8 @@ from its tree, whatever the editable install points to. Cases (``xpi_default`` u
 * ``leak``: one ``mean_plunger_leakage`` (8, 4) evaluation in a compiled loop of 20 000; best of 5;
 * ``cycle``: the CYCLE model, ``cr.simulate`` at the benchmark point (1500 rpm, 50 % IMV, rail
   fixed at 1500 bar, 2 revolutions, the production solver); median of 3 calls after the first,
-  with the steps and µs per step (the step count is the model's, the µs the right-hand side's).
+  with the steps and µs per step (the step count is the model's, the µs the right-hand side's),
+  and the first call (its compile time: the first call less the median).
 
 Used for README "Numerics", the mean-value step in XLA:CPU's sequential mode (session 12).
 """
@@ -61,8 +62,13 @@ from cyclerail import meanvalue as mv
 ps = cr.load_params("xpi_default")
 
 
+FIRST = {}
+
+
 def med(f, n):
+    t = time.perf_counter()
     f()
+    FIRST["s"] = time.perf_counter() - t  # the first call: trace, compile and one run
     ts = []
     for _ in range(n):
         t = time.perf_counter()
@@ -91,7 +97,8 @@ elif mode == "cycle":
     m, mn, r = med(lambda: cr.simulate(ps, op, revolutions=2, warmup_revolutions=0, fixed_rail=True), 3)
     n = int(np.sum(r.stats["accepted_steps"]) + np.sum(r.stats["rejected_steps"]))
     print(f"cycle model, 2 revolutions: median {m:.3f} s (min {mn:.3f}), steps {n}, {1e6 * m / n:.2f} us per step, "
-          f"delivered {float(r.means['hpp_delivered']):.6f} g/s")
+          f"delivered {float(r.means['hpp_delivered']):.6f} g/s; first call {FIRST['s']:.2f} s (compile "
+          f"{FIRST['s'] - m:.2f} s)")
 elif mode in ("batch", "batch-settled"):
     from benchmarks.cycle_speed import batch_points  # this tree's (its root is on sys.path)
     ops, _ = batch_points(None)

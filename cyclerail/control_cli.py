@@ -40,8 +40,8 @@ SCENARIO_CSV_HELP = (
     "--imv-actuator voltage); optional injection_time_ms, hpv_voltage_V, fuel_temperature_C, which take "
     "--injection-time-ms, --hpv-voltage-V, --fuel-temperature-C where the file has no such column (an option "
     "changed from its default next to a column that sets it is an error); any other column is an error. The run "
-    "starts at the stationary point of the first row's conditions (so --speed-rpm and --imv-current-A, whose "
-    "columns are required, stay at their defaults)")
+    "starts at the stationary point of the first row's conditions (--speed-rpm and --imv-current-A, whose "
+    "columns are required, must stay at their defaults: giving them with --scenario-csv is an error)")
 
 
 def _common(p) -> None:
@@ -69,7 +69,8 @@ def _common(p) -> None:
     p.add_argument("--imv-actuator", choices=("current", "spool", "voltage"), default="current",
                    help="IMV command: current into the IMV curve, current through the spool (paper 4-5), or "
                         "voltage through coil and spool (paper 3-5); spool and voltage need the spool parameters "
-                        "imv.spool_* > 0 (default %(default)s)")
+                        "(imv.spool_*, imv.force_constant; with voltage also imv.resistance, imv.inductance) > 0 "
+                        "(default %(default)s)")
     lo, hi = 1e-5 * 1e3, 10.0 * 1e3  # cyclerail.meanvalue.PUMP_LAG_RANGE_S in ms (checked by _opts)
     p.add_argument("--pump-lag-ms", type=float, default=None,
                    help=f"paper (8) pump dynamics, tau in ms, in [{lo:g}, {hi:g}] (default: none, the delivered "
@@ -198,7 +199,11 @@ def _op(a, from_string: str | None = None):
             except ValueError:
                 raise ParameterError(f"--op: {k}: a number, got {v!r} (items are separated by commas, "
                                      "e.g. speed_rpm=800,imv_current_A=1.5)") from None
-    return operating.operating_point(**kw)
+        try:
+            return operating.operating_point(**kw)
+        except ParameterError as exc:  # the keys as written in --op
+            raise ParameterError(f"--op: {exc}") from None
+    return operating.operating_point(**kw, as_options=True)  # errors name --speed-rpm, ... as typed
 
 
 def _opts(a, ps):

@@ -221,7 +221,8 @@ def stationary_point(params, op: OperatingPoint, opts: control.ControlOptions = 
     """
     from cyclerail.stationary import mean_value_stationary
 
-    _, lin, opts = control.plant_of(params, opts)
+    P, lin, opts = control.plant_of(params, opts)
+    control._check_imv_actuator(P, opts.imv_actuator)  # before the solve: a spool without damping, ...
     st = mean_value_stationary(params, op, opts=opts.mv, y0=y0, linear_leakage=lin)
     if bool(np.asarray(st.converged)):
         return st
@@ -313,6 +314,7 @@ def linearize(params, op: OperatingPoint | None = None, *, stationary=None, inpu
             raise ParameterError(f"linearize inputs: each one of {sorted(INPUTS)}, got {k!r}")
     if "hpv" in inputs:
         control._need_hpv(P, "linearize input 'hpv'")
+    control._check_imv_actuator(P, opts.imv_actuator)
     if op is None:
         raise ParameterError("linearize: give the operating point op")
     st = stationary_point(params, op, opts) if stationary is None else stationary
@@ -354,6 +356,7 @@ def trim(params, op: OperatingPoint, target_bar: float, *, input: str = "hpv", b
     from scipy.optimize import brentq
 
     P, lin, opts = control.plant_of(params, opts)
+    control._check_imv_actuator(P, opts.imv_actuator)
     if input == "hpv":
         control._need_hpv(P, "trim input 'hpv'")
     elif input != "imv":

@@ -1941,6 +1941,7 @@ def _by_area(res: MeanValueResult) -> bool:
 
 
 IMV_CURVE_KEY = "imv.table_effective_area_mm2"
+FIRST_GUESS_WORDS = ("to be calibrated", "first guess", "uncalibrated")  # in an IMV curve's source: not fitted
 
 
 def imv_curve_source(ps) -> str | None:
@@ -1955,11 +1956,12 @@ def mdv_warning(params_name: str, trip_time_s: float, by_area: bool, where: str 
     (``fixed_rail``) only a rail pressure above the trigger trips it.
 
     ``imv_source``: the provenance of the set's IMV curve (:func:`imv_curve_source`). A run
-    commanded by IMV current whose curve is not a calibration (its source does not start with
-    "calibrated", as the ones ``cyclerail calibrate`` writes do) gets the advice to use a
-    calibrated curve, with the source quoted: the shipped reference set's curve is a first
-    guess, and so is any set copied from it. Without a source (a bare pytree), the advice goes
-    by the set's name (the reference set only)."""
+    commanded by IMV current whose curve's source says that it is a first guess (it contains
+    "to be calibrated", "first guess" or "uncalibrated", as the reference set's does, and so any
+    set copied from it) gets the advice to use a calibrated curve, with the source quoted. A
+    curve from anywhere else (a calibration, a bench measurement, an override) gets no advice.
+    Without a source (a bare pytree), the advice goes by the set's name (the reference set
+    only)."""
     from cyclerail.parameters import DEFAULT_SETS, REFERENCE_SET
 
     if fixed_rail:
@@ -1973,9 +1975,9 @@ def mdv_warning(params_name: str, trip_time_s: float, by_area: bool, where: str 
         return msg + " (the IMV area commanded is too large for the rail's outflow)"
     shipped = f"the shipped {', '.join(sorted(set(DEFAULT_SETS.values())))} or xpi_calibrated"
     if imv_source is not None:
-        if imv_source.strip().lower().startswith("calibrated"):
+        if not any(w in imv_source.lower() for w in FIRST_GUESS_WORDS):
             return msg
-        return msg + (f"; this set's IMV curve ({IMV_CURVE_KEY}) is not a calibration (its source: "
+        return msg + (f"; this set's IMV curve ({IMV_CURVE_KEY}) is a first guess (its source: "
                       f"{imv_source!r}): inputs given as IMV currents need a calibrated curve, e.g. {shipped}, "
                       f"or one fitted by cyclerail calibrate")
     if params_name.removesuffix(" (edited)") == REFERENCE_SET:

@@ -104,6 +104,10 @@ def check_option_combinations(a) -> None:
     from cyclerail.meanvalue import PUMP_LAG_RANGE_S
     from cyclerail.operating import FIELDS
 
+    if getattr(a, "fuel_temperature_C", None) is not None:  # (an inputs file would name it as its column)
+        from cyclerail.operating import _check
+
+        _check("fuel_temperature", a.fuel_temperature_C, as_options=True)
     _, lo, hi, _, _ = FIELDS["rail_pressure"]
     if a.rail_pressure_bar is not None and not (lo <= a.rail_pressure_bar <= hi):
         raise ParameterError(f"--rail-pressure-bar: in [{lo:g}, {hi:g}] bar, got {a.rail_pressure_bar!r}")

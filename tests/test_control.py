@@ -421,6 +421,17 @@ def test_cli_imv_actuator_parameters_are_checked_before_any_solve(tmp_path, caps
     scen = C.constant_scenario(1.0, 900.0, 800.0, 1.55)
     with pytest.raises(ParameterError, match=r"imv.spool_damping_N_s_per_m: .* with imv_actuator='spool', got 0"):
         C.simulate_closed_loop(P, C.default_controller(), scen, {}, opts=C.ControlOptions(imv_actuator="spool"))
+    # and the linearize API (stationary_point, linearize, trim), before its stationary solve
+    import cyclerail.stationary as S
+
+    monkeypatch.setattr(S, "mean_value_stationary", lambda *a, **k: pytest.fail("stationary solve before the check"))
+    op = cr.operating_point(speed_rpm=800, imv_current_A=1.55, rail_pressure_bar=900.0)
+    spool = C.ControlOptions(imv_actuator="spool")
+    for call in (lambda: L.stationary_point(P, op, spool), lambda: L.linearize(P, op, inputs=("imv",), opts=spool),
+                 lambda: L.trim(P, op, 900.0, input="imv", opts=spool)):
+        with pytest.raises(ParameterError, match=r"imv.spool_damping_N_s_per_m: .* with imv_actuator='spool'"):
+            call()
+    monkeypatch.undo()
     _no_solve(monkeypatch)
     monkeypatch.setattr(C, "simulate_closed_loop", lambda *a, **k: pytest.fail("closed-loop solve before the check"))
     f = tmp_path / "s.csv"
@@ -502,6 +513,10 @@ def test_cli_control_options_are_checked_before_any_solve(tmp_path, capsys, monk
             (["closed-loop", "--mode", "open", "--design-lambda-s", "0.1", *out], "--mode open runs none"),
             (["closed-loop", "--imv-kp", "-1", *out], "--imv-kp: a finite gain >= 0 (A/bar, V/bar with"),
             (["closed-loop", "--save-dt-s", "3", *out], "--save-dt-s: in [1e-4, 2] s"),  # the default scenario
+            # point options are named as options, keys of --op as keys
+            (["closed-loop", "--speed-rpm", "99999", *out], "--speed-rpm: 99999 is outside the allowed range [100, 4000]"),
+            (["linearize", "--injection-time-ms", "50", *out], "--injection-time-ms: 50 is outside the allowed range"),
+            (["linearize", "--op", "speed_rpm=99999", *out], "--op: speed_rpm: 99999 is outside the allowed range"),
             (["linearize", "--out", str(afile)], f"--out {afile}: exists and is not a directory"),
             (["closed-loop", "--out", str(afile)], f"--out {afile}: exists and is not a directory"),
             (["closed-loop", "--out", str(afile / "sub")], f"{afile} is a file")):

@@ -128,6 +128,7 @@ def _check_drive_window(ps, sched, res, mv):
     p_int = np.asarray(res.flows["static_leakage"]) * 1e-3 / nk + p_tank  # Pa, mean over each saved interval
     p_cyc = res.means["static_leakage"] * 1e-3 / nk + p_tank
     p_mv = mv.means["static_leakage"] * 1e-3 / nk + p_tank
+    # (bookkeeping, not physics: the interval flows and the run's mean come from the same cum state)
     assert np.sum(p_int * dt) / np.sum(dt) == pytest.approx(p_cyc, rel=1e-9)
     # 3. the injector law (2.43) x closed-form masses at the pressure the rail had (interval means),
     #    the inputs at 10 points per interval

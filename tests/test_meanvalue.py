@@ -441,8 +441,14 @@ def test_the_mdv_warning_gives_the_advice_that_fits_the_run(batch, capsys):
     for name, expect in (("xpi_default", True), ("xpi_calibrated_linear", False), ("xpi_calibrated_cycle", False)):
         src = mv.imv_curve_source(cr.load_params(name))
         w = mv.mdv_warning("my_copy.toml", 0.1, False, imv_source=src)
-        assert ("is not a calibration" in w and repr(src) in w and "xpi_calibrated_linear" in w) is expect, (name, w)
-        assert "is not a calibration" not in mv.mdv_warning("my_copy.toml", 0.1, True, imv_source=src)  # by area
+        if expect:
+            assert "is a first guess" in w and repr(src) in w and "xpi_calibrated_linear" in w, (name, w)
+        else:
+            assert "IMV curve" not in w, (name, w)
+        assert "IMV curve" not in mv.mdv_warning("my_copy.toml", 0.1, True, imv_source=src)  # by area
+    # a curve from elsewhere (a bench measurement, an override) is not called a first guess
+    for src in ("measured on our flow bench, 2026-11", "override", ""):
+        assert "IMV curve" not in mv.mdv_warning("my_copy.toml", 0.1, False, imv_source=src), src
     assert mv.imv_curve_source(cr.load_params("xpi_default").params) is None  # a bare pytree has no provenance
     from types import SimpleNamespace
 

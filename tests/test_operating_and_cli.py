@@ -185,7 +185,7 @@ def test_cli_mean_value_points_table_warns_of_a_tripped_mdv(tmp_path, capsys):
     assert "kept as input_status, input_mdv_tripped" in printed
     # summary.json: one summary per row and, as the cycle model's table, the solver's step counts
     js = json.loads((out / "summary.json").read_text())
-    assert js["model"] == "mean-value" and len(js["summary"]) == 2 and js["averaging_start_s"] == [0.06, 0.06]
+    assert js["model"] == "mean-value" and len(js["summary"]) == 2 and js["averaging_start_s"] == pytest.approx([0.06, 0.06])
     assert len(js["stats"]["accepted_steps"]) == 2 and min(js["stats"]["accepted_steps"]) > 0
 
 
@@ -213,6 +213,9 @@ def test_cli_mean_value_points_table_warns_of_a_tripped_mdv(tmp_path, capsys):
     (["--model", "mean-value", "--inputs", "TEMP", "--fuel-temperature-C", "80"],
      r"has a fuel_temperature_C column, and a fuel temperature of 80 °C was given as well"),
     (["--inputs", "TEMP", "--fuel-temperature-C", "80"], r"has a fuel_temperature_C column"),
+    # out of range, with an inputs file that has no such column: named as the option, not as a column
+    (["--model", "mean-value", "--inputs", "PTS_T", "--fuel-temperature-C", "500"],
+     r"error: --fuel-temperature-C: 500 is outside the allowed range \[-20, 120\] C"),
 ])
 def test_cli_simulate_rejects_options_the_run_would_ignore_or_cannot_use(argv, pattern, tmp_path, capsys):
     """Options that the chosen run would silently ignore, or cannot run with, are errors (exit 2)
@@ -224,7 +227,9 @@ def test_cli_simulate_rejects_options_the_run_would_ignore_or_cannot_use(argv, p
     temp = tmp_path / "temp.csv"
     temp.write_text("time_s,engine_speed_rpm,imv_current_A,injection_time_ms,fuel_temperature_C\n"
                     "0,1000,1.3,2,40\n1,1000,1.3,2,50\n")
-    argv = [{"PTS": str(pts), "TEMP": str(temp)}.get(v, v) for v in argv]
+    inp = tmp_path / "inp.csv"
+    inp.write_text("time_s,engine_speed_rpm,imv_current_A,injection_time_ms\n0,1000,1.3,2\n1,1000,1.3,2\n")
+    argv = [{"PTS": str(pts), "TEMP": str(temp), "PTS_T": str(inp)}.get(v, v) for v in argv]
     assert cli.main(["simulate", *argv, "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert re.search(pattern, err), err
