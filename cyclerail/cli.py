@@ -24,7 +24,7 @@ from cyclerail.bench_cli import add_bench_parser
 from cyclerail.control_cli import add_closed_loop_parser, add_linearize_parser
 
 
-def check_out_dir(path) -> Path:
+def check_out_dir(path, option: str = "--out") -> Path:
     """An ``--out`` directory: an existing, writable directory or one that can be created; else a
     ParameterError naming the path (exit status 2), before any computation. Not created here."""
     import os
@@ -34,15 +34,36 @@ def check_out_dir(path) -> Path:
     out = Path(path)
     if out.exists():
         if not out.is_dir():
-            raise ParameterError(f"--out {path}: exists and is not a directory")
+            raise ParameterError(f"{option} {path}: exists and is not a directory")
         if not os.access(out, os.W_OK | os.X_OK):
-            raise ParameterError(f"--out {path}: the directory is not writable")
+            raise ParameterError(f"{option} {path}: the directory is not writable")
         return out
     parent = next(q for q in out.absolute().parents if q.exists())
     if not parent.is_dir():
-        raise ParameterError(f"--out {path}: cannot create the directory, {parent} is a file")
+        raise ParameterError(f"{option} {path}: cannot create the directory, {parent} is a file")
     if not os.access(parent, os.W_OK | os.X_OK):
-        raise ParameterError(f"--out {path}: cannot create the directory, {parent} is not writable")
+        raise ParameterError(f"{option} {path}: cannot create the directory, {parent} is not writable")
+    return out
+
+
+def check_out_file(path, option: str = "--out") -> Path:
+    """A file to write at the end of a run: not a directory, in a directory that exists or can be
+    created and is writable; else a ParameterError naming ``option`` and the path (exit status 2),
+    before any computation. Nothing is created here."""
+    import os
+
+    from cyclerail.parameters import ParameterError
+
+    out = Path(path)
+    if out.is_dir():
+        raise ParameterError(f"{option} {path}: is a directory; give the path of the file to write")
+    if out.exists() and not os.access(out, os.W_OK):
+        raise ParameterError(f"{option} {path}: the file exists and is not writable")
+    parent = next(q for q in out.absolute().parents if q.exists())
+    if not parent.is_dir():
+        raise ParameterError(f"{option} {path}: cannot write there, {parent} is a file")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ParameterError(f"{option} {path}: cannot write there, {parent} is not writable")
     return out
 
 

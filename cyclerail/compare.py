@@ -67,7 +67,7 @@ def compare_models(params, points=None, *, revolutions: int = 6, warmup_revoluti
     from cyclerail.simulation import SolverOptions, simulate_batch
 
     if points is None or isinstance(points, (str, Path)):
-        ops, rows = read_points_csv(points or DEFAULT_POINTS)
+        ops, rows = read_points_csv(points or DEFAULT_POINTS, required=("rail_pressure_bar",))  # (held rail)
     else:
         ops, rows = points
     cyc = simulate_batch(params, ops, revolutions=revolutions, warmup_revolutions=warmup_revolutions,
@@ -92,7 +92,8 @@ def compare_models(params, points=None, *, revolutions: int = 6, warmup_revoluti
 
 
 def markdown_table(rows: list[dict]) -> str:
-    head = ["case", "IMV %", "rpm"]
+    by_current = bool(rows) and "imv_area_percent" not in rows[0] and "imv_current_A" in rows[0]
+    head = ["case", "IMV A" if by_current else "IMV %", "rpm"]
     for q, (_, _, unit, _) in QUANTITIES.items():
         head += [f"{q} cycle ({unit})", f"{q} MV ({unit})", "Δ %"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]

@@ -153,7 +153,7 @@ def unstack(batch: OperatingPoint, i: int) -> OperatingPoint:
     return jax.tree.map(lambda a: a[i], batch)
 
 
-def _note_near_misses(path, cols, supplied=()) -> None:
+def _note_near_misses(path, cols, supplied=(), required=()) -> dict:
     """Warn about a column that looks like a misspelt input: other columns pass through unused, so
     without this the input it was meant for silently takes its default. A column is taken for
     input ``a`` (name ``stem_unit``) when it is ``a`` in another case (``Fuel_Temperature_C``), ``a``
@@ -189,11 +189,21 @@ def _note_near_misses(path, cols, supplied=()) -> None:
         changed = c[i1:i2] + a[j1:j2]
         return max(i2 - i1, j2 - j1) == 1 and changed.isalpha()
 
+    import inspect
+
+    defaults = inspect.signature(operating_point).parameters
+    misses = {}  # input -> the column that looks like it (returned: a required input's error names it)
     for c in sorted(cols - set(CSV_ALIASES)):
         near = [a for a in CSV_ALIASES if group[a] not in given and looks_like(c, a)]
         if near:
+            misses.setdefault(near[0], c)
+            if near[0] in required:  # no default to take: the caller's error names the column
+                continue
+            d = defaults[CSV_ALIASES[near[0]]].default
+            value = f", {d:g} {near[0].rsplit('_', 1)[1]}" if isinstance(d, (int, float)) else ""
             warnings.warn(f"{path}: column {c!r} is not an input column (did you mean {near[0]}?): it is passed "
-                          f"through unused, and {near[0]} takes its default", UserWarning, stacklevel=3)
+                          f"through unused, and {near[0]} takes its default{value}", UserWarning, stacklevel=3)
+    return misses
 
 
 def read_csv_table(path, what: str, empty_extra_fields_ok: bool = False) -> tuple[list[str], list[dict], list[int]]:
@@ -253,10 +263,12 @@ def read_points_csv(path: str | Path, rail_pressure_bar: float | None = None,
         raise ParameterError(f"{path}: has both engine_speed_rpm and speed_rpm: keep one (they are the same input)")
     if not ({"imv_current_A", "imv_area_percent"} & cols):
         raise ParameterError(f"{path}: needs a column imv_current_A or imv_area_percent; has {sorted(cols)}")
-    _note_near_misses(path, cols, supplied=() if rail_pressure_bar is None else ("rail_pressure_bar",))
+    misses = _note_near_misses(path, cols, supplied=() if rail_pressure_bar is None else ("rail_pressure_bar",),
+                               required=required)
     for col in required:
         if col not in cols:
-            raise ParameterError(f"{path}: needs a column {col}; has {sorted(cols)}")
+            hint = f" (is the column {misses[col]!r} meant to be it?)" if col in misses else ""
+            raise ParameterError(f"{path}: needs a column {col}{hint}; has {sorted(cols)}")
     for n, row in zip(line_of, rows):
         for col in required:
             if row[col] in (None, "") or not row[col].strip():
@@ -267,8 +279,11 @@ def read_points_csv(path: str | Path, rail_pressure_bar: float | None = None,
             if (col in row and not row[col] and col not in may_be_empty
                     and not (col == "rail_pressure_bar" and rail_pressure_bar is not None)  # (given by the caller)
                     and not (both_imv and col in ("imv_current_A", "imv_area_percent"))):
-                raise ParameterError(f"{path}:{n}: {col} is empty (fill it in every row, or leave the column "
-                                     f"out to take its default)")
+                optional = col not in required and col not in ("engine_speed_rpm", "speed_rpm") and not (
+                    col in ("imv_current_A", "imv_area_percent"))
+                raise ParameterError(f"{path}:{n}: {col} is empty (fill it in every row"
+                                     + (", or leave the column out to take its default)" if optional else
+                                        ": a required column)"))
     pts = []
     for n, row in zip(line_of, rows):
         kw = {}

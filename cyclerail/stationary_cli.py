@@ -72,10 +72,9 @@ def cmd_stationary(a) -> int:
     for k, v in CYCLE_ONLY.items():
         if getattr(a, k) is None:
             setattr(a, k, v)
-    out = Path(a.out)
-    if out.is_dir():
-        print(f"error: --out: {out} is a directory; give the path of the CSV file to write", file=sys.stderr)
-        return 2
+    from cyclerail.cli import check_out_file
+
+    out = check_out_file(a.out)  # before any solve: a result that cannot be written is lost
     if a.model == "cycle" and (a.revolutions < 4 or a.revolutions % 2 or a.revolutions > 400):
         print(f"error: --revolutions: an even integer in [4, 400], got {a.revolutions}", file=sys.stderr)
         return 2
@@ -162,10 +161,26 @@ def _check_calibrate_options(a) -> None:
     for opt, v in (("--imv-smoothness", a.imv_smoothness), ("--scalar-prior", a.scalar_prior)):
         if v is not None and not v >= 0:
             bad.append(f"{opt}: >= 0, got {v:g}")
+    given = [o for o, v in (("--sm-iterations", a.sm_iterations), ("--sm-steps", a.sm_steps),
+                            ("--revolutions", a.revolutions), ("--verify", a.verify or None)) if v is not None]
+    if a.model == "mean-value" and given:
+        bad.append(f"{', '.join(given)}: cycle model only (--model cycle)")
+    for k, v in CALIBRATE_CYCLE_DEFAULTS.items():
+        if getattr(a, k) is None:
+            setattr(a, k, v)
     if a.sm_iterations < 1 or a.sm_steps < 1:
         bad.append(f"--sm-iterations / --sm-steps: integers >= 1, got {a.sm_iterations} / {a.sm_steps}")
     if bad:
         raise ParameterError("calibrate: " + "; ".join(bad))
+    from cyclerail.cli import check_out_dir, check_out_file
+
+    out = check_out_file(a.out)  # before the fit: a result that cannot be written is lost
+    check_out_dir(a.report_dir if a.report_dir else out.parent / (out.stem + "_report"), "--report-dir")
+    if a.checkpoint:
+        check_out_file(a.checkpoint + ".ckpt.json", "--checkpoint")
+
+
+CALIBRATE_CYCLE_DEFAULTS = {"sm_iterations": 3, "sm_steps": 150, "revolutions": 4}  # (None: not given)
 
 
 def cmd_calibrate(a) -> int:
@@ -180,6 +195,11 @@ def cmd_calibrate(a) -> int:
     base = _load_params(a.base or "xpi_default")
     C.base_reference(a.base or "xpi_default", Path(a.out))  # the written set must name its base: checked before the fit
     data = C.load_data(a.data)
+    if a.cv_folds > data.n:
+        from cyclerail.parameters import ParameterError
+
+        raise ParameterError(f"calibrate: --cv-folds: 0 (none) or an integer in [2, {data.n}] (the points of "
+                             f"{a.data}), got {a.cv_folds}")
     smooth = C.IMV_SMOOTHNESS_DEFAULT if a.imv_smoothness is None else a.imv_smoothness
     cal = C.Calibration(base, leakage=a.leakage, icv_chamber=a.icv_chamber, imv_smoothness=smooth,
                         scalar_prior=a.scalar_prior)
@@ -317,7 +337,9 @@ def _print_table(data, pred, err, title):
 
 
 def add_stationary_parser(sub) -> None:
-    p = sub.add_parser("stationary", help="stationary rail pressure and flows for a table of operating points")
+    p = sub.add_parser("stationary", help="stationary rail pressure and flows for a table of operating points",
+                       epilog="exit status: 0 every row converged; 1 some rows have no stationary point (their "
+                              "status column says why; the other rows are written); 2 bad input; 3 a solve failed")
     p.add_argument("--points", required=True, help="CSV: engine_speed_rpm, imv_current_A (or imv_area_percent), "
                    "injection_time_ms[, fuel_temperature_C, rail_pressure_bar as initial guess]; other columns pass through")
     p.add_argument("--model", choices=("mean-value", "cycle"), default="mean-value",
@@ -375,11 +397,11 @@ def add_calibrate_parser(sub) -> None:
                         "of the bounds, 1 sigma; default 0: off)")
     p.add_argument("--cv-folds", type=int, default=None, help="k of the k-fold cross-validation (0: none; default 5, "
                    "with --model cycle 0)")
-    p.add_argument("--sm-iterations", type=int, default=3, help="--model cycle: space-mapping iterations (each a "
-                   "fixed-rail cycle batch and a surrogate fit; fitting/cycle_calibration.py; default %(default)s)")
-    p.add_argument("--sm-steps", type=int, default=150, help="--model cycle: Adam steps of each surrogate fit (default %(default)s)")
-    p.add_argument("--revolutions", type=int, default=4, help="--model cycle: revolutions of each fixed-rail cycle "
-                   "batch (2 of them warm-up; default %(default)s)")
+    p.add_argument("--sm-iterations", type=int, default=None, help="--model cycle: space-mapping iterations (each a "
+                   "fixed-rail cycle batch and a surrogate fit; fitting/cycle_calibration.py; default 3)")
+    p.add_argument("--sm-steps", type=int, default=None, help="--model cycle: Adam steps of each surrogate fit (default 150)")
+    p.add_argument("--revolutions", type=int, default=None, help="--model cycle: revolutions of each fixed-rail cycle "
+                   "batch (2 of them warm-up; default 4)")
     p.add_argument("--verify", action="store_true", help="--model cycle: also solve the result's free-rail stationary "
                    "points with the cycle model (~80 s per point on 2 cores)")
     p.add_argument("--report-dir", default=None, help="folder of the PNG report (default OUT_report/)")

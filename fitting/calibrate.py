@@ -221,9 +221,12 @@ class CalibrationData:
                                {k: v[idx] for k, v in self.sigma.items()}, self.path)
 
 
+MAX_MEASURED_FLOW_G_S = 1000.0  # a sanity bound on measured flows (the training table: 0.01-58 g/s)
+
+
 def load_data(path) -> CalibrationData:
     """Read a measured table (columns of ``stationary_points_train.csv``)."""
-    ops, rows = read_points_csv(path, required=("injection_time_ms",))
+    ops, rows = read_points_csv(path, required=("injection_time_ms", "rail_pressure_bar"))  # (a target too)
     missing = [k for k in TARGETS if k not in rows[0]]
     if missing:
         from cyclerail.parameters import ParameterError
@@ -239,6 +242,9 @@ def load_data(path) -> CalibrationData:
                                  f"(calibration needs every target in every row)") from None
         if not np.isfinite(v):
             raise ParameterError(f"{path}: row {i + 1}: {k} must be finite, got {rows[i][k]!r}")
+        if k.endswith("_g_s") and not 0.0 <= v <= MAX_MEASURED_FLOW_G_S:
+            raise ParameterError(f"{path}: row {i + 1}: {k}: a measured flow in [0, {MAX_MEASURED_FLOW_G_S:g}] g/s, "
+                                 f"got {rows[i][k]!r}")
         return v
 
     targets = {k: np.array([measured(i, k) for i in range(len(rows))]) for k in TARGETS}

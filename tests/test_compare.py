@@ -89,3 +89,22 @@ def test_cli_refuses_an_out_that_is_a_file_before_running(tmp_path, capsys):
     assert f"--out {f}: exists and is not a directory" in capsys.readouterr().err
     assert main(["compare", "--out", str(f / "sub")]) == 2  # a directory under a file
     assert f"cannot create the directory, {f} is a file" in capsys.readouterr().err
+
+
+def test_points_need_the_held_rail_pressure_and_the_table_names_the_imv_command(tmp_path):
+    """The comparison holds each point's rail pressure, so a points file without
+    ``rail_pressure_bar`` is an error before any solve (before: 1000 bar, silently, recorded
+    nowhere); the markdown table heads the IMV column by the command the file gives (a current
+    was shown under "IMV %")."""
+    from cyclerail.compare import markdown_table
+
+    f = tmp_path / "p.csv"
+    f.write_text("case,imv_area_percent,engine_speed_rpm\n12,100,1500\n")
+    with pytest.raises(cr.ParameterError, match=r"needs a column rail_pressure_bar"):
+        compare_models(cr.load_params("xpi_default"), f)
+    row = {"case": "1", "engine_speed_rpm": "1500"}
+    row.update({f"{q}_{m}": 1.0 for q in QUANTITIES for m in ("cycle", "mean_value", "rel_diff")})
+    by_current = markdown_table([dict(row, imv_current_A="0.5")]).splitlines()
+    by_area = markdown_table([dict(row, imv_area_percent="50")]).splitlines()
+    assert by_current[0].startswith("| case | IMV A | rpm |") and "| 1 | 0.5 | 1500 |" in by_current[2]
+    assert by_area[0].startswith("| case | IMV % | rpm |") and "| 1 | 50 | 1500 |" in by_area[2]

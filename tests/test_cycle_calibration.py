@@ -91,3 +91,35 @@ def test_cli_checks_the_numeric_options_before_reading_anything(capsys, tmp_path
                       (["--imv-smoothness", "-2"], "--imv-smoothness: >= 0, got -2")):
         assert main(["calibrate", "--data", missing, "--out", str(tmp_path / "x.toml"), *args]) == 2, args
         assert msg in capsys.readouterr().err, args
+    # before anything is read or fitted: outputs that could not be written at the end (before: a
+    # traceback after the whole fit), and the cycle model's options given to the mean-value model
+    # (before: silently ignored)
+    (tmp_path / "adir").mkdir()
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    for args, msg in ((["--out", str(tmp_path / "adir")], f"--out {tmp_path / 'adir'}: is a directory"),
+                      (["--out", str(afile / "x.toml")], f"cannot write there, {afile} is a file"),
+                      (["--report-dir", str(afile)], f"--report-dir {afile}: exists and is not a directory"),
+                      (["--revolutions", "6"], "--revolutions: cycle model only (--model cycle)"),
+                      (["--verify", "--sm-steps", "10"], "--sm-steps, --verify: cycle model only")):
+        assert main(["calibrate", "--data", missing, "--out", str(tmp_path / "x.toml"), *args]) == 2, args
+        assert msg in capsys.readouterr().err, args
+
+
+def test_cli_checks_the_data_before_fitting(capsys, tmp_path):
+    """More folds than points (before: accepted, and a traceback at the first empty fold after
+    the whole run) and a measured flow that cannot be (negative): exit 2 naming them."""
+    from cyclerail.cli import main
+
+    out = ["--out", str(tmp_path / "x.toml")]
+    assert main(["calibrate", "--data", str(TRAIN), "--cv-folds", "40", *out]) == 2
+    assert "--cv-folds: 0 (none) or an integer in [2, 31] (the points of" in capsys.readouterr().err
+    rows = TRAIN.read_text().splitlines()
+    head = rows[0].split(",")
+    bad = rows[1].split(",")
+    bad[head.index("total_flow_g_s")] = "-14.2"
+    f = tmp_path / "neg.csv"
+    f.write_text("\n".join([rows[0], ",".join(bad)] + rows[2:]) + "\n")
+    assert main(["calibrate", "--data", str(f), "--cv-folds", "0", *out]) == 2
+    assert "row 1: total_flow_g_s: a measured flow in [0, 1000] g/s, got '-14.2'" in capsys.readouterr().err
+    assert not (tmp_path / "x.toml").exists()

@@ -259,7 +259,8 @@ def test_stationary_table_needs_the_injection_time_of_every_row(tmp_path, capsys
     (["--revolutions", "6"], r"--revolutions: cycle model only \(--model cycle\)"),
     (["--max-runs", "5", "--solver", "fast_tsit5"], r"--max-runs, --solver: cycle model only"),
     (["--precision-percent", "1"], r"--precision-percent: cycle model only"),
-    (["--out", "DIR"], r"--out: .* is a directory; give the path of the CSV file"),
+    (["--out", "DIR"], r"--out .* is a directory; give the path of the file to write"),
+    (["--out", "PTS_SUB"], r"--out .*pts.csv/o.csv: cannot write there, .*pts.csv is a file"),  # (was a traceback)
     (["--points", "CLASH"], r"has the column\(s\) status, which the output adds"),
     (["--points", "FAST"], r"fast.csv:3: engine_speed_rpm: 9000 is outside the allowed range \[100, 4000\] rpm"),
     (["--set", "rail.volume_cm3=0.5"], r"rail.volume_cm3"),  # overrides, validated before the solve
@@ -276,7 +277,8 @@ def test_stationary_rejects_what_it_would_ignore_or_overwrite(extra, pattern, tm
     paths = {k: _write(tmp_path / f"{k.lower()}.csv", v) for k, v in files.items()}
     (tmp_path / "dir").mkdir()
     argv = ["stationary", "--points", str(paths["PTS"]), "--out", str(tmp_path / "o.csv")]
-    argv += [str(paths[v]) if v in paths else str(tmp_path / "dir") if v == "DIR" else v for v in extra]
+    argv += [str(paths[v]) if v in paths else str(tmp_path / "dir") if v == "DIR"
+             else str(paths["PTS"] / "o.csv") if v == "PTS_SUB" else v for v in extra]
     assert cli.main(argv) == 2  # (the last --points / --out given wins)
     assert re.search(pattern, capsys.readouterr().err)
     assert not (tmp_path / "o.csv").exists()
@@ -407,11 +409,14 @@ def test_points_csv_from_excel_misspelt_columns_and_extra_fields(tmp_path):
         read_points_csv(f)
     # a blank cell (after a space too) of an input column is an error, not its default (or, for the
     # speed, a TypeError); leaving the column out takes the default
-    for cells, col in (("1500, 1.2, , 2", "fuel_temperature_C"), (", 1.2, 40, 2", "engine_speed_rpm"),
-                       ("1500, , 40, 2", "imv_current_A")):
+    # (the hint to leave the column out only where it has a default: not for the speed, the IMV
+    # command, or a column the caller requires)
+    for cells, col, hint in (("1500, 1.2, , 2", "fuel_temperature_C", ", or leave the column out"),
+                             (", 1.2, 40, 2", "engine_speed_rpm", ": a required column"),
+                             ("1500, , 40, 2", "imv_current_A", ": a required column")):
         f.write_text(f"engine_speed_rpm, imv_current_A, fuel_temperature_C, injection_time_ms\n1500, 1.2, 40, 2\n"
                      f"{cells}\n")
-        with pytest.raises(cr.ParameterError, match=rf"excel.csv:3: {col} is empty \(fill it in every row, or leave"):
+        with pytest.raises(cr.ParameterError, match=rf"excel.csv:3: {col} is empty \(fill it in every row{hint}"):
             read_points_csv(f)
     f.write_text("engine_speed_rpm,imv_current_A,rail_pressure_bar\n1500,1.2,\n")  # the caller gives the rail
     assert float(read_points_csv(f, rail_pressure_bar=1200.0)[0].rail_pressure[0]) == pytest.approx(1.2e8)
@@ -421,10 +426,19 @@ def test_points_csv_from_excel_misspelt_columns_and_extra_fields(tmp_path):
                        ("injection_time", "injection_time_ms"), ("injection_tme_ms", "injection_time_ms"),
                        ("fuel_temperatur_C", "fuel_temperature_C")):
         f.write_text(f"engine_speed_rpm,imv_current_A,{col}\n1200,1.3,90\n")
-        with pytest.warns(UserWarning, match=rf"column '{col}' is not an input column \(did you mean {meant}\?\)"):
+        default = "40 C" if meant == "fuel_temperature_C" else "0 ms"
+        with pytest.warns(UserWarning, match=rf"column '{col}' is not an input column \(did you mean {meant}\?\)"
+                                             rf".* takes its default, {default}$"):
             ops, _ = read_points_csv(f)
         assert float(ops.fuel_temperature[0]) == pytest.approx(313.15)  # the default, as the note says
         assert float(ops.injection_time[0]) == 0.0
+    # a misspelt column the caller requires: no note about a default, the error names the column
+    f.write_text("engine_speed_rpm,imv_current_A,injecton_time_ms\n1200,1.3,2\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(cr.ParameterError, match=r"needs a column injection_time_ms \(is the column "
+                                                    r"'injecton_time_ms' meant to be it\?\)"):
+            read_points_csv(f, required=("injection_time_ms",))
     for col in ("rail_pressure", "rail_presure_bar"):
         f.write_text(f"engine_speed_rpm,imv_current_A,{col}\n1200,1.3,1500\n")
         with pytest.warns(UserWarning, match=rf"column '{col}' .*did you mean rail_pressure_bar"):
