@@ -2,6 +2,7 @@
 
 Subcommands::
 
+    cyclerail params list                                     the built-in parameter sets, what each is for
     cyclerail params show [NAME|FILE] [--set key=value ...]   print a parameter set with units and sources
     cyclerail params check FILE                               validate a parameter file
     cyclerail fluid [--out DIR]                               fluid properties over a p,T grid (+ PNG)
@@ -94,6 +95,28 @@ def _load_params(name: str, sets: list[str] | None):
     return load(name, overrides=_parse_sets(sets) or None)
 
 
+def cmd_params_list(a) -> int:
+    """The built-in sets: name, the model whose default it is (or the reference set), and the
+    first line of its file's header comment."""
+    from importlib import resources
+
+    from cyclerail.parameters import DEFAULT_SETS, REFERENCE_SET, builtin_names
+
+    role = {v: f"default of the {k} model" for k, v in DEFAULT_SETS.items()}
+    role[REFERENCE_SET] = "the uncalibrated reference set"
+    names = builtin_names()
+    w = max(map(len, names))
+    for name in names:
+        text = (resources.files("cyclerail.parameters") / f"{name}.toml").read_text(encoding="utf-8")
+        head = next((ln.lstrip("# ").strip() for ln in text.splitlines() if ln.startswith("#") and ln.strip("# ")),
+                    "")
+        head = head.removeprefix("cyclerail parameter set: ").removeprefix("cyclerail built-in parameter set ")
+        print(f"{name:<{w}}  {role.get(name, ''):<32}  {head}")
+    print("(cyclerail params show NAME prints a set with units and sources; --params NAME or a .toml file "
+          "selects one in the other commands)")
+    return 0
+
+
 def cmd_params_show(a) -> int:
     ps = _load_params(a.name, a.set)
     print(ps.show())
@@ -142,8 +165,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--version", action="version", version=f"cyclerail {__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
 
-    p = sub.add_parser("params", help="show or check parameter sets")
+    p = sub.add_parser("params", help="list, show or check parameter sets")
+    p.set_defaults(func=lambda a: (p.print_help(sys.stderr), 2)[1])  # no ACTION: usage, exit status 2
     psub = p.add_subparsers(dest="params_command", metavar="ACTION")
+    pl = psub.add_parser("list", help="the built-in parameter sets and what each is for")
+    pl.set_defaults(func=cmd_params_list)
     ps = psub.add_parser("show", help="print a parameter set with units and provenance")
     ps.add_argument("name", nargs="?", default=None,
                     help="built-in set name or TOML file (default: the shipped default, xpi_calibrated_cycle; "
@@ -151,8 +177,9 @@ def build_parser() -> argparse.ArgumentParser:
     ps.add_argument("--set", action="append", metavar="KEY=VALUE", help="override, e.g. rail.volume_cm3=40")
     ps.set_defaults(func=cmd_params_show)
     pc = psub.add_parser("check", help="validate a parameter file")
-    pc.add_argument("file")
-    pc.add_argument("--set", action="append", metavar="KEY=VALUE")
+    pc.add_argument("file", help="parameter-set TOML file (or a built-in set name)")
+    pc.add_argument("--set", action="append", metavar="KEY=VALUE", help="override, e.g. rail.volume_cm3=40 "
+                    "(repeatable), validated with the file")
     pc.set_defaults(func=cmd_params_check)
 
     f = sub.add_parser("fluid", help="fluid properties over a pressure/temperature grid")
@@ -176,8 +203,6 @@ def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     a = ap.parse_args(argv)
     if not getattr(a, "func", None):
-        if a.command == "params":
-            ap.parse_args(["params", "--help"])
         ap.print_help()
         return 2
     from cyclerail.meanvalue import SimulationError as MeanValueSolveError
@@ -206,6 +231,14 @@ def main(argv: list[str] | None = None) -> int:
     except (SimulationError, MeanValueSolveError) as exc:  # a solver failure: the message names the point
         print(f"error: {exc}", file=sys.stderr)
         return 3
+    except KeyboardInterrupt:  # Ctrl-C: no traceback (calibrate names its checkpoint itself)
+        print("interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # the reader went away (`cyclerail params show | head`): stop quietly
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

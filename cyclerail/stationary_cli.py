@@ -209,8 +209,13 @@ def cmd_calibrate(a) -> int:
           f"steps {a.steps[0]} equation-error + {a.steps[1]} output-error, IMV smoothness prior weight "
           f"{cal.imv_smoothness:g}, scalar prior weight {cal.scalar_prior:g}", flush=True)
     ck = Path(a.checkpoint) if a.checkpoint else out.parent / out.stem
-    res = C.calibrate(data, base, steps=tuple(a.steps), lr=a.lr, checkpoint=ck, checkpoint_every=a.checkpoint_every,
-                      resume=a.resume, cal=cal)
+    try:
+        res = C.calibrate(data, base, steps=tuple(a.steps), lr=a.lr, checkpoint=ck,
+                          checkpoint_every=a.checkpoint_every, resume=a.resume, cal=cal)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: the fit's last checkpoint is {ck}.ckpt.json (written every {a.checkpoint_every} "
+              f"steps); run the same command with --resume to continue from it", file=sys.stderr)
+        return 130
     print(f"final loss {res.final_loss:.5g}" + (f" (data {res.final_loss - res.final_penalty:.5g} + priors "
           f"{res.final_penalty:.4g})" if res.final_penalty else "") + f" ({res.wall_s:.1f} s)")
     C.write_toml(res, out)

@@ -106,6 +106,21 @@ def test_cli_checks_the_numeric_options_before_reading_anything(capsys, tmp_path
         assert msg in capsys.readouterr().err, args
 
 
+def test_cli_interrupted_fit_names_its_checkpoint(capsys, tmp_path, monkeypatch):
+    """Ctrl-C during the fit: exit status 130 and the checkpoint to --resume from (before: a
+    KeyboardInterrupt traceback)."""
+    from cyclerail.cli import main
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(C, "calibrate", interrupted)
+    assert main(["calibrate", "--data", str(TRAIN), "--cv-folds", "0", "--out", str(tmp_path / "fit.toml")]) == 130
+    err = capsys.readouterr().err
+    assert f"interrupted: the fit's last checkpoint is {tmp_path / 'fit'}.ckpt.json (written every 25 steps)" in err
+    assert "--resume" in err
+
+
 def test_cli_checks_the_data_before_fitting(capsys, tmp_path):
     """More folds than points (before: accepted, and a traceback at the first empty fold after
     the whole run) and a measured flow that cannot be (negative): exit 2 naming them."""

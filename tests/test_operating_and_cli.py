@@ -104,6 +104,18 @@ def test_cli_params_show_and_check(tmp_path, capsys):
     bad.write_text('base = "xpi_default"\n[rail]\nvolume_cm3 = 0.5\n')
     assert cli.main(["params", "check", str(bad)]) == 2
     assert "rail.volume_cm3" in capsys.readouterr().err
+    # `params list`: every built-in set, the two model defaults and the reference set named
+    assert cli.main(["params", "list"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    from cyclerail.parameters import builtin_names
+
+    assert [ln.split()[0] for ln in lines[:len(builtin_names())]] == builtin_names()
+    row = {ln.split()[0]: ln for ln in lines}
+    assert "default of the cycle model" in row["xpi_calibrated_cycle"]
+    assert "default of the mean-value model" in row["xpi_calibrated_linear"]
+    assert "uncalibrated reference set" in row["xpi_default"]
+    assert cli.main(["params"]) == 2  # no action: its usage on stderr, exit status 2 (was 0)
+    assert "list" in capsys.readouterr().err
 
 
 def test_cli_fluid_writes_png(tmp_path, capsys):
