@@ -39,12 +39,7 @@ def check_out_dir(path, option: str = "--out") -> Path:
         if not os.access(out, os.W_OK | os.X_OK):
             raise ParameterError(f"{option} {path}: the directory is not writable")
         return out
-    parent = next(q for q in out.absolute().parents if q.exists())
-    if not parent.is_dir():
-        raise ParameterError(f"{option} {path}: cannot create the directory, {parent} is a file")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise ParameterError(f"{option} {path}: cannot create the directory, {parent} is not writable")
-    return out
+    return _check_creatable(out, option, path, "cannot create the directory")
 
 
 def check_out_file(path, option: str = "--out") -> Path:
@@ -60,11 +55,20 @@ def check_out_file(path, option: str = "--out") -> Path:
         raise ParameterError(f"{option} {path}: is a directory; give the path of the file to write")
     if out.exists() and not os.access(out, os.W_OK):
         raise ParameterError(f"{option} {path}: the file exists and is not writable")
+    return _check_creatable(out, option, path, "cannot write there")
+
+
+def _check_creatable(out: Path, option: str, path, cannot: str) -> Path:
+    """``out``'s nearest existing folder is a writable directory (what ``out`` is created in)."""
+    import os
+
+    from cyclerail.parameters import ParameterError
+
     parent = next(q for q in out.absolute().parents if q.exists())
     if not parent.is_dir():
-        raise ParameterError(f"{option} {path}: cannot write there, {parent} is a file")
+        raise ParameterError(f"{option} {path}: {cannot}, {parent} is a file")
     if not os.access(parent, os.W_OK | os.X_OK):
-        raise ParameterError(f"{option} {path}: cannot write there, {parent} is not writable")
+        raise ParameterError(f"{option} {path}: {cannot}, {parent} is not writable")
     return out
 
 

@@ -431,9 +431,12 @@ def plant_of(params, opts: ControlOptions) -> tuple:
     set's ``NAME.leakage.json``, else the representative defaults); ``opts`` with ``mv``
     filled in where it is ``None`` (:func:`cyclerail.meanvalue.default_options`). Given the bare
     SI pytree, the law is the physical one and the coefficients the defaults: pass the
-    ParameterSet to keep a calibrated set's leakage law.
+    ParameterSet to keep a calibrated set's leakage law. Raises :class:`ParameterError` where
+    ``opts.imv_actuator`` needs IMV parameters the set does not have (:func:`_check_imv_actuator`),
+    so every entry point checks them before it solves anything.
     """
     P = getattr(params, "params", params)
+    _check_imv_actuator(P, opts.imv_actuator)  # (before any solve: a spool without damping, ...)
     lin = mv.linear_leakage_of(params)
     if opts.mv is None:
         opts = dataclasses.replace(opts, mv=mv.default_options(params))
@@ -700,12 +703,12 @@ def _check_imv_actuator(params, imv_actuator: str, what: str | None = None) -> N
 
 def _check_controller(params, ctrl: Controller, opts: ControlOptions) -> None:
     """Everything :func:`simulate_closed_loop` checks that needs no scenario: the HPV where the
-    mode runs its controller, the controllers' fields, the IMV actuator's parameters."""
+    mode runs its controller, the controllers' fields (the IMV actuator's parameters:
+    :func:`plant_of`, which every entry point calls first, and the CLI's option check)."""
     if ctrl.mode in ("hpv", "both"):
         _need_hpv(params, f"controller mode {ctrl.mode!r}")
     for name in ("imv", "hpv"):
         getattr(ctrl, name).check(f"controller.{name}")
-    _check_imv_actuator(params, opts.imv_actuator)
 
 
 def _check_inputs(params, ctrl: Controller, scen: Scenario, opts: ControlOptions):

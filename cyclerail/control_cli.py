@@ -148,15 +148,9 @@ def _error(msg: str):
     return ParameterError(msg)
 
 
-def _check_out(path: str) -> Path:
-    """The output directory (:func:`cyclerail.cli.check_out_dir`: checked before any computation,
-    created by :func:`_make_out` when the results are written)."""
-    from cyclerail.cli import check_out_dir
-
-    return check_out_dir(path)
-
-
 def _make_out(out: Path) -> Path:
+    """The output directory (checked before any computation by :func:`cyclerail.cli.check_out_dir`),
+    created when the results are written."""
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -269,7 +263,9 @@ def cmd_linearize(a) -> int:
     inputs = _linearize_inputs(a, hpv)  # options first: no solve or compile before them
     op = _op(a, a.op)
     opts = _opts(a, ps)
-    out = _check_out(a.out)
+    from cyclerail.cli import check_out_dir
+
+    out = check_out_dir(a.out)
     if a.target_bar is not None:
         a.trim_input = a.trim_input or ("hpv" if hpv else "imv")
         op, st = L.trim(ps, op, a.target_bar, input=a.trim_input, opts=opts)
@@ -377,12 +373,14 @@ def _metrics_cell(v):
 
 def _gains_record(ctrl, mode: str, imv_actuator: str, sources: dict) -> dict:
     """The gains and limits of the controllers ``mode`` runs, in the actuator's unit."""
+    from cyclerail.control import imv_unit
+
     out = {}
     for n in ("imv", "hpv"):
         if mode not in (n, "both"):
             continue
         pid = getattr(ctrl, n)
-        u = "V" if n == "hpv" or imv_actuator == "voltage" else "A"
+        u = "V" if n == "hpv" else imv_unit(imv_actuator)
         out[n] = {f"kp_{u}_per_bar": float(pid.kp_per_bar), f"ki_{u}_per_bar_s": float(pid.ki_per_bar_s),
                   f"kd_{u}_s_per_bar": float(pid.kd_s_per_bar), "derivative_filter_s": float(pid.tf_s),
                   "anti_windup_per_s": float(pid.kaw_per_s), f"u_min_{u}": float(pid.u_min),
@@ -429,10 +427,13 @@ def cmd_closed_loop(a) -> int:
             if v is not None:
                 ctrl = control.eqx.tree_at(lambda c: getattr(getattr(c, name), f), ctrl, control.jnp.asarray(v))
                 sources[name][k] = f"--{name}-{k}"
-    control._check_controller(ps.params, ctrl, opts)  # every path (the default scenario is made later)
-    if scen is not None:
+    if scen is not None:  # the controller's checks (and, with a scenario, its own: _check_inputs has both)
         control._check_inputs(ps.params, ctrl, scen, opts)
-    out = _check_out(a.out)
+    else:  # (the default scenario is made after the stationary point)
+        control._check_controller(ps.params, ctrl, opts)
+    from cyclerail.cli import check_out_dir
+
+    out = check_out_dir(a.out)
     st = L.stationary_point(ps, op, opts)
     if scen is None:
         p_st = float(st.rail_pressure_bar)

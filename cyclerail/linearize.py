@@ -59,7 +59,7 @@ _OUTPUT_UNITS = {"p_rail_bar": "bar", "pump_flow_g_s": "g/s"}
 
 def _input_unit(name: str, opts: control.ControlOptions) -> str:
     if name == "imv":
-        return "V" if opts.imv_actuator == "voltage" else "A"
+        return control.imv_unit(opts.imv_actuator)
     return {"hpv": "V", "injection_time": "ms", "speed": "rpm"}[name]
 
 
@@ -221,8 +221,7 @@ def stationary_point(params, op: OperatingPoint, opts: control.ControlOptions = 
     """
     from cyclerail.stationary import mean_value_stationary
 
-    P, lin, opts = control.plant_of(params, opts)
-    control._check_imv_actuator(P, opts.imv_actuator)  # before the solve: a spool without damping, ...
+    P, lin, opts = control.plant_of(params, opts)  # (checks the IMV actuator's parameters)
     st = mean_value_stationary(params, op, opts=opts.mv, y0=y0, linear_leakage=lin)
     if bool(np.asarray(st.converged)):
         return st
@@ -314,7 +313,6 @@ def linearize(params, op: OperatingPoint | None = None, *, stationary=None, inpu
             raise ParameterError(f"linearize inputs: each one of {sorted(INPUTS)}, got {k!r}")
     if "hpv" in inputs:
         control._need_hpv(P, "linearize input 'hpv'")
-    control._check_imv_actuator(P, opts.imv_actuator)
     if op is None:
         raise ParameterError("linearize: give the operating point op")
     st = stationary_point(params, op, opts) if stationary is None else stationary
@@ -356,7 +354,6 @@ def trim(params, op: OperatingPoint, target_bar: float, *, input: str = "hpv", b
     from scipy.optimize import brentq
 
     P, lin, opts = control.plant_of(params, opts)
-    control._check_imv_actuator(P, opts.imv_actuator)
     if input == "hpv":
         control._need_hpv(P, "trim input 'hpv'")
     elif input != "imv":

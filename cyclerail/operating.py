@@ -153,6 +153,16 @@ def unstack(batch: OperatingPoint, i: int) -> OperatingPoint:
     return jax.tree.map(lambda a: a[i], batch)
 
 
+def _file_default(col: str) -> float | None:
+    """The value an input column takes where a table leaves it out (:func:`operating_point`'s
+    default, file units), or None for the inputs every table must give (the speed, the IMV
+    command)."""
+    import inspect
+
+    d = inspect.signature(operating_point).parameters[CSV_ALIASES[col]].default
+    return float(d) if isinstance(d, (int, float)) else None
+
+
 def _note_near_misses(path, cols, supplied=(), required=()) -> dict:
     """Warn about a column that looks like a misspelt input: other columns pass through unused, so
     without this the input it was meant for silently takes its default. A column is taken for
@@ -189,9 +199,6 @@ def _note_near_misses(path, cols, supplied=(), required=()) -> dict:
         changed = c[i1:i2] + a[j1:j2]
         return max(i2 - i1, j2 - j1) == 1 and changed.isalpha()
 
-    import inspect
-
-    defaults = inspect.signature(operating_point).parameters
     misses = {}  # input -> the column that looks like it (returned: a required input's error names it)
     for c in sorted(cols - set(CSV_ALIASES)):
         near = [a for a in CSV_ALIASES if group[a] not in given and looks_like(c, a)]
@@ -199,8 +206,8 @@ def _note_near_misses(path, cols, supplied=(), required=()) -> dict:
             misses.setdefault(near[0], c)
             if near[0] in required:  # no default to take: the caller's error names the column
                 continue
-            d = defaults[CSV_ALIASES[near[0]]].default
-            value = f", {d:g} {near[0].rsplit('_', 1)[1]}" if isinstance(d, (int, float)) else ""
+            d = _file_default(near[0])
+            value = "" if d is None else f", {d:g} {near[0].rsplit('_', 1)[1]}"
             warnings.warn(f"{path}: column {c!r} is not an input column (did you mean {near[0]}?): it is passed "
                           f"through unused, and {near[0]} takes its default{value}", UserWarning, stacklevel=3)
     return misses
@@ -279,8 +286,7 @@ def read_points_csv(path: str | Path, rail_pressure_bar: float | None = None,
             if (col in row and not row[col] and col not in may_be_empty
                     and not (col == "rail_pressure_bar" and rail_pressure_bar is not None)  # (given by the caller)
                     and not (both_imv and col in ("imv_current_A", "imv_area_percent"))):
-                optional = col not in required and col not in ("engine_speed_rpm", "speed_rpm") and not (
-                    col in ("imv_current_A", "imv_area_percent"))
+                optional = col not in required and _file_default(col) is not None
                 raise ParameterError(f"{path}:{n}: {col} is empty (fill it in every row"
                                      + (", or leave the column out to take its default)" if optional else
                                         ": a required column)"))

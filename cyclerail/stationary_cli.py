@@ -146,7 +146,8 @@ def cmd_stationary(a) -> int:
 
 
 def _check_calibrate_options(a) -> None:
-    """The numeric options of ``calibrate``, checked before any data is read or program compiled."""
+    """The options of ``calibrate`` (numbers, the cycle model's options with the mean-value model,
+    the output paths), checked before any data is read or program compiled."""
     from cyclerail.parameters import ParameterError
 
     bad = []
